@@ -1,0 +1,233 @@
+"""The ``escooter`` command line: parse, call the library, write, set the exit code.
+
+No numerics here. Errors a user can fix print one line per problem and exit with code 2;
+Ctrl-C exits with 130 and leaves no partial output.
+"""
+
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from enum import Enum
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from . import __version__
+from .errors import EscooterError
+
+app = typer.Typer(
+    name="escooter",
+    help="Balance of riderless e-scooters: simulate the paper's model, check its bounds, study uncertainty.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+)
+studies_app = typer.Typer(help="The example studies shipped with escooter.", no_args_is_help=True)
+app.add_typer(studies_app, name="studies")
+
+_WIDTH = max(100, shutil.get_terminal_size((120, 24)).columns)
+out_console = Console(highlight=False, width=_WIDTH)
+err_console = Console(stderr=True, highlight=False, width=_WIDTH)
+
+
+def fail(lines: list[str] | str, code: int = 2) -> None:
+    for line in [lines] if isinstance(lines, str) else lines:
+        err_console.print(f"error: {line}", markup=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def run_guarded(fn):
+    """Call fn(); turn EscooterError into exit 2 and Ctrl-C into exit 130."""
+    try:
+        return fn()
+    except EscooterError as exc:
+        lines = exc.lines() if hasattr(exc, "lines") else [str(exc)]
+        fail(lines)
+    except KeyboardInterrupt:
+        err_console.print("interrupted: nothing was written", markup=False)
+        raise typer.Exit(130)
+
+
+def _version(value: bool):
+    if value:
+        out_console.print(f"escooter {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_callback(
+    version: Annotated[Optional[bool], typer.Option("--version", callback=_version, is_eager=True,
+                                                    help="Print the version and exit.")] = None,
+):
+    """escooter command line."""
+
+
+class ImageFormat(str, Enum):
+    png = "png"
+    svg = "svg"
+    pdf = "pdf"
+
+
+def _fmt(x, digits=4):
+    import math
+
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}g}"
+
+
+def print_summary(result) -> None:
+    s = result.summary
+    table = Table(title=f"{result.scenario.title or 'simulation'}\nmeasured after the settle time")
+    heads = ("controller", "settle\n[s]", "max |θ|\n[deg]", "at\n[s]", "max |θ'|\n[deg/s]",
+             "peak |τ|\n[N m]", "RMS τ\n[N m]", "upright", "fell")
+    for col in heads:
+        table.add_column(escape(col), justify="left" if col == "controller" else "right")
+    for _, r in s.iterrows():
+        table.add_row(
+            escape(r["controller"]), _fmt(r["settle_time_s"], 3), _fmt(r["theta_max_deg"]), _fmt(r["theta_max_time_s"]),
+            _fmt(r["theta_dot_max_rad_s"] * 57.29577951308232), _fmt(r["tau_peak_Nm"]), _fmt(r["tau_rms_Nm"]),
+            "stable" if r["upright_stable"] else "UNSTABLE",
+            f"{r['fall_time_s']:.3f} s" if r["fallen"] else "no",
+        )
+    out_console.print(table)
+    for note in result.notes:
+        out_console.print(f"note: {note}", markup=False)
+    for msg in result.warnings["message"]:
+        err_console.print(f"warning: {msg}", markup=False)
+
+
+@app.command()
+def simulate(
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")] = False,
+    fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Figure formats (repeatable); png is always written.")] = [],  # noqa: B006
+):
+    """Simulate every controller of SCENARIO; write CSV tables, figures and the resolved scenario."""
+
+    def body():
+        from . import outputs, plots
+        from .scenario import dump_scenario, load_scenario
+        from .simulation import simulate as run
+
+        started = time.perf_counter()
+        sc = load_scenario(scenario)
+        target = out if out is not None else Path("out") / scenario.stem
+        outputs.check_output_dir(target, force)
+        result = run(sc)
+        formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        with outputs.output_dir(target, force) as od:
+            od.write_csv("timeseries.csv", result.timeseries)
+            od.write_csv("summary.csv", result.summary)
+            od.write_csv("warnings.csv", result.warnings)
+            od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
+            plots.simulation_figures(result, od.tmp, formats, od.path)
+            od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
+                                            controllers=[c.name for c in result.scenario.controllers]))
+        print_summary(result)
+        out_console.print(f"wrote {target}/ (timeseries.csv, summary.csv, warnings.csv, "
+                          f"{', '.join(f'*.{f}' for f in formats)}, scenario.resolved.yaml, manifest.json)",
+                          markup=False)
+
+    run_guarded(body)
+
+
+@app.command()
+def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")]):
+    """Check SCENARIO (keys, types, ranges, inputs) without running it."""
+
+    def body():
+        from .scenario import load_scenario
+        from .simulation import prepare
+
+        sc = load_scenario(scenario)
+        try:
+            prep = prepare(sc)
+        except EscooterError as exc:
+            if hasattr(exc, "problems") and exc.source is None:
+                exc.source = str(scenario)
+            raise
+        out_console.print(f"{scenario}: valid ({len(sc.controllers)} controller(s), {sc.n_steps} steps of "
+                          f"{sc.time_step} s)", markup=False)
+        for c, info in zip(sc.controllers, prep.loops):
+            state = "stable" if info.stable else "UNSTABLE"
+            out_console.print(f"  {c.name}: {c.law}, K_eff = {info.k_eff:.4g} N m/rad ({state} upright), "
+                              f"settle time {info.settle_time:.3g} s", markup=False)
+
+    run_guarded(body)
+
+
+@app.command()
+def schema(
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Write to this file instead of printing.")] = None,
+):
+    """Print the scenario reference: every key with its unit, default and allowed range."""
+    from .scenario import schema_reference
+
+    text = schema_reference()
+    if out is None:
+        sys.stdout.write(text)
+    else:
+        tmp = out.with_name(f".{out.name}.tmp")
+        tmp.write_text(text, encoding="utf-8")
+        tmp.replace(out)
+
+
+def _study_files():
+    root = resources.files("escooter_cli") / "studies"
+    return sorted((p for p in root.iterdir() if p.name.endswith(".yaml")), key=lambda p: p.name)
+
+
+@studies_app.command("list")
+def studies_list():
+    """List the shipped studies with their titles."""
+    import yaml
+
+    for p in _study_files():
+        try:
+            title = (yaml.safe_load(p.read_text(encoding="utf-8")) or {}).get("title", "")
+        except yaml.YAMLError:
+            title = ""
+        out_console.print(f"{p.name[:-5]:<22} {title}", markup=False)
+
+
+@studies_app.command("copy")
+def studies_copy(
+    name: Annotated[str, typer.Argument(help="Study name (see `escooter studies list`).")],
+    dest: Annotated[Path, typer.Argument(help="Destination directory or file.")] = Path("."),
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
+):
+    """Copy a shipped study (and any CSV tables beside it) out, to edit and run."""
+    files = {p.name[:-5]: p for p in _study_files()}
+    key = name[:-5] if name.endswith(".yaml") else name
+    if key not in files:
+        fail(f"no study named {name!r}; available: {', '.join(files)}")
+    target = dest / f"{key}.yaml" if dest.is_dir() or str(dest).endswith(("/", ".")) else dest
+    if target.exists() and not force:
+        fail(f"{target} exists; add --force to overwrite it")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(f".{target.name}.tmp")
+    tmp.write_bytes(files[key].read_bytes())
+    tmp.replace(target)
+    out_console.print(f"copied {key} to {target}", markup=False)
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:  # pragma: no cover - outside a command body
+        err_console.print("interrupted", markup=False)
+        sys.exit(130)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,110 @@
+"""Roll dynamics of the riderless scooter and the two balancing laws.
+
+Plain functions of floats or numpy arrays, with no state. The engine compiles these very
+functions with numba, so the simulator, the reference solutions used in tests and
+benchmarks, and the post-processing share one implementation of the model.
+
+Conventions (MODEL.md): theta > 0 leans the COM to the right of the heading; delta > 0
+turns left; a left turn pushes the COM outward, C > 0.
+
+.. math::
+
+    M \\ddot\\theta = \\tau + C \\cos\\theta + G \\sin\\theta, \\quad M = I_\\theta + m h^2,
+    \\quad G = m g h,
+
+    C = m h r \\ddot\\psi + m h \\dot\\psi (v + \\sigma h \\dot\\psi \\sin\\theta),
+
+with sigma = +1 for the corrected model (re-derived from the paper's COM kinematics) and
+sigma = -1 for the equation as printed in the paper (Lin, Jafari, Liu 2024, eq. Dynamics).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+CORRECTED = 1.0
+PAPER_AS_PRINTED = -1.0
+
+
+def model_sign(variant: str) -> float:
+    """sigma for a scenario's ``model`` key."""
+    return CORRECTED if variant == "corrected" else PAPER_AS_PRINTED
+
+
+def yaw_rate(v, tan_delta, wheelbase):
+    """psi_dot = v tan(delta) / w_b  [rad/s] (paper eq. Map1)."""
+    return v * tan_delta / wheelbase
+
+
+def yaw_acceleration(v, v_dot, tan_delta, delta_dot, wheelbase):
+    """psi_ddot = (v delta_dot (1 + tan^2 delta) + v_dot tan delta) / w_b  [rad/s^2] (eq. Map2)."""
+    return (v * delta_dot * (1.0 + tan_delta * tan_delta) + v_dot * tan_delta) / wheelbase
+
+
+def centrifugal_torque(mass, com_height, com_distance, psi_dot, psi_ddot, v, sin_theta, sign):
+    """C = m h r psi_ddot + m h psi_dot (v + sign h psi_dot sin theta)  [N m].
+
+    Parameters
+    ----------
+    mass [kg], com_height h [m], com_distance r [m], psi_dot [rad/s], psi_ddot [rad/s^2],
+    v [m/s], sin_theta [1], sign: +1 corrected, -1 as printed in the paper.
+    """
+    return mass * com_height * (com_distance * psi_ddot + psi_dot * (v + sign * com_height * psi_dot * sin_theta))
+
+
+def gravity_torque(mass, com_height, gravity):
+    """G = m g h  [N m]."""
+    return mass * gravity * com_height
+
+
+def total_roll_inertia(roll_inertia, mass, com_height):
+    """M = I_theta + m h^2  [kg m^2], roll inertia about the ground contact line."""
+    return roll_inertia + mass * com_height * com_height
+
+
+def roll_acceleration(cos_theta, sin_theta, tau, total_inertia, c_term, g_term):
+    """theta_ddot = (tau + C cos theta + G sin theta) / M  [rad/s^2] (eq. DynPardef).
+
+    Takes cos and sin of theta so that callers evaluating them once can share them.
+    """
+    return (tau + c_term * cos_theta + g_term * sin_theta) / total_inertia
+
+
+def pd_torque(theta_m, theta_dot_m, kp, kd):
+    """tau = -K_d theta_dot - K_p theta  [N m] (eq. PD), on measured roll and roll rate."""
+    return -kd * theta_dot_m - kp * theta_m
+
+
+def linearizing_torque(cos_m, sin_m, c_hat, g_hat):
+    """-C^ cos theta - G^ sin theta  [N m]: what FL-PD adds to the PD torque (eq. PD+FL).
+
+    cos_m, sin_m are the cosine and sine of the measured roll; c_hat, g_hat the
+    controller's C^ and G^ [N m]. FL-PD: tau = pd_torque(...) + linearizing_torque(...).
+    """
+    return -c_hat * cos_m - g_hat * sin_m
+
+
+def upright_stiffness(kp, g_true, g_hat):
+    """K_eff of the linearised upright loop M s^2 + K_d s + K_eff: K_p - G + G^ (G^ = 0 for PD)."""
+    return kp - g_true + g_hat
+
+
+def linear_poles(total_inertia, kd, k_eff):
+    """Roots of M s^2 + K_d s + K_eff (complex array of two), ordered slowest first."""
+    disc = complex(kd * kd - 4.0 * total_inertia * k_eff)
+    root = np.sqrt(disc)
+    p = np.array([(-kd + root) / (2 * total_inertia), (-kd - root) / (2 * total_inertia)])
+    return p[np.argsort(-p.real)]
+
+
+def damping_ratio(total_inertia, kd, k_eff):
+    """zeta = K_d / (2 sqrt(K_eff M)); nan when K_eff <= 0 (no oscillator)."""
+    return kd / (2.0 * np.sqrt(k_eff * total_inertia)) if k_eff > 0 else float("nan")
+
+
+def default_settle_time(total_inertia, kd, k_eff):
+    """Five time constants of the slowest pole of M s^2 + K_d s + K_eff [s]; 0 if unstable."""
+    if k_eff <= 0:
+        return 0.0
+    slowest = linear_poles(total_inertia, kd, k_eff)[0].real
+    return 5.0 / -slowest

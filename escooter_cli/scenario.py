@@ -1,0 +1,790 @@
+"""Validated scenario files.
+
+A scenario is a YAML mapping validated by the frozen pydantic models below. Every key
+is SI except angles, which are degrees under keys ending in ``_deg`` (rates ``_deg_s``).
+Unknown keys, wrong types, non-finite numbers and out-of-range values are rejected with
+one message per field path. :func:`load_scenario` returns a *resolved* scenario: every
+default filled in, controller estimates defaulting to the true scooter, and CSV tables
+read into inline lists, so that :func:`dump_scenario` writes a self-contained file that
+loads again to an equal scenario.
+
+The reference printed by ``escooter schema`` is generated from these models
+(:func:`schema_reference`), so it cannot drift from what is validated.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import types
+import typing
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
+
+from .errors import ScenarioError
+
+# ----------------------------------------------------------------------------- helpers
+
+
+class StrictModel(BaseModel):
+    """Base: unknown keys rejected, strict types, finite numbers, immutable."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+
+def F(default: Any, unit: str, description: str, **constraints: Any) -> Any:
+    """A field with its unit recorded for the scenario reference."""
+    return Field(default, description=description, json_schema_extra={"unit": unit}, **constraints)
+
+
+Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=40)]
+
+
+def _read_csv_columns(path: Path, columns: tuple[str, ...]) -> dict[str, list[float]]:
+    """Read named numeric columns of a CSV file (header row required)."""
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.DictReader(fh)
+            header = reader.fieldnames or []
+            missing = [c for c in columns if c not in header]
+            if missing:
+                raise ValueError(
+                    f"CSV file {path} lacks column(s) {', '.join(missing)}; "
+                    f"it has {', '.join(header) or 'no header'}"
+                )
+            out: dict[str, list[float]] = {c: [] for c in columns}
+            for lineno, row in enumerate(reader, start=2):
+                for c in columns:
+                    try:
+                        value = float(row[c])
+                    except (TypeError, ValueError):
+                        raise ValueError(f"CSV file {path} line {lineno}: {c}={row[c]!r} is not a number") from None
+                    if not math.isfinite(value):
+                        raise ValueError(f"CSV file {path} line {lineno}: {c}={row[c]!r} is not finite")
+                    out[c].append(value)
+    except OSError as exc:
+        raise ValueError(f"cannot read CSV file {path}: {exc.strerror or exc}") from None
+    return out
+
+
+def _inline_csv(data: Any, info: ValidationInfo, columns: tuple[str, ...]) -> Any:
+    """Before-validator: replace ``file: x.csv`` by the listed columns read from it."""
+    if not isinstance(data, dict) or "file" not in data:
+        return data
+    data = dict(data)
+    name = data.pop("file")
+    if not isinstance(name, str):
+        raise ValueError(f"file must be a path string, got {name!r}")
+    if any(c in data for c in columns):
+        raise ValueError("give either file or the inline columns, not both")
+    base = Path((info.context or {}).get("base_dir", "."))
+    path = Path(name) if Path(name).is_absolute() else base / name
+    data.update(_read_csv_columns(path, columns))
+    return data
+
+
+def _check_table(times: list[float], values: list[float], tname: str, vname: str) -> None:
+    if len(times) != len(values):
+        raise ValueError(f"{tname} has {len(times)} entries but {vname} has {len(values)}")
+    if len(times) < 4:
+        raise ValueError(f"a table needs at least 4 rows for a cubic spline, got {len(times)}")
+    for i in range(1, len(times)):
+        if not times[i] > times[i - 1]:
+            raise ValueError(
+                f"{tname} must increase strictly: row {i + 1} has {times[i]} after {times[i - 1]}"
+            )
+
+
+# ----------------------------------------------------------------------------- scooter
+
+
+class Scooter(StrictModel):
+    """The true scooter (plant). Defaults: the paper's Table I (Segway ES4)."""
+
+    mass: float = F(14.0, "kg", "total mass m", gt=0)
+    com_height: float = F(0.34, "m", "height h of the centre of mass above the ground", gt=0)
+    com_distance: float = F(
+        0.63, "m", "distance r of the centre of mass ahead of the rear contact point", ge=0
+    )
+    roll_inertia: float = F(0.54, "kg m^2", "roll moment of inertia I_theta about the centre of mass", ge=0)
+    wheelbase: float = F(0.84, "m", "wheelbase w_b between the wheels' contact points", gt=0)
+
+
+class Estimates(StrictModel):
+    """The controller's beliefs about the scooter; an omitted key means the true value."""
+
+    mass: float | None = F(None, "kg", "estimated mass m^", gt=0)
+    com_height: float | None = F(None, "m", "estimated COM height h^", gt=0)
+    com_distance: float | None = F(None, "m", "estimated COM distance r^", ge=0)
+    roll_inertia: float | None = F(None, "kg m^2", "estimated roll inertia I^", ge=0)
+    wheelbase: float | None = F(
+        None, "m", "estimated wheelbase w^ (also used by the planner to turn curvature into steering)", gt=0
+    )
+
+
+class Measurement(StrictModel):
+    """Errors of the signals the controller measures: measured = scale * true + bias."""
+
+    speed_scale: float = F(1.0, "1", "measured speed = speed_scale * v + speed_bias", gt=0)
+    speed_bias: float = F(0.0, "m/s", "additive speed error")
+    steering_bias_deg: float = F(0.0, "deg", "additive steering-angle error", ge=-45, le=45)
+    roll_bias_deg: float = F(0.0, "deg", "additive roll-angle error", ge=-45, le=45)
+    roll_rate_bias_deg_s: float = F(0.0, "deg/s", "additive roll-rate error")
+
+
+class Controller(StrictModel):
+    """One balancing controller. PD uses only roll and roll rate; FL-PD uses everything."""
+
+    name: Name = Field(description="unique name, used in tables, plots and keys such as controllers.NAME.kp")
+    law: Literal["pd", "pd_fl"] = Field(
+        description="pd: tau = -Kd dtheta - Kp theta; pd_fl adds -C^ cos theta - G^ sin theta"
+    )
+    kp: float = F(300.0, "N m/rad", "proportional gain K_p", gt=0)
+    kd: float = F(80.0, "N m s/rad", "derivative gain K_d", gt=0)
+    estimates: Estimates = Field(default_factory=Estimates, description="the controller's parameter estimates")
+    measurement: Measurement = Field(default_factory=Measurement, description="measurement errors")
+
+
+# ----------------------------------------------------------------------------- inputs: speed
+
+
+class ConstantSpeed(StrictModel):
+    type: Literal["constant"] = Field(description="selects this kind: constant")
+    speed: float = F(3.0, "m/s", "speed v", ge=0)
+
+
+class SinusoidSpeed(StrictModel):
+    """v = mean + amplitude * sin(angular_frequency * t + phase); the paper's profile by default."""
+
+    type: Literal["sinusoid"] = Field(description="selects this kind: sinusoid")
+    mean: float = F(2.5, "m/s", "mean speed", ge=0)
+    amplitude: float = F(2.5, "m/s", "amplitude of the speed oscillation", ge=0)
+    angular_frequency_rad_s: float = F(0.5, "rad/s", "angular frequency", ge=0)
+    phase_deg: float = F(270.0, "deg", "phase at t = 0")
+
+    @model_validator(mode="after")
+    def _non_negative(self) -> "SinusoidSpeed":
+        if self.amplitude > self.mean:
+            raise ValueError(
+                f"amplitude {self.amplitude} m/s exceeds mean {self.mean} m/s: the speed would go negative"
+            )
+        return self
+
+
+class TrapezoidSpeed(StrictModel):
+    """Accelerate from start_speed to cruise_speed, cruise, and brake to final_speed.
+
+    Corners are smoothed by a quintic (minimum-jerk) transition whose peak acceleration
+    equals the given limit, so v, dv/dt and d2v/dt2 are continuous.
+    """
+
+    type: Literal["trapezoid"] = Field(description="selects this kind: trapezoid")
+    start_speed: float = F(0.0, "m/s", "speed at t = 0", ge=0)
+    cruise_speed: float = F(4.0, "m/s", "cruise speed", gt=0)
+    acceleration: float = F(1.0, "m/s^2", "largest acceleration while speeding up", gt=0)
+    deceleration: float = F(1.0, "m/s^2", "largest deceleration while braking", gt=0)
+    start_time: float = F(0.0, "s", "time the acceleration begins", ge=0)
+    brake_time: float | None = F(None, "s", "time braking begins; omitted: no braking", ge=0)
+    final_speed: float = F(0.0, "m/s", "speed after braking", ge=0)
+
+    def ramp_times(self) -> tuple[float, float]:
+        up = 1.875 * abs(self.cruise_speed - self.start_speed) / self.acceleration
+        down = 1.875 * abs(self.cruise_speed - self.final_speed) / self.deceleration
+        return up, down
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "TrapezoidSpeed":
+        up, _ = self.ramp_times()
+        if self.brake_time is not None and self.brake_time < self.start_time + up:
+            raise ValueError(
+                f"brake_time {self.brake_time} s is before the end of the acceleration phase "
+                f"at {self.start_time + up:.4g} s"
+            )
+        return self
+
+
+class TableSpeed(StrictModel):
+    """Speed from a table (cubic spline; its derivative gives dv/dt). CSV columns time_s, speed_m_s."""
+
+    type: Literal["table"] = Field(description="selects this kind: table")
+    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]")
+    speed_m_s: list[float] = F(..., "m/s", "speeds at the sample times")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _file(cls, data: Any, info: ValidationInfo) -> Any:
+        return _inline_csv(data, info, ("time_s", "speed_m_s"))
+
+    @model_validator(mode="after")
+    def _check(self) -> "TableSpeed":
+        _check_table(self.time_s, self.speed_m_s, "time_s", "speed_m_s")
+        if min(self.speed_m_s) < 0:
+            raise ValueError(f"speeds must be >= 0, got {min(self.speed_m_s)}")
+        return self
+
+
+Speed = Annotated[
+    Union[ConstantSpeed, SinusoidSpeed, TrapezoidSpeed, TableSpeed], Field(discriminator="type")
+]
+
+# ----------------------------------------------------------------------------- inputs: paths
+
+
+class LemniscatePath(StrictModel):
+    """Lemniscate of Bernoulli r^2 = a^2 cos 2phi, from the crossing, first lobe counter-clockwise."""
+
+    type: Literal["lemniscate"] = Field(description="selects this kind: lemniscate")
+    a: float = F(15.0, "m", "half-width a of the lemniscate (vertex curvature 3/a)", gt=0)
+    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
+
+
+class CirclePath(StrictModel):
+    type: Literal["circle"] = Field(description="selects this kind: circle")
+    radius: float = F(10.0, "m", "radius", gt=0)
+    direction: Literal["left", "right"] = Field("left", description="left: counter-clockwise (delta > 0)")
+    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
+
+
+class StraightPath(StrictModel):
+    type: Literal["straight"] = Field(description="selects this kind: straight")
+    heading_deg: float = F(0.0, "deg", "heading")
+
+
+class LaneChangePath(StrictModel):
+    """Straight lead-in, a minimum-jerk lateral shift y = offset (10 q^3 - 15 q^4 + 6 q^5), then straight."""
+
+    type: Literal["lane_change"] = Field(description="selects this kind: lane_change")
+    offset: float = F(3.0, "m", "lateral shift, positive to the left")
+    length: float = F(20.0, "m", "longitudinal length of the shift", gt=0)
+    start: float = F(10.0, "m", "straight distance before the shift begins", ge=0)
+    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
+
+    @model_validator(mode="after")
+    def _nonzero(self) -> "LaneChangePath":
+        if self.offset == 0:
+            raise ValueError("offset must not be 0 (use type: straight)")
+        return self
+
+
+class WaypointsPath(StrictModel):
+    """Waypoints through a parametric smoothing spline of degree 5 (curvature rate continuous).
+
+    CSV columns x_m, y_m. The scooter starts at the first waypoint along the spline's tangent.
+    """
+
+    type: Literal["waypoints"] = Field(description="selects this kind: waypoints")
+    x_m: list[float] = F(..., "m", "x coordinates")
+    y_m: list[float] = F(..., "m", "y coordinates")
+    smoothing: float = F(
+        0.05, "m", "allowed RMS distance of the spline from the waypoints (0: interpolate)", ge=0
+    )
+    closed: bool = Field(False, description="true: a closed loop driven repeatedly")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _file(cls, data: Any, info: ValidationInfo) -> Any:
+        return _inline_csv(data, info, ("x_m", "y_m"))
+
+    @model_validator(mode="after")
+    def _check(self) -> "WaypointsPath":
+        if len(self.x_m) != len(self.y_m):
+            raise ValueError(f"x_m has {len(self.x_m)} entries but y_m has {len(self.y_m)}")
+        if len(self.x_m) < 6:
+            raise ValueError(f"a degree-5 spline needs at least 6 waypoints, got {len(self.x_m)}")
+        for i in range(1, len(self.x_m)):
+            if self.x_m[i] == self.x_m[i - 1] and self.y_m[i] == self.y_m[i - 1]:
+                raise ValueError(f"waypoints {i} and {i + 1} coincide")
+        return self
+
+
+Path_ = Annotated[
+    Union[LemniscatePath, CirclePath, StraightPath, LaneChangePath, WaypointsPath],
+    Field(discriminator="type"),
+]
+
+# ----------------------------------------------------------------------------- inputs: steering
+
+
+class ConstantSteering(StrictModel):
+    type: Literal["constant"] = Field(description="selects this kind: constant")
+    angle_deg: float = F(5.0, "deg", "steering angle", gt=-60, lt=60)
+
+
+class StepSteering(StrictModel):
+    """A smooth step: delta = angle * S((t - time) / transition_time), S the quintic smoothstep."""
+
+    type: Literal["step"] = Field(description="selects this kind: step")
+    angle_deg: float = F(5.0, "deg", "final steering angle", gt=-60, lt=60)
+    time: float = F(1.0, "s", "start of the transition", ge=0)
+    transition_time: float = F(0.5, "s", "duration of the transition", gt=0)
+
+
+class RampSteering(StrictModel):
+    """A ramp from 0 to angle between start_time and end_time, corners smoothed over transition_time."""
+
+    type: Literal["ramp"] = Field(description="selects this kind: ramp")
+    angle_deg: float = F(5.0, "deg", "final steering angle", gt=-60, lt=60)
+    start_time: float = F(1.0, "s", "start of the ramp", ge=0)
+    end_time: float = F(5.0, "s", "end of the ramp", gt=0)
+    transition_time: float = F(0.5, "s", "smoothing of each corner", gt=0)
+
+    @model_validator(mode="after")
+    def _order(self) -> "RampSteering":
+        if self.end_time - self.start_time < self.transition_time:
+            raise ValueError(
+                f"end_time - start_time = {self.end_time - self.start_time} s must be at least "
+                f"transition_time {self.transition_time} s"
+            )
+        return self
+
+
+class SineSteering(StrictModel):
+    type: Literal["sine"] = Field(description="selects this kind: sine")
+    amplitude_deg: float = F(5.0, "deg", "amplitude", ge=0, lt=60)
+    frequency_hz: float = F(0.2, "Hz", "frequency", gt=0)
+    phase_deg: float = F(0.0, "deg", "phase at t = 0")
+    offset_deg: float = F(0.0, "deg", "mean steering angle", gt=-60, lt=60)
+
+
+class TriangleSteering(StrictModel):
+    """Triangle wave starting at 0 and rising; its rate is a square wave (finite, discontinuous)."""
+
+    type: Literal["triangle"] = Field(description="selects this kind: triangle")
+    amplitude_deg: float = F(5.0, "deg", "amplitude", ge=0, lt=60)
+    period: float = F(4.0, "s", "period", gt=0)
+
+
+class ChirpSteering(StrictModel):
+    """delta = amplitude sin(2 pi (f0 t + (f1 - f0) t^2 / (2 sweep_time))), frequency held after the sweep."""
+
+    type: Literal["chirp"] = Field(description="selects this kind: chirp")
+    amplitude_deg: float = F(3.0, "deg", "amplitude", ge=0, lt=60)
+    start_frequency_hz: float = F(0.05, "Hz", "frequency at t = 0", ge=0)
+    end_frequency_hz: float = F(1.0, "Hz", "frequency at sweep_time", ge=0)
+    sweep_time: float = F(30.0, "s", "duration of the sweep", gt=0)
+
+
+class TableSteering(StrictModel):
+    """Steering from a table (cubic spline). CSV columns time_s, steering_deg."""
+
+    type: Literal["table"] = Field(description="selects this kind: table")
+    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]")
+    steering_deg: list[float] = F(..., "deg", "steering angles at the sample times")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _file(cls, data: Any, info: ValidationInfo) -> Any:
+        return _inline_csv(data, info, ("time_s", "steering_deg"))
+
+    @model_validator(mode="after")
+    def _check(self) -> "TableSteering":
+        _check_table(self.time_s, self.steering_deg, "time_s", "steering_deg")
+        if max(abs(x) for x in self.steering_deg) >= 60:
+            raise ValueError("steering angles must lie within (-60, 60) deg")
+        return self
+
+
+Steering = Annotated[
+    Union[
+        ConstantSteering, StepSteering, RampSteering, SineSteering, TriangleSteering, ChirpSteering, TableSteering
+    ],
+    Field(discriminator="type"),
+]
+
+
+class Inputs(StrictModel):
+    """The planner's commands: a path and a speed profile, or steering and speed directly."""
+
+    path: Path_ | None = Field(None, description="path to follow (give path or steering, not both)")
+    steering: Steering | None = Field(None, description="steering angle as a function of time")
+    speed: Speed = Field(description="speed profile")
+
+    @model_validator(mode="after")
+    def _one_of(self) -> "Inputs":
+        if (self.path is None) == (self.steering is None):
+            raise ValueError("give exactly one of path or steering")
+        return self
+
+
+# ----------------------------------------------------------------------------- the rest
+
+
+class Initial(StrictModel):
+    roll_deg: float = F(10.0, "deg", "initial roll angle theta(0)", gt=-90, lt=90)
+    roll_rate_deg_s: float = F(0.0, "deg/s", "initial roll rate")
+
+
+class Analysis(StrictModel):
+    settle_time: Literal["auto"] | Annotated[float, Field(ge=0)] = F(
+        "auto",
+        "s",
+        "start of the window in which measured bounds are taken; auto: five time constants of "
+        "the slowest pole of the linearised upright loop M s^2 + K_d s + K_eff",
+    )
+    fall_angle_deg: float = F(90.0, "deg", "a run whose |theta| exceeds this has fallen and stops", gt=0, le=180)
+    output_interval: float = F(
+        0.01, "s", "interval of the rows of timeseries.csv (a multiple of time_step)", gt=0
+    )
+
+
+class Plausibility(StrictModel):
+    """Limits that produce warnings (not errors) when the inputs or the motion exceed them."""
+
+    friction_coefficient: float = F(0.8, "1", "tyre friction: warn when |v psi_dot| > mu g", gt=0)
+    steering_limit_deg: float = F(35.0, "deg", "warn when |delta| exceeds this", gt=0, le=90)
+    ground_strike_deg: float = F(
+        40.0, "deg", "warn when |theta| exceeds this (deck touches the ground)", gt=0, le=90
+    )
+
+
+class Scenario(StrictModel):
+    """A complete scenario."""
+
+    title: str = Field("", description="short title used in outputs")
+    description: str = Field("", description="free text")
+    duration: float = F(30.0, "s", "simulated time", gt=0)
+    time_step: float = F(0.001, "s", "integration step (fixed-step RK4)", gt=0)
+    gravity: float = F(9.81, "m/s^2", "gravitational acceleration g", gt=0)
+    model: Literal["corrected", "paper-as-printed"] = Field(
+        "corrected",
+        description="corrected: C = m h r psi_ddot + m h psi_dot (v + h psi_dot sin theta); "
+        "paper-as-printed uses (v - h psi_dot sin theta); applied to plant and controllers",
+    )
+    scooter: Scooter = Field(default_factory=Scooter, description="the true scooter")
+    initial: Initial = Field(default_factory=Initial, description="initial state")
+    inputs: Inputs = Field(description="the planner's commands")
+    analysis: Analysis = Field(default_factory=Analysis, description="analysis settings")
+    plausibility: Plausibility = Field(default_factory=Plausibility, description="warning limits")
+    controllers: list[Controller] = Field(min_length=1, description="the controllers to compare")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> "Scenario":
+        problems = []
+        if self.time_step >= self.duration:
+            problems.append(f"time_step {self.time_step} s must be smaller than duration {self.duration} s")
+        else:
+            n = self.duration / self.time_step
+            if abs(n - round(n)) > 1e-6 * max(1.0, n):
+                problems.append(
+                    f"duration {self.duration} s must be a whole number of time steps of {self.time_step} s"
+                )
+            elif round(n) > 50_000_000:
+                problems.append(f"duration / time_step = {round(n)} steps; at most 50,000,000 are allowed")
+            k = self.analysis.output_interval / self.time_step
+            if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
+                problems.append(
+                    f"analysis.output_interval {self.analysis.output_interval} s must be a whole "
+                    f"multiple of time_step {self.time_step} s"
+                )
+        if isinstance(self.analysis.settle_time, float) and self.analysis.settle_time >= self.duration:
+            problems.append(
+                f"analysis.settle_time {self.analysis.settle_time} s must be smaller than duration {self.duration} s"
+            )
+        names = [c.name for c in self.controllers]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            problems.append(f"controller names must be unique; repeated: {', '.join(dup)}")
+        for label, spec in (("speed", self.inputs.speed), ("steering", self.inputs.steering)):
+            if isinstance(spec, (TableSpeed, TableSteering)):
+                if spec.time_s[0] > 0 or spec.time_s[-1] < self.duration:
+                    problems.append(
+                        f"inputs.{label}.time_s covers [{spec.time_s[0]}, {spec.time_s[-1]}] s but must cover "
+                        f"[0, duration = {self.duration}] s"
+                    )
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    # ------------------------------------------------------------------ conveniences
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.time_step))
+
+    def controller(self, name: str) -> Controller:
+        for c in self.controllers:
+            if c.name == name:
+                return c
+        raise KeyError(name)
+
+    def estimates(self, controller: Controller) -> Scooter:
+        """The controller's estimates with omitted values taken from the true scooter."""
+        est = controller.estimates
+        return Scooter(**{k: (getattr(est, k) if getattr(est, k) is not None else v)
+                          for k, v in self.scooter.model_dump().items()})
+
+    def resolved(self) -> "Scenario":
+        """The same scenario with every controller's estimates made explicit."""
+        ctrls = [
+            c.model_copy(update={"estimates": Estimates(**self.estimates(c).model_dump())})
+            for c in self.controllers
+        ]
+        return self.model_copy(update={"controllers": ctrls})
+
+
+# ----------------------------------------------------------------------------- loading
+
+
+def _loc_to_path(loc: tuple, data: Any) -> str:
+    """Turn a pydantic error location into a dotted field path a user can find in the file.
+
+    Discriminator tags that pydantic inserts (``inputs.path.lemniscate.a``) are dropped, and
+    list positions of controllers are shown by name when the entry has one.
+    """
+    parts: list[str] = []
+    node = data
+    for item in loc:
+        if isinstance(node, dict):
+            if item in node:
+                node = node[item]
+                parts.append(str(item))
+            elif isinstance(item, str) and node.get("type") == item:
+                continue  # discriminator tag
+            else:
+                parts.append(str(item))
+                node = None
+        elif isinstance(node, list) and isinstance(item, int) and 0 <= item < len(node):
+            entry = node[item]
+            name = entry.get("name") if isinstance(entry, dict) else None
+            parts.append(str(name) if isinstance(name, str) and name else str(item))
+            node = entry
+        else:
+            if isinstance(item, str) and item.endswith("]") or item in ("function-after", "function-before"):
+                continue
+            parts.append(str(item))
+            node = None
+    return ".".join(parts)
+
+
+def _describe_input(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def format_validation_error(exc: ValidationError, data: Any) -> list[tuple[str, str]]:
+    """One ``(path, message)`` per problem, naming the value given where it helps."""
+    problems = []
+    for err in exc.errors(include_url=False):
+        path = _loc_to_path(tuple(err["loc"]), data)
+        msg = err["msg"]
+        if msg.startswith("Value error, "):
+            msg = msg[len("Value error, "):]
+        etype = err["type"]
+        if etype == "missing":
+            msg = "required key is missing"
+        elif etype == "extra_forbidden":
+            msg = "unknown key (see `escooter schema` for the keys allowed here)"
+        elif "input" in err and etype not in ("value_error", "union_tag_invalid", "model_type", "dict_type") \
+                and not isinstance(err["input"], (dict, list)):
+            msg = f"{msg}, got {_describe_input(err['input'])}"
+        elif etype in ("model_type", "dict_type"):
+            msg = f"expected a mapping of keys, got {_describe_input(err.get('input'))}"
+        problems.append((path, msg))
+    return problems
+
+
+def scenario_from_dict(data: Any, base_dir: str | Path = ".", source: str | None = None) -> Scenario:
+    """Validate a mapping (as read from YAML) into a resolved :class:`Scenario`.
+
+    Raises
+    ------
+    ScenarioError
+        With one entry per invalid field.
+    """
+    if not isinstance(data, dict):
+        raise ScenarioError([("", f"a scenario must be a mapping of keys, got {type(data).__name__}")], source)
+    try:
+        scenario = Scenario.model_validate(data, context={"base_dir": str(base_dir)})
+    except ValidationError as exc:
+        raise ScenarioError(format_validation_error(exc, data), source) from None
+    return scenario.resolved()
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that rejects a key given twice in one mapping (YAML would keep the last)."""
+
+
+def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {key!r} appears twice", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node, deep=deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Read a YAML file, turning I/O and syntax errors into :class:`ScenarioError`."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError([("", "file not found")], str(p)) from None
+    except IsADirectoryError:
+        raise ScenarioError([("", "is a directory, not a scenario file")], str(p)) from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError([("", f"cannot read file: {getattr(exc, 'strerror', None) or exc}")], str(p)) from None
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
+        problem = getattr(exc, "problem", None) or str(exc)
+        raise ScenarioError([("", f"YAML syntax error at {where}{problem}")], str(p)) from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Load and validate a scenario file; relative CSV paths are taken from its folder.
+
+    Examples
+    --------
+    >>> from escooter_cli import load_scenario, simulate   # doctest: +SKIP
+    >>> result = simulate(load_scenario("studies/paper.yaml"))  # doctest: +SKIP
+    """
+    p = Path(path)
+    data = read_yaml(p)
+    return scenario_from_dict(data, base_dir=p.parent, source=str(p))
+
+
+def scenario_to_dict(scenario: Scenario) -> dict:
+    """A plain mapping that :func:`scenario_from_dict` turns back into an equal scenario."""
+    return scenario.resolved().model_dump(mode="json", exclude_none=True)
+
+
+def dump_scenario(scenario: Scenario) -> str:
+    """The resolved scenario as YAML text (every default explicit, tables inline)."""
+    header = (
+        "# Resolved scenario written by escooter: every default is explicit and tables are inline.\n"
+        "# It loads again to the same scenario (escooter validate / simulate accept it as is).\n"
+    )
+    return header + yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False, allow_unicode=True, width=100)
+
+
+# ----------------------------------------------------------------------------- reference
+
+
+def _constraints(field) -> str:
+    names = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}
+    out = []
+    for meta in field.metadata:
+        for attr, sym in names.items():
+            v = getattr(meta, attr, None)
+            if v is not None:
+                out.append(f"{sym} {v}")
+        if getattr(meta, "min_length", None):
+            out.append(f"at least {meta.min_length} entries")
+        if getattr(meta, "pattern", None):
+            out.append(f"matches {meta.pattern}")
+    return ", ".join(out)
+
+
+def _type_text(annotation: Any) -> tuple[str, list[type[BaseModel]]]:
+    """Human-readable type and the nested models to document below this key."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin is Annotated:
+        inner, *meta = args
+        text, models = _type_text(inner)
+        cons = []
+        flat = [x for m in meta for x in (getattr(m, "metadata", None) or [m])]
+        for m in flat:
+            for attr, sym in {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}.items():
+                if getattr(m, attr, None) is not None:
+                    cons.append(f"{sym} {getattr(m, attr)}")
+            if getattr(m, "pattern", None):
+                cons.append(f"matches {m.pattern}")
+        return (f"{text} ({', '.join(cons)})" if cons else text), models
+    if origin is Literal:
+        return " or ".join(repr(a) for a in args), []
+    if origin in (Union, types.UnionType):
+        texts, models = [], []
+        for a in args:
+            if a is type(None):
+                continue
+            t, m = _type_text(a)
+            texts.append(t)
+            models += m
+        tags = [typing.get_args(m.model_fields["type"].annotation)[0] for m in models if "type" in m.model_fields]
+        if tags and len(tags) == len(texts):
+            return "mapping with type: " + ", ".join(tags), models
+        return " or ".join(texts), models
+    if origin is list:
+        t, m = _type_text(args[0])
+        return f"list of {t}", m
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return "mapping", [annotation]
+    if annotation is float:
+        return "number", []
+    if annotation is int:
+        return "integer", []
+    if annotation is bool:
+        return "true | false", []
+    if annotation is str:
+        return "text", []
+    return getattr(annotation, "__name__", str(annotation)), []
+
+
+def _default_text(field) -> str:
+    if field.is_required():
+        return "required"
+    if field.default_factory is not None:
+        return "(section)"
+    if field.default is None:
+        return "omitted"
+    return repr(field.default) if isinstance(field.default, str) else str(field.default)
+
+
+def _document(model: type[BaseModel], heading: str, prefix: str, lines: list[str]) -> None:
+    rows, children = [], []
+    for name, field in model.model_fields.items():
+        key = f"{prefix}{name}"
+        ttext, models = _type_text(field.annotation)
+        cons = _constraints(field)
+        extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+        rows.append((key, ttext + (f" ({cons})" if cons else ""), extra.get("unit", ""),
+                     _default_text(field), field.description or ""))
+        is_list = typing.get_origin(field.annotation) is list
+        for m in models:
+            if is_list:
+                children.append((f"{key}[]", f"{key}[].", m))
+            elif "type" in m.model_fields:
+                tag = typing.get_args(m.model_fields["type"].annotation)[0]
+                children.append((f"{key} (type: {tag})", f"{key}.", m))
+            else:
+                children.append((key, f"{key}.", m))
+    lines.append(f"\n### `{heading}`\n")
+    doc = (model.__doc__ or "").strip().split("\n\n")[0].replace("\n", " ")
+    if doc and model is not Scenario:
+        lines.append(doc + "\n")
+    lines.append("| key | type and allowed values | unit | default | meaning |")
+    lines.append("|---|---|---|---|---|")
+    def cell(text: str) -> str:
+        return text.replace("|", "\\|")
+
+    for key, t, unit, default, desc in rows:
+        lines.append(f"| `{key}` | {cell(t)} | {unit} | {cell(default)} | {cell(desc)} |")
+    for sub_heading, sub_prefix, m in children:
+        _document(m, sub_heading, sub_prefix, lines)
+
+
+def schema_reference() -> str:
+    """The scenario reference (Markdown), generated from the validation models."""
+    lines = [
+        "# Scenario reference",
+        "",
+        "Generated by `escooter schema` from the validation models; do not edit by hand.",
+        "Values are SI units; angles are in degrees under keys ending in `_deg` (rates `_deg_s`).",
+        "Unknown keys are errors. `omitted` estimates mean the true scooter's value.",
+        "A `file:` key in a table or waypoints section reads the columns from a CSV file",
+        "(path relative to the scenario file); the resolved scenario holds the values inline.",
+    ]
+    _document(Scenario, "top level", "", lines)
+    return "\n".join(lines) + "\n"

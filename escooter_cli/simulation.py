@@ -1,0 +1,309 @@
+"""Deterministic simulation of a scenario: every controller, one run each.
+
+``simulate(scenario)`` is the library call behind ``escooter simulate``; it returns a
+:class:`SimulationResult` whose tables are pandas DataFrames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from . import engine, model
+from .engine import P, S
+from .errors import ScenarioError
+from .inputs import DEG, Planner
+from .scenario import Controller, Scenario
+
+
+@dataclass(frozen=True)
+class LoopInfo:
+    """The linearised upright loop M s^2 + K_d s + K_eff of one controller on the true plant."""
+
+    total_inertia: float
+    g_true: float
+    g_hat: float
+    k_eff: float
+    poles: np.ndarray
+    damping_ratio: float
+    stable: bool
+    settle_time: float
+
+
+def loop_info(scenario: Scenario, ctrl: Controller) -> LoopInfo:
+    sc, est = scenario.scooter, scenario.estimates(ctrl)
+    M = model.total_roll_inertia(sc.roll_inertia, sc.mass, sc.com_height)
+    G = model.gravity_torque(sc.mass, sc.com_height, scenario.gravity)
+    g_hat = model.gravity_torque(est.mass, est.com_height, scenario.gravity) if ctrl.law == "pd_fl" else 0.0
+    k_eff = model.upright_stiffness(ctrl.kp, G, g_hat)
+    stable = bool(k_eff > 0)
+    poles = model.linear_poles(M, ctrl.kd, k_eff)
+    if scenario.analysis.settle_time == "auto":
+        settle = model.default_settle_time(M, ctrl.kd, k_eff)
+    else:
+        settle = float(scenario.analysis.settle_time)
+    return LoopInfo(M, G, g_hat, k_eff, poles, model.damping_ratio(M, ctrl.kd, k_eff), stable, settle)
+
+
+def controller_params(scenario: Scenario, ctrl: Controller, planner: Planner) -> np.ndarray:
+    """The engine's parameter row for one controller on the scenario's true scooter."""
+    sc, est, meas = scenario.scooter, scenario.estimates(ctrl), ctrl.measurement
+    info = loop_info(scenario, ctrl)
+    row = np.zeros(engine.N_PARAMS)
+    values = {
+        "mass": sc.mass, "com_height": sc.com_height, "com_distance": sc.com_distance,
+        "roll_inertia": sc.roll_inertia, "wheelbase": sc.wheelbase, "gravity": scenario.gravity,
+        "sign": model.model_sign(scenario.model),
+        "theta0": scenario.initial.roll_deg * DEG, "theta_dot0": scenario.initial.roll_rate_deg_s * DEG,
+        "law": engine.LAW_FL if ctrl.law == "pd_fl" else engine.LAW_PD, "kp": ctrl.kp, "kd": ctrl.kd,
+        "est_mass": est.mass, "est_com_height": est.com_height, "est_com_distance": est.com_distance,
+        "est_roll_inertia": est.roll_inertia, "est_wheelbase": est.wheelbase,
+        "alpha": planner.alpha(est.wheelbase),
+        "speed_scale": meas.speed_scale, "speed_bias": meas.speed_bias,
+        "steering_bias": meas.steering_bias_deg * DEG, "roll_bias": meas.roll_bias_deg * DEG,
+        "roll_rate_bias": meas.roll_rate_bias_deg_s * DEG,
+        "settle_time": info.settle_time, "fall_angle": scenario.analysis.fall_angle_deg * DEG,
+    }
+    for k, v in values.items():
+        row[P[k]] = v
+    return row
+
+
+@dataclass
+class Prepared:
+    """Everything the engine needs, checked before any run starts."""
+
+    scenario: Scenario
+    planner: Planner
+    grid: engine.InputGrid
+    params: np.ndarray
+    loops: list[LoopInfo]
+
+
+def prepare(scenario: Scenario) -> Prepared:
+    """Build inputs and parameter rows; raise :class:`ScenarioError` for undrivable inputs."""
+    scenario = scenario.resolved()
+    planner = Planner(scenario.inputs)
+    planner.check(scenario.duration, scenario.time_step)
+    loops = [loop_info(scenario, c) for c in scenario.controllers]
+    problems = []
+    for c, info in zip(scenario.controllers, loops):
+        if info.settle_time >= scenario.duration:
+            problems.append((
+                "analysis.settle_time",
+                f"the automatic settle time for controller {c.name} is {info.settle_time:.4g} s, not shorter "
+                f"than the duration {scenario.duration} s; lengthen the run or set settle_time",
+            ))
+    if problems:
+        raise ScenarioError(problems)
+    grid = engine.InputGrid.from_planner(planner, scenario.duration, scenario.time_step)
+    params = np.stack([controller_params(scenario, c, planner) for c in scenario.controllers])
+    return Prepared(scenario, planner, grid, params, loops)
+
+
+@dataclass
+class SimulationResult:
+    """Result of :func:`simulate`.
+
+    Attributes
+    ----------
+    scenario : the resolved scenario
+    summary : one row per controller (peaks after the settle time, torque, linear loop, falls)
+    timeseries : tidy time series, one row per output time and controller
+    warnings : plausibility warnings (kind, controller, time_s, value, limit, message)
+    trajectories : per controller, travelled x, y [m] on the output time grid
+    path_xy : the planned path's x, y [m] over the travelled distance (None for direct steering)
+    """
+
+    scenario: Scenario
+    summary: pd.DataFrame
+    timeseries: pd.DataFrame
+    warnings: pd.DataFrame
+    trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
+    path_xy: tuple[np.ndarray, np.ndarray] | None
+    notes: list[str] = field(default_factory=list)
+    prepared: Prepared | None = None
+    batch: engine.BatchResult | None = None
+
+    def to_pandas(self) -> pd.DataFrame:
+        """The tidy time series (like python-control's ``TimeResponseData.to_pandas``)."""
+        return self.timeseries
+
+
+def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
+    sc = prep.scenario
+    rows = []
+    for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
+        s = batch.summary[j]
+        t_run = s[S["end_time"]]
+        fallen = bool(s[S["fallen"]])
+        rms = np.sqrt(s[S["tau_sq_integral"]] / t_run) if t_run > 0 else abs(s[S["tau_peak"]])
+        p_slow, p_fast = info.poles
+        rows.append({
+            "controller": c.name, "law": c.law, "kp_Nm_rad": c.kp, "kd_Nms_rad": c.kd,
+            "settle_time_s": info.settle_time,
+            "theta_max_rad": s[S["theta_max"]], "theta_max_deg": s[S["theta_max"]] / DEG,
+            "theta_max_time_s": s[S["theta_max_time"]],
+            "theta_dot_max_rad_s": s[S["theta_dot_max"]], "theta_dot_max_time_s": s[S["theta_dot_max_time"]],
+            "tau_peak_Nm": s[S["tau_peak"]], "tau_rms_Nm": rms,
+            "k_eff_Nm_rad": info.k_eff,
+            "pole_slow_re_1_s": p_slow.real, "pole_slow_im_1_s": abs(p_slow.imag),
+            "pole_fast_re_1_s": p_fast.real, "pole_fast_im_1_s": -abs(p_fast.imag),
+            "damping_ratio": info.damping_ratio, "upright_stable": info.stable,
+            "fallen": fallen, "fall_time_s": s[S["fall_time"]] if fallen else np.nan,
+            "nonfinite": bool(s[S["nonfinite"]]),
+        })
+    return pd.DataFrame(rows)
+
+
+def _timeseries_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
+    sc, grid = prep.scenario, prep.grid
+    every = batch.record_every
+    frames = []
+    t_all = np.arange(grid.n_steps // every + 1) * every * grid.h
+    for j, c in enumerate(sc.controllers):
+        n = int(batch.record_len[j])
+        rec = batch.records[j, :n]
+        t = t_all[:n]
+        k = 2 * every * np.arange(n)
+        row = prep.params[j]
+        alpha = row[P["alpha"]]
+        v, vd = grid.v[k], grid.v_dot[k]
+        tan_d = alpha * grid.x[k]
+        delta = np.arctan(tan_d)
+        ddot = alpha * grid.y[k] / (1.0 + tan_d * tan_d)
+        wb = sc.scooter.wheelbase
+        psid = model.yaw_rate(v, tan_d, wb)
+        psidd = model.yaw_acceleration(v, vd, tan_d, ddot, wb)
+        G = model.gravity_torque(sc.scooter.mass, sc.scooter.com_height, sc.gravity)
+        c_true = rec[:, engine.R["c_true"]]
+        frames.append(pd.DataFrame({
+            "time_s": t, "controller": c.name,
+            "theta_rad": rec[:, engine.R["theta"]], "theta_dot_rad_s": rec[:, engine.R["theta_dot"]],
+            "tau_Nm": rec[:, engine.R["tau"]],
+            "delta_rad": delta, "delta_dot_rad_s": ddot, "v_m_s": v, "v_dot_m_s2": vd,
+            "psi_dot_rad_s": psid, "psi_ddot_rad_s2": psidd,
+            "C_Nm": c_true, "U_Nm": np.sqrt(c_true**2 + G**2),
+            "C_tilde_Nm": rec[:, engine.R["c_tilde"]], "U_tilde_Nm": rec[:, engine.R["u_eff"]],
+        }))
+    return pd.concat(frames, ignore_index=True)
+
+
+def _trajectory(t, v, psi_dot, heading):
+    """Travelled x, y by the trapezoidal rule on a fine grid (for plots only)."""
+    dt = np.diff(t)
+    psi = heading + np.concatenate([[0.0], np.cumsum(0.5 * (psi_dot[1:] + psi_dot[:-1]) * dt)])
+    vx, vy = v * np.cos(psi), v * np.sin(psi)
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (vx[1:] + vx[:-1]) * dt)])
+    y = np.concatenate([[0.0], np.cumsum(0.5 * (vy[1:] + vy[:-1]) * dt)])
+    return x, y
+
+
+def _geometry(prep: Prepared):
+    sc, grid, planner = prep.scenario, prep.grid, prep.planner
+    t = np.arange(2 * grid.n_steps + 1) * 0.5 * grid.h
+    trajectories = {}
+    path_xy = None
+    heading = 0.0
+    if planner.path is not None:
+        s = planner.speed.distance(t)
+        x0, y0 = planner.path.position(np.array([0.0, 1e-6]))
+        heading = float(np.arctan2(y0[1] - y0[0], x0[1] - x0[0]))
+        path_xy = planner.path.position(np.linspace(0.0, s[-1], 4000))
+        start = (float(x0[0]), float(y0[0]))
+    else:
+        start = (0.0, 0.0)
+    for j, c in enumerate(sc.controllers):
+        alpha = prep.params[j, P["alpha"]]
+        psid = model.yaw_rate(grid.v, alpha * grid.x, sc.scooter.wheelbase)
+        x, y = _trajectory(t, grid.v, psid, heading)
+        trajectories[c.name] = (x[::20] + start[0], y[::20] + start[1])
+    return trajectories, path_xy
+
+
+def _warnings(prep: Prepared, batch: engine.BatchResult, summary: pd.DataFrame) -> pd.DataFrame:
+    sc, grid = prep.scenario, prep.grid
+    lim = sc.plausibility
+    t = np.arange(2 * grid.n_steps + 1) * 0.5 * grid.h
+    rows = []
+    seen_alpha = {}
+    for j, c in enumerate(sc.controllers):
+        alpha = prep.params[j, P["alpha"]]
+        if alpha in seen_alpha:
+            continue
+        seen_alpha[alpha] = c.name
+        tan_d = alpha * grid.x
+        psid = model.yaw_rate(grid.v, tan_d, sc.scooter.wheelbase)
+        lat = np.abs(grid.v * psid)
+        limit = lim.friction_coefficient * sc.gravity
+        if lat.max() > limit:
+            i = int(np.argmax(lat))
+            rows.append(("lateral_acceleration", c.name, t[i], lat[i], limit,
+                         f"lateral acceleration |v psi_dot| reaches {lat[i]:.3g} m/s^2 at t = {t[i]:.3g} s, above "
+                         f"mu g = {limit:.3g} m/s^2 (friction_coefficient {lim.friction_coefficient}): the tyres "
+                         f"would slide"))
+        delta = np.abs(np.arctan(tan_d))
+        if delta.max() > lim.steering_limit_deg * DEG:
+            i = int(np.argmax(delta))
+            rows.append(("steering_limit", c.name, t[i], delta[i] / DEG, lim.steering_limit_deg,
+                         f"steering angle reaches {delta[i] / DEG:.3g} deg at t = {t[i]:.3g} s, beyond the "
+                         f"steering limit {lim.steering_limit_deg} deg"))
+    for j, c in enumerate(sc.controllers):
+        th_all = float(batch.summary[j, S["theta_max_all"]])
+        if th_all > lim.ground_strike_deg * DEG:
+            rows.append(("ground_strike", c.name, np.nan, th_all / DEG, lim.ground_strike_deg,
+                         f"controller {c.name}: |theta| reaches {th_all / DEG:.3g} deg, beyond the ground-strike "
+                         f"angle {lim.ground_strike_deg} deg (the deck would touch the ground)"))
+        row = summary.iloc[j]
+        if row["fallen"]:
+            rows.append(("fall", c.name, row["fall_time_s"], np.nan, sc.analysis.fall_angle_deg,
+                         f"controller {c.name}: the scooter fell (|theta| > {sc.analysis.fall_angle_deg} deg"
+                         f"{' or non-finite state' if row['nonfinite'] else ''}) at t = {row['fall_time_s']:.4g} s"))
+        if not row["upright_stable"]:
+            rows.append(("unstable_upright", c.name, np.nan, row["k_eff_Nm_rad"], 0.0,
+                         f"controller {c.name}: the upright is unstable in the linearised loop "
+                         f"(K_eff = {row['k_eff_Nm_rad']:.4g} N m/rad <= 0: K_p must exceed G - G^)"))
+    return pd.DataFrame(rows, columns=["kind", "controller", "time_s", "value", "limit", "message"])
+
+
+def _identical_notes(prep: Prepared) -> list[str]:
+    """Say when two controllers must behave identically (PD ignores model estimates)."""
+    notes = []
+    sc = prep.scenario
+    relevant_pd = [P[k] for k in ("law", "kp", "kd", "roll_bias", "roll_rate_bias", "alpha")]
+    for i, a in enumerate(sc.controllers):
+        for j in range(i):
+            b = sc.controllers[j]
+            if a.law == b.law == "pd" and np.array_equal(prep.params[i, relevant_pd], prep.params[j, relevant_pd]):
+                notes.append(
+                    f"{a.name} and {b.name} have identical trajectories: PD uses no model parameter, so "
+                    f"errors in the estimated mass, heights or speed do not change its response"
+                )
+    return notes
+
+
+def simulate(scenario: Scenario) -> SimulationResult:
+    """Simulate every controller of a scenario (one deterministic run each).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        As returned by :func:`escooter_cli.load_scenario`.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    prep = prepare(scenario)
+    sc = prep.scenario
+    every = int(round(sc.analysis.output_interval / sc.time_step))
+    slots = np.arange(len(sc.controllers), dtype=np.int64)
+    batch = engine.run_batch(prep.grid, prep.params, slots, every)
+    summary = _summary_frame(prep, batch)
+    timeseries = _timeseries_frame(prep, batch)
+    warnings = _warnings(prep, batch, summary)
+    trajectories, path_xy = _geometry(prep)
+    return SimulationResult(sc, summary, timeseries, warnings, trajectories, path_xy,
+                            _identical_notes(prep), prep, batch)
