@@ -99,10 +99,63 @@ def print_summary(result) -> None:
             f"{r['fall_time_s']:.3f} s" if r["fallen"] else "no",
         )
     out_console.print(table)
+    print_bounds(result.bounds)
     for note in result.notes:
         out_console.print(f"note: {note}", markup=False)
     for msg in result.warnings["message"]:
         err_console.print(f"warning: {msg}", markup=False)
+
+
+FAMILY_NAMES = {"paper": "paper (Thm 1 / Lemma 1)", "l1": "L1 worst case", "tight": "tight"}
+
+
+def print_bounds(bounds) -> None:
+    """Measured peaks against each bound family (a posteriori suprema), then the verdict in words."""
+    if bounds is None or bounds.empty:
+        return
+    post = bounds[bounds["supremum"] == "a_posteriori"]
+    table = Table(title="measured / bound (a posteriori disturbance supremum; free response included)")
+    table.add_column("controller")
+    table.add_column("quantity")
+    table.add_column("measured", justify="right")
+    for fam in ("paper", "l1", "tight"):
+        table.add_column(escape(FAMILY_NAMES[fam]), justify="right")
+    for (ctrl, q), g in post.groupby(["controller", "quantity"], sort=False):
+        unit = g["unit"].iloc[0]
+        cells = []
+        for fam in ("paper", "l1", "tight"):
+            r = g[g["family"] == fam].iloc[0]
+            if pd_isna(r["bound"]):
+                cells.append("n/a")
+                continue
+            word = "VIOLATED" if r["violated"] else "held"
+            mark = "*" if not r["assumptions_met"] else ""
+            cells.append(f"{word}{mark} {_fmt(r['ratio'], 3)} of {_fmt(r['bound'], 3)}")
+        table.add_row(escape(ctrl), "|θ|" if q == "theta" else "|θ'|", f"{_fmt(g['measured'].iloc[0], 4)} {unit}",
+                      *cells)
+    out_console.print(table)
+    bad = post[post["violated"].fillna(False).astype(bool)]
+    if not bounds["violated"].fillna(False).astype(bool).any():
+        out_console.print("every bound held for every controller, with a posteriori and a priori suprema "
+                          "(bounds.csv)", markup=False)
+    else:
+        for _, r in bad.iterrows():
+            q = "|theta|" if r["quantity"] == "theta" else "|theta_dot|"
+            out_console.print(
+                f"VIOLATED: {r['controller']} {q} exceeds the {FAMILY_NAMES[r['family']]} bound: measured "
+                f"{r['measured']:.4g} {r['unit']} > {r['bound']:.4g} (ratio {r['ratio']:.3g})", markup=False)
+    na = post[post["bound"].isna()]
+    for _, r in na.drop_duplicates(["controller", "family"]).iterrows():
+        out_console.print(f"{r['controller']} {r['family']}: {r['verdict']}", markup=False)
+    if (~post["assumptions_met"]).any():
+        out_console.print("* assumptions not met (see the assumptions column of bounds.csv): not a guarantee",
+                          markup=False)
+
+
+def pd_isna(x) -> bool:
+    import pandas as pd
+
+    return bool(pd.isna(x))
 
 
 @app.command()
@@ -129,12 +182,13 @@ def simulate(
             od.write_csv("timeseries.csv", result.timeseries)
             od.write_csv("summary.csv", result.summary)
             od.write_csv("warnings.csv", result.warnings)
+            od.write_csv("bounds.csv", result.bounds)
             od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
             plots.simulation_figures(result, od.tmp, formats, od.path)
             od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
                                             controllers=[c.name for c in result.scenario.controllers]))
         print_summary(result)
-        out_console.print(f"wrote {target}/ (timeseries.csv, summary.csv, warnings.csv, "
+        out_console.print(f"wrote {target}/ (timeseries.csv, summary.csv, bounds.csv, warnings.csv, "
                           f"{', '.join(f'*.{f}' for f in formats)}, scenario.resolved.yaml, manifest.json)",
                           markup=False)
 

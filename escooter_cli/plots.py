@@ -94,19 +94,23 @@ def inputs_figure(result):
 
 def _bound_lines(ax, bounds: pd.DataFrame | None, controller: str, quantity: str, color: str, scale: float,
                  t0: float, t1: float):
-    """Horizontal +-bound lines from the settle time, as in the paper's Fig. 3(a)."""
+    """Horizontal +-bound lines from the settle time, as the paper's |theta|max in its Fig. 3(a).
+
+    The paper's bound is dashed, the tight bound dotted; both with the a posteriori
+    disturbance supremum. Zero-width bounds (exact FL-PD) are not drawn.
+    """
     if bounds is None or bounds.empty:
         return
     sel = bounds[(bounds["controller"] == controller) & (bounds["quantity"] == quantity)
                  & (bounds["supremum"] == "a_posteriori")]
-    styles = {"paper": ("--", "paper"), "tight": (":", "tight")}
-    for family, (ls, label) in styles.items():
+    unit = "deg" if quantity == "theta" else "deg/s"
+    for family, ls, label in (("paper", "--", "paper"), ("tight", ":", "tight")):
         row = sel[sel["family"] == family]
-        if row.empty or not np.isfinite(row["ultimate_bound"].iloc[0]):
+        if row.empty or pd.isna(row["ultimate_bound"].iloc[0]) or row["ultimate_bound"].iloc[0] <= 0:
             continue
         b = row["ultimate_bound"].iloc[0] / scale
-        ax.hlines([b, -b], t0, t1, colors=color, linestyles=ls, lw=1.0,
-                  label=f"{controller}: {label} bound {b:.3g}")
+        ax.hlines([b, -b], t0, t1, colors=color, linestyles=ls, lw=1.1,
+                  label=f"{controller} {label} bound ±{b:.3g} {unit}")
 
 
 def response_figure(result, column: str, ylabel: str, scale: float, title: str, quantity: str | None = None):
@@ -118,17 +122,24 @@ def response_figure(result, column: str, ylabel: str, scale: float, title: str, 
     summary = result.summary.set_index("controller")
     T = result.scenario.duration
     with plt.rc_context(STYLE):
-        fig, ax = plt.subplots(figsize=(9, 4.6))
+        fig, ax = plt.subplots(figsize=(10.5, 4.8))
+        drawn: dict[bytes, str] = {}
         for n in names:
             d = ts[ts["controller"] == n]
-            ax.plot(d["time_s"], d[column] / scale, lw=1.2, color=colors[n], label=n)
+            y = d[column].to_numpy()
+            same = drawn.get(y.tobytes())
+            if same is not None:  # identical trajectory (PD ignores model errors): say so, draw once
+                ax.plot([], [], lw=1.2, color=colors[same], label=f"{n} (= {same})")
+                continue
+            drawn[y.tobytes()] = n
+            ax.plot(d["time_s"], y / scale, lw=1.2, color=colors[n], label=n)
             if quantity is not None:
                 _bound_lines(ax, bounds, n, quantity, colors[n], scale, summary.loc[n, "settle_time_s"], T)
         ax.set_xlabel("time t [s]")
         ax.set_ylabel(ylabel)
         ax.set_title(title)
         ax.set_xlim(0, T)
-        ax.legend(loc="upper right", ncol=2 if quantity else 1)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
         fig.tight_layout()
     return fig
 

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from . import bounds as bnd
 from . import engine, model
 from .engine import P, S
 from .errors import ScenarioError
@@ -112,6 +113,7 @@ class SimulationResult:
     scenario : the resolved scenario
     summary : one row per controller (peaks after the settle time, torque, linear loop, falls)
     timeseries : tidy time series, one row per output time and controller
+    bounds : measured peaks against every bound family (see :mod:`escooter_cli.bounds`)
     warnings : plausibility warnings (kind, controller, time_s, value, limit, message)
     trajectories : per controller, travelled x, y [m] on the output time grid
     path_xy : the planned path's x, y [m] over the travelled distance (None for direct steering)
@@ -121,6 +123,7 @@ class SimulationResult:
     summary: pd.DataFrame
     timeseries: pd.DataFrame
     warnings: pd.DataFrame
+    bounds: pd.DataFrame
     trajectories: dict[str, tuple[np.ndarray, np.ndarray]]
     path_xy: tuple[np.ndarray, np.ndarray] | None
     notes: list[str] = field(default_factory=list)
@@ -156,6 +159,77 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "nonfinite": bool(s[S["nonfinite"]]),
         })
     return pd.DataFrame(rows)
+
+
+def assumption_problems(scenario: Scenario, ctrl: Controller, info: LoopInfo) -> dict[str, list[str]]:
+    """Unmet assumptions of each bound family for one controller (empty list: all met)."""
+    common: list[str] = []
+    out = {"paper": list(common), "l1": list(common), "tight": list(common)}
+    if not info.stable:
+        out["paper"].append("upright unstable in the linearised loop")
+        out["tight"].append("upright unstable in the linearised loop")
+    return out
+
+
+def bound_inputs(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) -> bnd.BoundInputs:
+    """Per-run inputs of :func:`escooter_cli.bounds.evaluate` from a batch's summaries."""
+    p, s = prep.params, batch.summary
+    M = p[:, P["roll_inertia"]] + p[:, P["mass"]] * p[:, P["com_height"]] ** 2
+    G = p[:, P["mass"]] * p[:, P["gravity"]] * p[:, P["com_height"]]
+    g_hat = np.where(p[:, P["law"]] == engine.LAW_FL,
+                     p[:, P["est_mass"]] * p[:, P["gravity"]] * p[:, P["est_com_height"]], 0.0)
+    fallen = s[:, S["fallen"]] > 0
+    theta_meas = np.where(fallen, np.maximum(s[:, S["theta_max"]], p[:, P["fall_angle"]]), s[:, S["theta_max"]])
+    t_end = s[:, S["end_time"]]
+    return bnd.BoundInputs(
+        M=M, kp=p[:, P["kp"]], kd=p[:, P["kd"]], g_tilde=G - g_hat,
+        theta0=p[:, P["theta0"]], theta_dot0=p[:, P["theta_dot0"]],
+        t_start=np.minimum(p[:, P["settle_time"]], t_end), t_end=t_end,
+        u_post=s[:, S["u_sup"]], w_post=s[:, S["w_sup"]], u_prior=prior[:, 0], w_prior=prior[:, 1],
+        theta_meas=theta_meas, theta_dot_meas=s[:, S["theta_dot_max"]],
+    )
+
+
+RIGOROUS = {"paper": False, "l1": True, "tight": True}
+
+
+def _bounds_frame(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) -> pd.DataFrame:
+    res = bnd.evaluate(bound_inputs(prep, batch, prior))
+    rows = []
+    sc = prep.scenario
+    for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
+        unmet = assumption_problems(sc, c, info)
+        for q in bnd.QUANTITIES:
+            for fam in bnd.FAMILIES:
+                for sup in bnd.SUPREMA:
+                    r = res[(q, fam, sup)]
+                    avail = bool(r["available"][j])
+                    problems = unmet[fam]
+                    if not avail:
+                        verdict = str(r["status"][j])
+                    else:
+                        verdict = "violated" if r["violated"][j] else "held"
+                        if problems:
+                            verdict += " (assumptions not met)"
+                    rows.append({
+                        "controller": c.name, "quantity": q, "unit": "rad" if q == "theta" else "rad/s",
+                        "family": fam, "supremum": sup,
+                        "disturbance_sup_Nm": r["disturbance"][j],
+                        "ultimate_bound": r["ultimate"][j] if avail else np.nan,
+                        "free_response": r["free"][j] if avail else np.nan,
+                        "bound": r["total"][j] if avail else np.nan,
+                        "measured": r["measured"][j],
+                        "ratio": r["ratio"][j] if avail else np.nan,
+                        "violated": bool(r["violated"][j]) if avail else pd.NA,
+                        "rigorous": RIGOROUS[fam],
+                        "assumptions_met": not problems,
+                        "guarantee": bool(avail and RIGOROUS[fam] and not problems),
+                        "assumptions": "; ".join(problems) if problems else "met",
+                        "verdict": verdict,
+                    })
+    frame = pd.DataFrame(rows)
+    frame["violated"] = frame["violated"].astype("boolean")
+    return frame
 
 
 def _timeseries_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
@@ -301,9 +375,11 @@ def simulate(scenario: Scenario) -> SimulationResult:
     every = int(round(sc.analysis.output_interval / sc.time_step))
     slots = np.arange(len(sc.controllers), dtype=np.int64)
     batch = engine.run_batch(prep.grid, prep.params, slots, every)
+    prior = engine.apriori(prep.grid, prep.params)
     summary = _summary_frame(prep, batch)
     timeseries = _timeseries_frame(prep, batch)
     warnings = _warnings(prep, batch, summary)
+    bounds = _bounds_frame(prep, batch, prior)
     trajectories, path_xy = _geometry(prep)
-    return SimulationResult(sc, summary, timeseries, warnings, trajectories, path_xy,
+    return SimulationResult(sc, summary, timeseries, warnings, bounds, trajectories, path_xy,
                             _identical_notes(prep), prep, batch)

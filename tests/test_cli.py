@@ -49,6 +49,20 @@ def test_simulate_writes_the_tables_figures_and_resolved_scenario(paper_out):
     assert set(manifest["files"]) >= {"timeseries.csv", "roll.png"}
     assert "PDU and PD have identical trajectories" in res.stdout
     assert "max |θ|" in res.stdout
+    b = pd.read_csv(out / "bounds.csv")
+    assert {"controller", "quantity", "family", "supremum", "ultimate_bound", "free_response", "bound", "measured",
+            "ratio", "violated", "assumptions", "verdict"} <= set(b.columns)
+    assert "every bound held for every controller" in res.stdout
+
+
+def test_violations_are_said_in_words(cli, tmp_path):
+    res = cli("simulate", STUDIES / "bound_stress.yaml", "--out", tmp_path / "s")
+    assert res.exit_code == 0
+    assert "VIOLATED: LIGHT |theta_dot| exceeds the paper (Thm 1 / Lemma 1) bound" in res.stdout
+    assert "VIOLATED: LIGHT |theta| exceeds the paper" in res.stdout
+    b = pd.read_csv(tmp_path / "s" / "bounds.csv")
+    light = b[(b.controller == "LIGHT") & (b.family != "paper")]
+    assert not light["violated"].any()
 
 
 def test_existing_output_needs_force_and_stale_files_go(paper_out, cli, tmp_path):
