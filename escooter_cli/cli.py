@@ -158,14 +158,58 @@ def pd_isna(x) -> bool:
     return bool(pd.isna(x))
 
 
+def print_montecarlo(mc) -> None:
+    s = mc.summary.set_index(["controller", "metric"])
+    table = Table(title=f"{mc.scenario.title or 'Monte Carlo'}: {mc.design.runs} runs "
+                        f"(probabilities with 95 % Wilson intervals)")
+    heads = ("controller", "P(fall)", "P(|θ| > paper)", "P(|θ| > L1)", "P(|θ| > tight)", "P(|θ'| > Lemma 1)",
+             "max |θ| q95\n[deg]", "peak |τ| q95\n[N m]")
+    for h in heads:
+        table.add_column(escape(h), justify="left" if h == "controller" else "right")
+
+    def prob(ctrl, metric):
+        try:
+            r = s.loc[(ctrl, metric)]
+        except KeyError:
+            return "-"
+        if not r["n"]:
+            return "n/a"
+        return f"{r['mean']:.3g} [{r['ci_low']:.2g}, {r['ci_high']:.2g}]"
+
+    for ctrl in [c.name for c in mc.scenario.controllers]:
+        q_th = s.loc[(ctrl, "theta_max_rad"), "q95"] * 57.29577951308232
+        q_tau = s.loc[(ctrl, "tau_peak_Nm"), "q95"]
+        table.add_row(escape(ctrl), prob(ctrl, "P(fallen)"), prob(ctrl, "P(theta_paper_post_violated)"),
+                      prob(ctrl, "P(theta_l1_post_violated)"), prob(ctrl, "P(theta_tight_post_violated)"),
+                      prob(ctrl, "P(theta_dot_paper_post_violated)"), _fmt(q_th), _fmt(q_tau))
+    out_console.print(table)
+    for note in mc.notes:
+        out_console.print(f"note: {note}", markup=False)
+
+
+def _progress_bar():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    return Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    TextColumn("left"), TimeRemainingColumn(), console=err_console, transient=False)
+
+
 @app.command()
 def simulate(
     scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>).")] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")] = False,
     fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Figure formats (repeatable); png is always written.")] = [],  # noqa: B006
+    runs: Annotated[Optional[int], typer.Option("--runs", help="Monte Carlo: number of runs (overrides uncertainty.runs).")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Monte Carlo: seed (overrides uncertainty.seed).")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Monte Carlo: worker processes (default: all cores).")] = None,
+    chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Monte Carlo: runs per chunk (default: automatic).")] = None,
 ):
-    """Simulate every controller of SCENARIO; write CSV tables, figures and the resolved scenario."""
+    """Simulate every controller of SCENARIO; write CSV tables, figures and the resolved scenario.
+
+    With an uncertainty section, run the Monte Carlo study it describes.
+    """
 
     def body():
         from . import outputs, plots
@@ -176,23 +220,75 @@ def simulate(
         sc = load_scenario(scenario)
         target = out if out is not None else Path("out") / scenario.stem
         outputs.check_output_dir(target, force)
-        result = run(sc)
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        if sc.uncertainty is None:
+            if runs is not None or seed is not None:
+                fail("--runs and --seed need an uncertainty section in the scenario (see `escooter schema`)")
+            result = run(sc)
+            with outputs.output_dir(target, force) as od:
+                write_simulation(od, result, formats)
+                od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
+                                                controllers=[c.name for c in result.scenario.controllers]))
+            print_summary(result)
+            out_console.print(f"wrote {target}/ (timeseries.csv, summary.csv, bounds.csv, warnings.csv, "
+                              f"{', '.join(f'*.{f}' for f in formats)}, scenario.resolved.yaml, manifest.json)",
+                              markup=False)
+            return
+        if runs is not None and runs < 1:
+            fail(f"--runs {runs}: must be at least 1")
+        from .executor import make_executor
+        from .montecarlo import run_montecarlo
+
+        executor = make_executor(workers)
+        total = runs if runs is not None else sc.uncertainty.runs
+        done = [0]
+        with _progress_bar() as bar:
+            task = bar.add_task("runs", total=total)
+
+            def progress(n, total_):
+                done[0] = n
+                bar.update(task, completed=n, total=total_)
+
+            try:
+                mc = run_montecarlo(sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size,
+                                    progress=progress)
+            except KeyboardInterrupt:
+                bar.stop()
+                err_console.print(f"interrupted after {done[0]} of {total} runs; nothing was written", markup=False)
+                raise typer.Exit(130)
         with outputs.output_dir(target, force) as od:
-            od.write_csv("timeseries.csv", result.timeseries)
-            od.write_csv("summary.csv", result.summary)
-            od.write_csv("warnings.csv", result.warnings)
-            od.write_csv("bounds.csv", result.bounds)
-            od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
-            plots.simulation_figures(result, od.tmp, formats, od.path)
-            od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
-                                            controllers=[c.name for c in result.scenario.controllers]))
-        print_summary(result)
-        out_console.print(f"wrote {target}/ (timeseries.csv, summary.csv, bounds.csv, warnings.csv, "
-                          f"{', '.join(f'*.{f}' for f in formats)}, scenario.resolved.yaml, manifest.json)",
-                          markup=False)
+            write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
+            od.write_csv("runs.csv", mc.runs)
+            od.write_csv("mc_summary.csv", mc.summary)
+            od.write_csv("sensitivity.csv", mc.sensitivity)
+            od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
+            plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+            od.commit(outputs.base_manifest(
+                "simulate", scenario, started, mode="montecarlo", runs=mc.design.runs, seed=mc.design.seed,
+                plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
+                reservoir_runs=int(mc.reservoir.size),
+                controllers=[c.name for c in mc.scenario.controllers]))
+        print_summary(mc.nominal)
+        print_montecarlo(mc)
+        out_console.print(f"{mc.design.runs} runs in {mc.wall_time_s:.1f} s on {mc.workers} worker(s); wrote "
+                          f"{target}/ (runs.csv, mc_summary.csv, sensitivity.csv, timeseries.csv, figures, "
+                          f"manifest.json)", markup=False)
 
     run_guarded(body)
+
+
+def write_simulation(od, result, formats, timeseries=None, figures=True) -> None:
+    """The deterministic tables (and figures) of a result into an output directory."""
+    from . import plots
+    from .scenario import dump_scenario
+
+    od.write_csv("timeseries.csv", result.timeseries if timeseries is None else timeseries)
+    od.write_csv("summary.csv", result.summary)
+    od.write_csv("bounds.csv", result.bounds)
+    od.write_csv("warnings.csv", result.warnings)
+    od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
+    if figures:
+        plots.simulation_figures(result, od.tmp, formats, od.path)
 
 
 @app.command()

@@ -8,14 +8,18 @@ have a recording slot, the state every ``record_every`` steps. Memory is therefo
 O(runs) for summaries plus O(recorded runs x recorded samples), never O(runs x steps).
 
 The kernel calls the functions of :mod:`escooter_cli.model`, compiled with numba; there is
-no second copy of the model.
+no second copy of the model. Runs sit in the innermost loop (one step of every run, then
+the next step), with per-run constants in contiguous rows, so the loops vectorise and the
+latency of one run's chain of operations is hidden behind the others.
 """
 
 from __future__ import annotations
 
 import math
+import types
 from dataclasses import dataclass
 
+import llvmlite.binding as _llvm
 import numba
 import numpy as np
 
@@ -23,13 +27,27 @@ from . import model
 
 # ----------------------------------------------------------------------------- compiled model
 
-_jit = numba.njit(cache=True, nogil=True, fastmath=False)
-yaw_rate = _jit(model.yaw_rate)
-yaw_acceleration = _jit(model.yaw_acceleration)
+# inline='always' lets LLVM vectorise the loops over runs that call these
+_jit = numba.njit(nogil=True, inline="always", error_model="numpy")
+yaw_rates = _jit(model.yaw_rates)
+kinematic_curvature = _jit(model.kinematic_curvature)
 centrifugal_torque = _jit(model.centrifugal_torque)
 roll_acceleration = _jit(model.roll_acceleration)
 pd_torque = _jit(model.pd_torque)
 linearizing_torque = _jit(model.linearizing_torque)
+
+# The loops over runs read and write some thirty arrays; LLVM's loop vectoriser gives up
+# beyond 8 runtime alias checks by default ("too many memory checks needed"). The checks
+# cost a few comparisons per loop, nothing against its body, so allow more of them.
+_llvm.set_option("", "-runtime-memory-check-threshold=4096")
+_llvm.set_option("", "-memory-check-merge-threshold=4096")
+_llvm.set_option("", "-vectorize-memory-check-threshold=4096")
+
+#: Floating-point licence for the kernel: fused multiply-add, reciprocal division,
+#: reassociation and signed-zero freedom, but no assumptions about NaN or infinity, so a
+#: diverging run is still seen. Every run goes through the same vectorised instructions
+#: (batches are padded, see PAD), so the results do not depend on the chunking.
+FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
 
 # ----------------------------------------------------------------------------- layouts
 
@@ -41,17 +59,25 @@ PARAMS = (
     "est_mass", "est_com_height", "est_com_distance", "est_roll_inertia", "est_wheelbase", "alpha",
     "speed_scale", "speed_bias", "steering_bias", "roll_bias", "roll_rate_bias",
     "settle_time", "fall_angle",
+    "steering_rate_bias",
+    "noise_roll", "noise_roll_rate", "noise_speed", "noise_steering", "noise_steering_rate",
+    "update_steps",
 )
 P = {name: i for i, name in enumerate(PARAMS)}
 N_PARAMS = len(PARAMS)
+
+#: Order of the standard-normal noise samples per update (the noise array's last axis).
+NOISE = ("roll", "roll_rate", "speed", "steering", "steering_rate")
+N_NOISE = len(NOISE)
 
 #: Columns of the per-run summary matrix.
 SUMMARY = (
     "fallen", "fall_time", "nonfinite", "end_time",
     "theta_max", "theta_max_time", "theta_dot_max", "theta_dot_max_time",
-    "theta_max_all", "theta_dot_max_all",
-    "tau_peak", "tau_sq_integral",
-    "u_sup", "w_sup", "c_sup", "window_samples",
+    "theta_max_all", "tau_peak", "tau_sq_integral",
+    "c_tilde_sq_sup", "c_hat_sq_sup", "c_tilde_prior_sup", "c_hat_prior_sup",
+    # derived after the run from the suprema above (run_batch)
+    "u_sup", "w_sup", "u_prior", "w_prior",
 )
 S = {name: i for i, name in enumerate(SUMMARY)}
 N_SUMMARY = len(SUMMARY)
@@ -63,221 +89,532 @@ N_RECORD = len(RECORD)
 
 LAW_PD, LAW_FL = 0.0, 1.0
 
-# ----------------------------------------------------------------------------- kernel
+#: Rows of the per-run constant table the kernel reads (one contiguous row per constant).
+CONSTANTS = (
+    "M", "G", "g_hat", "kp", "kd", "fl",
+    "mass", "com_height", "com_distance", "q_plant", "sign",
+    "est_mass", "est_com_height", "est_com_distance", "q_ctrl", "alpha",
+    "speed_scale", "speed_bias", "steering_bias", "steering_rate_bias", "roll_bias", "roll_rate_bias",
+    "noise_roll", "noise_roll_rate", "noise_speed", "noise_steering", "noise_steering_rate",
+    "settle_step", "fall_angle", "theta0", "theta_dot0", "bias_angle", "bias_const",
+)
+K = {name: i for i, name in enumerate(CONSTANTS)}
+(K_M, K_G, K_GHAT, K_KP, K_KD, K_FL, K_MASS, K_H, K_R, K_QP, K_SIGN, K_EM, K_EH, K_ER, K_QC, K_ALPHA,
+ K_VSCALE, K_VBIAS, K_SBIAS, K_SRBIAS, K_RBIAS, K_RRBIAS, K_NROLL, K_NRATE, K_NSPEED, K_NSTEER, K_NSRATE,
+ K_SETTLE, K_FALL, K_TH0, K_OM0, K_BANGLE, K_BCONST) = range(len(CONSTANTS))
+
+(S_FALLEN, S_FALLT, S_NONFIN, S_ENDT, S_THMAX, S_THMAXT, S_OMMAX, S_OMMAXT, S_THALL,
+ S_TAUPEAK, S_TAUSQ, S_C2SUP, S_CH2SUP, S_PCSUP, S_PESUP, S_USUP, S_WSUP, S_UPRI, S_WPRI) = range(N_SUMMARY)
+N_KERNEL_SUMMARY = S_USUP
 
 
-@numba.njit(cache=True, nogil=True)
-def run_constants(p):
-    """Per-run constants from a parameter row (a tuple the stage function unpacks)."""
-    m = p[0]; hh = p[1]; r = p[2]; inertia = p[3]; wb = p[4]; g = p[5]; sign = p[6]
-    law = p[9]; kp = p[10]; kd = p[11]
-    em = p[12]; eh = p[13]; er = p[14]; ewb = p[16]; alpha = p[17]
-    vscale = p[18]; vbias = p[19]; tb = math.tan(p[20]); rbias = p[21]; rrbias = p[22]
-    M = inertia + m * hh * hh
-    G = m * g * hh
-    Ghat = em * g * eh if law == LAW_FL else 0.0
-    return (m, hh, r, wb, sign, M, G, law, kp, kd, em, eh, er, ewb, alpha,
-            vscale, vbias, tb, rbias, rrbias, Ghat)
+def run_constants(params: np.ndarray, h: float) -> np.ndarray:
+    """(len(CONSTANTS), n_runs) table of per-run constants derived from parameter rows."""
+    p = np.atleast_2d(np.asarray(params, dtype=np.float64))
+    col = lambda name: p[:, P[name]]  # noqa: E731
+    fl = (col("law") == LAW_FL).astype(np.float64)
+    M = col("roll_inertia") + col("mass") * col("com_height") ** 2
+    G = col("mass") * col("gravity") * col("com_height")
+    g_hat = fl * col("est_mass") * col("gravity") * col("est_com_height")
+    rows = {
+        "M": M, "G": G, "g_hat": g_hat, "kp": col("kp"), "kd": col("kd"), "fl": fl,
+        "mass": col("mass"), "com_height": col("com_height"), "com_distance": col("com_distance"),
+        # curvature per unit of the input series: the plant steers tan(delta) = alpha x on w_b,
+        # the controller divides its own tan(delta^) by w^
+        "q_plant": model.kinematic_curvature(col("alpha"), col("wheelbase")), "sign": col("sign"),
+        "est_mass": col("est_mass"), "est_com_height": col("est_com_height"),
+        "est_com_distance": col("est_com_distance"),
+        "q_ctrl": model.kinematic_curvature(1.0, col("est_wheelbase")), "alpha": col("alpha"),
+        "speed_scale": col("speed_scale"), "speed_bias": col("speed_bias"), "steering_bias": col("steering_bias"),
+        "steering_rate_bias": col("steering_rate_bias"), "roll_bias": col("roll_bias"),
+        "roll_rate_bias": col("roll_rate_bias"),
+        "noise_roll": col("noise_roll"), "noise_roll_rate": col("noise_roll_rate"), "noise_speed": col("noise_speed"),
+        "noise_steering": col("noise_steering"), "noise_steering_rate": col("noise_steering_rate"),
+        "settle_step": np.ceil(col("settle_time") / h - 1e-9), "fall_angle": col("fall_angle"),
+        "theta0": col("theta0"), "theta_dot0": col("theta_dot0"),
+        # sensor-bias terms of the disturbance bound (see bounds.py)
+        "bias_angle": 2.0 * np.abs(np.sin(0.5 * col("roll_bias"))),
+        "bias_const": col("kp") * np.abs(col("roll_bias")) + col("kd") * np.abs(col("roll_rate_bias")),
+    }
+    return np.ascontiguousarray(np.stack([rows[name] for name in CONSTANTS]))
 
 
-@numba.njit(cache=True, nogil=True)
-def stage(v, vd, x, y, th, om, c):
-    """Roll acceleration [rad/s^2], torque [N m], C and C^ [N m] for inputs (v, dv/dt, X, Y),
-    state (theta, theta_dot) and per-run constants ``c`` from :func:`run_constants`.
+# ----------------------------------------------------------------------------- building blocks
 
-    This is the closed loop's right-hand side, used by the batched kernel and by the
-    solve_ivp reference alike.
+_TWO_OVER_PI = 2.0 / np.pi
+_PIO2_HI = 1.57079632673412561417e+00   # Cody-Waite split of pi/2 (fdlibm)
+_PIO2_LO = 6.07710050650619224932e-11
+_S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
+_S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
+_C1, _C2, _C3 = 4.16666666666666019037e-02, -1.38888888888741095749e-03, 2.48015872894767294178e-05
+_C4, _C5, _C6 = -2.75573143513906633035e-07, 2.08757232129817482790e-09, -1.13596475577881948265e-11
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def sincos(x):
+    """sin x and cos x without branches (so loops over runs vectorise).
+
+    Reduction by a two-part pi/2 (accurate to ~1 ulp for |x| < 1e5 rad, far beyond any roll
+    angle) and fdlibm's minimax polynomials on [-pi/4, pi/4]; the quadrant is applied by
+    arithmetic instead of a branch.
     """
-    (m, hh, r, wb, sign, M, G, law, kp, kd, em, eh, er, ewb, alpha,
-     vscale, vbias, tb, rbias, rrbias, Ghat) = c
-    tan_d = alpha * x
-    dd = alpha * y / (1.0 + tan_d * tan_d)
-    psid = yaw_rate(v, tan_d, wb)
-    psidd = yaw_acceleration(v, vd, tan_d, dd, wb)
-    sn = math.sin(th)
-    cs = math.cos(th)
-    c_true = centrifugal_torque(m, hh, r, psid, psidd, v, sn, sign)
-    thm = th + rbias
-    omm = om + rrbias
-    if rbias == 0.0:
-        snm, csm = sn, cs
-    else:
-        snm = math.sin(thm)
-        csm = math.cos(thm)
-    if law == LAW_FL:
-        vm = vscale * v + vbias
-        vdm = vscale * vd
-        tan_m = (tan_d + tb) / (1.0 - tan_d * tb)
-        psidm = yaw_rate(vm, tan_m, ewb)
-        psiddm = yaw_acceleration(vm, vdm, tan_m, dd, ewb)
-        c_hat = centrifugal_torque(em, eh, er, psidm, psiddm, vm, snm, sign)
-        tau = pd_torque(thm, omm, kp, kd) + linearizing_torque(csm, snm, c_hat, Ghat)
-    else:
-        c_hat = 0.0
-        tau = pd_torque(thm, omm, kp, kd)
-    acc = roll_acceleration(cs, sn, tau, M, c_true, G)
+    k = np.rint(x * _TWO_OVER_PI)
+    r = (x - k * _PIO2_HI) - k * _PIO2_LO
+    z = r * r
+    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    q = k - 4.0 * np.floor(0.25 * k)
+    half = np.floor(0.5 * q)
+    odd = q - 2.0 * half
+    sign = 1.0 - 2.0 * half
+    sn = sign * (odd * c + (1.0 - odd) * s)
+    cs = sign * (odd * -s + (1.0 - odd) * c)
+    return sn, cs
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def sincos_small(d):
+    """sin d and cos d for |d| <= pi/4 (fdlibm's kernels, no reduction needed).
+
+    Used for the RK4 stages, whose angles differ from the step point's by d = O(h theta_dot):
+    sin(theta + d) and cos(theta + d) then follow by the angle-sum identities.
+    """
+    z = d * d
+    s = d + d * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
+    c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    return s, c
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def input_coefficients(v, vd, x, y, mass, hh, r, q_plant, sign, em, eh, er, q_ctrl, alpha, vscale, vbias, toff, srb,
+                       fl, offsets):
+    """C = c1 + c2 sin(theta) of the plant and C^ = e1 + e2 sin(theta^) of the controller.
+
+    C is affine in sin(theta) (model.centrifugal_torque); the coefficients depend on the
+    inputs and the run's constants only, so they are computed once per stage time rather
+    than once per stage. (v, vd, x, y): true inputs, tan(delta) = alpha x and
+    d(tan delta)/dt = alpha y (see inputs.py); q_plant = kinematic_curvature(alpha, w_b)
+    and q_ctrl = kinematic_curvature(1, w^) are per-run constants, so that
+    kappa = tan(delta) / w_b costs a product, not a division, per stage time.
+
+    ``offsets`` (a compile-time constant where it matters) may be False only when
+    toff = srb = 0; it then skips arithmetic that gives exactly the same result.
+
+    The controller measures speed vscale v + vbias, steering angle delta + b with
+    toff = tan(b), and steering rate delta_dot + srb (noise included in vbias, b, srb). By
+    the tangent addition formula, with D = 1 - tan(delta) toff,
+    tan(delta^) = (tan delta + toff) / D and
+    d(tan delta^)/dt = (delta_dot + srb) (1 + tan^2 delta^)
+                     = d(tan delta)/dt (1 + toff^2) / D^2 + srb (1 + tan^2 delta^).
+    """
+    tn = alpha * x
+    psid, psidd = yaw_rates(v, vd, x * q_plant, y * q_plant)
+    c1 = centrifugal_torque(mass, hh, r, psid, psidd, v, 0.0, sign)
+    c2 = centrifugal_torque(mass, hh, r, psid, psidd, v, 1.0, sign) - c1
+    if offsets:
+        inv_d = 1.0 / (1.0 - tn * toff)
+        tm = (tn + toff) * inv_d
+        tm_rate = alpha * y * (1.0 + toff * toff) * inv_d * inv_d + srb * (1.0 + tm * tm)
+    else:  # toff = srb = 0: the same numbers, without the division
+        tm = tn
+        tm_rate = alpha * y
+    vm = vscale * v + vbias
+    psidm, psiddm = yaw_rates(vm, vscale * vd, tm * q_ctrl, tm_rate * q_ctrl)
+    e1 = centrifugal_torque(em, eh, er, psidm, psiddm, vm, 0.0, sign)
+    e2 = centrifugal_torque(em, eh, er, psidm, psiddm, vm, 1.0, sign) - e1
+    return c1, c2, fl * e1, fl * e2
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def measured_torque(thm, omm, snm, csm, e1, e2, kp, kd, g_hat):
+    """Torque [N m] and C^ [N m] of PD (e1 = e2 = g_hat = 0) or FL-PD from the measured roll
+    thm [rad] (with snm, csm its sine and cosine) and measured rate omm [rad/s]."""
+    c_hat = e1 + e2 * snm
+    return pd_torque(thm, omm, kp, kd) + linearizing_torque(csm, snm, c_hat, g_hat), c_hat
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def controller_torque(th, om, sn, cs, e1, e2, kp, kd, off, co, so, rrb, g_hat):
+    """:func:`measured_torque` for a roll sensor reading th + off (bias and noise) and rate
+    om + rrb; the measured sine and cosine by the angle-sum identities, co = cos(off),
+    so = sin(off)."""
+    return measured_torque(th + off, om + rrb, sn * co + cs * so, cs * co - sn * so, e1, e2, kp, kd, g_hat)
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def plant_acceleration(sn, cs, tau, c1, c2, M, G):
+    """Roll acceleration [rad/s^2] and the plant's C [N m] under torque tau."""
+    c_true = c1 + c2 * sn
+    return roll_acceleration(cs, sn, tau, M, c_true, G), c_true
+
+
+@numba.njit(nogil=True, error_model="numpy")
+def closed_loop_acceleration(v, vd, x, y, th, om, kc):
+    """Right-hand side of one run (continuous control, no noise) for the solve_ivp reference.
+
+    kc: the run's column of the constant table (:func:`run_constants`). Calls the very
+    building blocks of the batched kernel. Returns (acceleration, tau, C, C^).
+    """
+    c1, c2, e1, e2 = input_coefficients(v, vd, x, y, kc[K_MASS], kc[K_H], kc[K_R], kc[K_QP], kc[K_SIGN],
+                                        kc[K_EM], kc[K_EH], kc[K_ER], kc[K_QC], kc[K_ALPHA], kc[K_VSCALE],
+                                        kc[K_VBIAS], math.tan(kc[K_SBIAS]), kc[K_SRBIAS], kc[K_FL], True)
+    sn, cs = sincos(th)
+    off = kc[K_RBIAS]
+    tau, c_hat = controller_torque(th, om, sn, cs, e1, e2, kc[K_KP], kc[K_KD], off, math.cos(off), math.sin(off),
+                                   kc[K_RRBIAS], kc[K_GHAT])
+    acc, c_true = plant_acceleration(sn, cs, tau, c1, c2, kc[K_M], kc[K_G])
     return acc, tau, c_true, c_hat
 
 
-@numba.njit(cache=True, nogil=True)
-def simulate_runs(h, n_steps, v_a, vd_a, x_a, y_a, params, rec_slot, rec_every, rec, rec_len, out):
-    """Integrate every row of ``params``; write summaries to ``out`` and recordings to ``rec``.
+# ----------------------------------------------------------------------------- kernel
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def _run_coefficients(i, v, vd, x, y, KC, VB, TOFF, SRB, offsets):
+    return input_coefficients(v, vd, x, y, KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i], KC[K_SIGN, i],
+                              KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i],
+                              KC[K_VSCALE, i], VB[i], TOFF[i], SRB[i], KC[K_FL, i], offsets)
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def apriori_terms(c1, c2, e1, e2, bias_angle):
+    """|C - C^| <= cmax for every roll angle, and |e1| + |e2| >= |C^|: the a priori parts.
+
+    With C = c1 + c2 sin(theta), C^ = e1 + e2 sin(theta^) and |sin theta - sin theta^| <=
+    2 |sin(b/2)| = bias_angle for a roll bias b: |C - C^| <= |c1 - e1| + |c2 - e2| +
+    |e2| bias_angle.
+    """
+    return abs(c1 - e1) + abs(c2 - e2) + abs(e2) * bias_angle, abs(e1) + abs(e2)
+
+
+SAMPLED = False      # compile-time constants of each specialisation of _step_impl
+OFFSETS = False
+_PI_4 = 0.25 * np.pi
+
+
+def _step_impl(step, t, h, do_step, v1, vd1, x1, y1, v2, vd2, x2, y2, KC, TH, OM, C1, C2, E1, E2,
+               OFF, CO, SO, RRB, VB, TOFF, SRB, TAUH, CHH,
+               FALLT, NONFIN, THMAX, THMAXT, OMMAX, OMMAXT, THALL, TAUPEAK, TAUSQ, C2SUP, CH2SUP, PCMAX, PEMAX):
+    """One step of every run in a single loop: the step point (falls, peaks, suprema) and
+    an RK4 step. (C1, C2, E1, E2) carry each run's coefficients at the step's start; those
+    at the half step and the end (inputs 1 and 2) are computed here.
+
+    Specialised at compile time: SAMPLED (sampled-data control holds TAUH; continuous
+    control evaluates the torque at every stage) and OFFSETS (a bias or noise on the
+    measured roll, steering angle or steering rate; without any, the arithmetic that
+    would add exact zeros is skipped, so both give the same numbers). A run is alive while FALLT is
+    nan. The stage angles differ from the step point's by d = O(h theta_dot), so their
+    sines come from the angle-sum identities with :func:`sincos_small`; a step with
+    |d| > pi/4 (far too coarse for RK4 anyway) poisons the state with nan, which the next
+    step point reports as a non-finite fall.
+    """
+    hh2 = 0.5 * h
+    h6 = h / 6.0
+    for i in range(KC.shape[1]):
+        th = TH[i]
+        om = OM[i]
+        kp = KC[K_KP, i]
+        kd = KC[K_KD, i]
+        M = KC[K_M, i]
+        G = KC[K_G, i]
+        g_hat = KC[K_GHAT, i]
+        rrb = RRB[i]
+        if OFFSETS:
+            off = OFF[i]
+            co = CO[i]
+            so = SO[i]
+        c1a, c2a, e1a, e2a = C1[i], C2[i], E1[i], E2[i]
+        # a priori suprema (no dependence on the state: accumulated for the whole run);
+        # the C^ terms only matter with a roll offset (bias_angle = 0 otherwise)
+        pc, pe = apriori_terms(c1a, c2a, e1a, e2a, KC[K_BANGLE, i])
+        PCMAX[i] = max(PCMAX[i], pc)
+        if OFFSETS:
+            PEMAX[i] = max(PEMAX[i], pe)
+        sn, cs = sincos(th)
+        if SAMPLED:
+            tau = TAUH[i]
+            c_hat = CHH[i]
+        elif OFFSETS:
+            tau, c_hat = controller_torque(th, om, sn, cs, e1a, e2a, kp, kd, off, co, so, rrb, g_hat)
+        else:
+            tau, c_hat = measured_torque(th, om + rrb, sn, cs, e1a, e2a, kp, kd, g_hat)
+        a1, c_true = plant_acceleration(sn, cs, tau, c1a, c2a, M, G)
+        # ---- the step point
+        bad = not (np.isfinite(th) & np.isfinite(om) & np.isfinite(a1))
+        ath = abs(th)
+        aom = abs(om)
+        fell = bad | (ath > KC[K_FALL, i])
+        alive = np.isnan(FALLT[i])
+        newly = alive & fell
+        live = alive & (not fell)
+        FALLT[i] = t if newly else FALLT[i]
+        NONFIN[i] = 1.0 if (newly & bad) else NONFIN[i]
+        c_til = c_true - c_hat
+        # suprema of squares: U~ and W follow after the run, without a root per step
+        C2SUP[i] = max(C2SUP[i], c_til * c_til) if live else C2SUP[i]
+        if OFFSETS:
+            CH2SUP[i] = max(CH2SUP[i], c_hat * c_hat) if live else CH2SUP[i]
+        THALL[i] = max(THALL[i], ath) if live else THALL[i]
+        TAUPEAK[i] = max(TAUPEAK[i], abs(tau)) if live else TAUPEAK[i]
+        TAUSQ[i] = TAUSQ[i] + (tau * tau * h if (live & do_step) else 0.0)
+        settle = KC[K_SETTLE, i]
+        in_win = live & (step >= settle)
+        first = step == settle
+        up_th = in_win & (first | (ath > THMAX[i]))
+        THMAX[i] = ath if up_th else THMAX[i]
+        THMAXT[i] = t if up_th else THMAXT[i]
+        up_om = in_win & (first | (aom > OMMAX[i]))
+        OMMAX[i] = aom if up_om else OMMAX[i]
+        OMMAXT[i] = t if up_om else OMMAXT[i]
+        # ---- RK4 (the last step only evaluates its step point)
+        c1b, c2b, e1b, e2b = _run_coefficients(i, v1, vd1, x1, y1, KC, VB, TOFF, SRB, OFFSETS)
+        c1c, c2c, e1c, e2c = _run_coefficients(i, v2, vd2, x2, y2, KC, VB, TOFF, SRB, OFFSETS)
+        d2 = hh2 * om
+        th2 = th + d2
+        om2 = om + hh2 * a1
+        sd, cd = sincos_small(d2)
+        s2 = sn * cd + cs * sd
+        k2 = cs * cd - sn * sd
+        if not SAMPLED:
+            if OFFSETS:
+                tau, _ = controller_torque(th2, om2, s2, k2, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
+            else:
+                tau, _ = measured_torque(th2, om2 + rrb, s2, k2, e1b, e2b, kp, kd, g_hat)
+        a2 = plant_acceleration(s2, k2, tau, c1b, c2b, M, G)[0]
+        d3 = hh2 * om2
+        th3 = th + d3
+        om3 = om + hh2 * a2
+        sd, cd = sincos_small(d3)
+        s3 = sn * cd + cs * sd
+        k3 = cs * cd - sn * sd
+        if not SAMPLED:
+            if OFFSETS:
+                tau, _ = controller_torque(th3, om3, s3, k3, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
+            else:
+                tau, _ = measured_torque(th3, om3 + rrb, s3, k3, e1b, e2b, kp, kd, g_hat)
+        a3 = plant_acceleration(s3, k3, tau, c1b, c2b, M, G)[0]
+        d4 = h * om3
+        th4 = th + d4
+        om4 = om + h * a3
+        sd, cd = sincos_small(d4)
+        s4 = sn * cd + cs * sd
+        k4 = cs * cd - sn * sd
+        if not SAMPLED:
+            if OFFSETS:
+                tau, _ = controller_torque(th4, om4, s4, k4, e1c, e2c, kp, kd, off, co, so, rrb, g_hat)
+            else:
+                tau, _ = measured_torque(th4, om4 + rrb, s4, k4, e1c, e2c, kp, kd, g_hat)
+        a4 = plant_acceleration(s4, k4, tau, c1c, c2c, M, G)[0]
+        coarse = max(abs(d2), max(abs(d3), abs(d4))) > _PI_4
+        th_new = th + h6 * (om + 2.0 * om2 + 2.0 * om3 + om4)
+        om_new = om + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        th_new = np.nan if coarse else th_new
+        TH[i] = th_new if live else th   # a fallen run stays where it fell
+        OM[i] = om_new if live else om
+        C1[i] = c1c
+        C2[i] = c2c
+        E1[i] = e1c
+        E2[i] = e2c
+
+
+def _specialise(fn, name: str, **constants):
+    """A compiled copy of fn whose globals ``constants`` are compile-time constants."""
+    env = dict(fn.__globals__)
+    env.update(constants)
+    copy = types.FunctionType(fn.__code__, env, name, fn.__defaults__, fn.__closure__)
+    return numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")(copy)
+
+
+_step_continuous = _specialise(_step_impl, "_step_continuous", SAMPLED=False, OFFSETS=False)
+_step_continuous_offset = _specialise(_step_impl, "_step_continuous_offset", SAMPLED=False, OFFSETS=True)
+_step_sampled = _specialise(_step_impl, "_step_sampled", SAMPLED=True, OFFSETS=False)
+_step_sampled_offset = _specialise(_step_impl, "_step_sampled_offset", SAMPLED=True, OFFSETS=True)
+
+
+@numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")
+def _carry_coefficients(v, vd, x, y, KC, VB, TOFF, SRB, C1, C2, E1, E2):
+    for i in range(KC.shape[1]):
+        C1[i], C2[i], E1[i], E2[i] = _run_coefficients(i, v, vd, x, y, KC, VB, TOFF, SRB, True)
+
+
+@numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")
+def _hold_torque(KC, TH, OM, E1, E2, OFF, CO, SO, RRB, TAUH, CHH):
+    """Sampled-data control: the torque every run holds until its next update."""
+    for i in range(KC.shape[1]):
+        sn, cs = sincos(TH[i])
+        tau, c_hat = controller_torque(TH[i], OM[i], sn, cs, E1[i], E2[i], KC[K_KP, i], KC[K_KD, i],
+                                       OFF[i], CO[i], SO[i], RRB[i], KC[K_GHAT, i])
+        TAUH[i] = tau
+        CHH[i] = c_hat
+
+
+@numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")
+def _record_point(slots, rec_slot, nrec, KC, TH, OM, FALLT, C1, C2, E1, E2, OFF, CO, SO, RRB, TAUH, CHH,
+                  sampled, rec, rec_len):
+    """Store the step-point values of the recorded runs that are still up."""
+    for i in slots:
+        th = TH[i]
+        sn, cs = sincos(th)
+        g_hat = KC[K_GHAT, i]
+        if sampled:
+            tau, c_hat = TAUH[i], CHH[i]
+        else:
+            tau, c_hat = controller_torque(th, OM[i], sn, cs, E1[i], E2[i], KC[K_KP, i], KC[K_KD, i], OFF[i], CO[i],
+                                           SO[i], RRB[i], g_hat)
+        acc, c_true = plant_acceleration(sn, cs, tau, C1[i], C2[i], KC[K_M, i], KC[K_G, i])
+        if not (math.isfinite(th) and math.isfinite(OM[i]) and math.isfinite(acc)) or abs(th) > KC[K_FALL, i]:
+            continue
+        if not np.isnan(FALLT[i]):
+            continue
+        g_til = KC[K_G, i] - g_hat
+        c_til = c_true - c_hat
+        beta = math.sqrt(c_hat * c_hat + g_hat * g_hat) * KC[K_BANGLE, i] + KC[K_BCONST, i]
+        s = rec_slot[i]
+        rec[s, nrec, 0] = th
+        rec[s, nrec, 1] = OM[i]
+        rec[s, nrec, 2] = tau
+        rec[s, nrec, 3] = c_true
+        rec[s, nrec, 4] = c_til
+        rec[s, nrec, 5] = math.sqrt(c_til * c_til + g_til * g_til) + beta
+        rec_len[s] = nrec + 1
+
+
+@numba.njit(nogil=True, error_model="numpy")
+def _draw_noise(noise, u, KC, OFF, CO, SO, RRB, VB, TOFF, SRB):
+    """Measurement offsets of every run from its noise sample number u (biases plus noise)."""
+    for i in range(KC.shape[1]):
+        z = noise[i, u]
+        OFF[i] = KC[K_RBIAS, i] + KC[K_NROLL, i] * z[0]
+        RRB[i] = KC[K_RRBIAS, i] + KC[K_NRATE, i] * z[1]
+        VB[i] = KC[K_VBIAS, i] + KC[K_NSPEED, i] * z[2]
+        TOFF[i] = math.tan(KC[K_SBIAS, i] + KC[K_NSTEER, i] * z[3])
+        SRB[i] = KC[K_SRBIAS, i] + KC[K_NSRATE, i] * z[4]
+        CO[i] = math.cos(OFF[i])
+        SO[i] = math.sin(OFF[i])
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def simulate_runs(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, noise, rec_slot, rec_every, rec, rec_len, SM):
+    """Integrate every run (column of the constant table KC) with classical RK4.
 
     Parameters
     ----------
     h : step [s]; n_steps : number of steps
     v_a, vd_a, x_a, y_a : input series on the half-step grid, length 2 n_steps + 1
-    params : (n_runs, N_PARAMS) per-run parameters (columns ``PARAMS``)
-    rec_slot : (n_runs,) recording slot of each run or -1
-    rec_every : record every this many steps
-    rec : (n_slots, n_steps // rec_every + 1, N_RECORD) recordings; rec_len : (n_slots,) filled rows
-    out : (n_runs, N_SUMMARY) summaries (columns ``SUMMARY``)
+    KC : (len(CONSTANTS), n_runs) per-run constants (:func:`run_constants`)
+    update_steps : steps per control update, the same for every run (0: continuous control)
+    noise : (n_runs, n_updates, N_NOISE) standard normals, or (n_runs, 0, N_NOISE) without
+        noise; sample u holds from update u (every step for continuous control)
+    rec_slot : (n_runs,) recording slot or -1; rec_every : record every this many steps
+    rec : (n_slots, n_steps // rec_every + 1, N_RECORD); rec_len : (n_slots,) rows filled
+    SM : (N_SUMMARY, n_runs) summaries; rows up to N_KERNEL_SUMMARY are filled here
     """
-    n_runs = params.shape[0]
-    for i in range(n_runs):
-        p = params[i]
-        c = run_constants(p)
-        kp = c[8]; kd = c[9]; rbias = c[18]; rrbias = c[19]; Ghat = c[20]; G = c[6]
-        th = p[7]; om = p[8]
-        settle = p[23]; fall = p[24]
-        g_tilde = G - Ghat
-        bias_const = kp * abs(rbias) + kd * abs(rrbias)
-        bias_angle = 2.0 * abs(math.sin(0.5 * rbias))
-        n_settle = int(math.ceil(settle / h - 1e-9))
-        slot = rec_slot[i]
-
-        fallen = 0.0; fall_time = np.nan; nonfinite = 0.0
-        th_max = 0.0; t_th_max = np.nan; om_max = 0.0; t_om_max = np.nan
-        th_all = 0.0; om_all = 0.0
-        tau_peak = 0.0; tau_sq = 0.0
-        u_sup = 0.0; w_sup = 0.0; c_sup = 0.0; n_window = 0.0
-        end_time = 0.0
-        nrec = 0
-        hh2 = 0.5 * h
-        for n in range(n_steps + 1):
-            k = 2 * n
-            t = n * h
-            a1, tau, c_true, c_hat = stage(v_a[k], vd_a[k], x_a[k], y_a[k], th, om, c)
-            # ---- summaries at the step point
-            if not (math.isfinite(th) and math.isfinite(om) and math.isfinite(a1)):
-                nonfinite = 1.0
-                fallen = 1.0
-                fall_time = t
-                break
-            ath = abs(th)
-            aom = abs(om)
-            if ath > fall:
-                fallen = 1.0
-                fall_time = t
-                break
-            end_time = t
-            c_tilde = c_true - c_hat
-            u_hat = math.sqrt(c_hat * c_hat + Ghat * Ghat)
-            beta = u_hat * bias_angle + bias_const
-            u_eff = math.sqrt(c_tilde * c_tilde + g_tilde * g_tilde) + beta
-            w = abs(c_tilde) + beta
-            if u_eff > u_sup:
-                u_sup = u_eff
-            if w > w_sup:
-                w_sup = w
-            if abs(c_true) > c_sup:
-                c_sup = abs(c_true)
-            if ath > th_all:
-                th_all = ath
-            if aom > om_all:
-                om_all = aom
-            if n >= n_settle:
-                n_window += 1.0
-                if ath > th_max or n == n_settle:
-                    th_max = ath
-                    t_th_max = t
-                if aom > om_max or n == n_settle:
-                    om_max = aom
-                    t_om_max = t
-            atau = abs(tau)
-            if atau > tau_peak:
-                tau_peak = atau
-            if n < n_steps:
-                tau_sq += tau * tau * h
-            if slot >= 0 and n % rec_every == 0:
-                row = rec[slot, nrec]
-                row[0] = th; row[1] = om; row[2] = tau
-                row[3] = c_true; row[4] = c_tilde; row[5] = u_eff
-                nrec += 1
-            if n == n_steps:
-                break
-            # ---- RK4 step
-            th2 = th + hh2 * om
-            om2 = om + hh2 * a1
-            a2 = stage(v_a[k + 1], vd_a[k + 1], x_a[k + 1], y_a[k + 1], th2, om2, c)[0]
-            th3 = th + hh2 * om2
-            om3 = om + hh2 * a2
-            a3 = stage(v_a[k + 1], vd_a[k + 1], x_a[k + 1], y_a[k + 1], th3, om3, c)[0]
-            th4 = th + h * om3
-            om4 = om + h * a3
-            a4 = stage(v_a[k + 2], vd_a[k + 2], x_a[k + 2], y_a[k + 2], th4, om4, c)[0]
-            th = th + h / 6.0 * (om + 2.0 * om2 + 2.0 * om3 + om4)
-            om = om + h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-        o = out[i]
-        o[0] = fallen; o[1] = fall_time; o[2] = nonfinite; o[3] = end_time
-        o[4] = th_max; o[5] = t_th_max; o[6] = om_max; o[7] = t_om_max
-        o[8] = th_all; o[9] = om_all
-        o[10] = tau_peak; o[11] = tau_sq
-        o[12] = u_sup; o[13] = w_sup; o[14] = c_sup; o[15] = n_window
-        if slot >= 0:
-            rec_len[slot] = nrec
-
-
-@numba.njit(cache=True, nogil=True)
-def apriori_suprema(n_steps, v_a, vd_a, x_a, y_a, params, out):
-    """Suprema of the disturbance over the run with |sin theta| <= 1: no simulation needed.
-
-    C = c1 + c2 sin(theta) is affine in sin(theta) (likewise C^ in sin(theta^)), so with
-    |sin theta - sin theta^| <= 2 |sin(b/2)| for a roll bias b,
-    |C - C^| <= |c1 - c1^| + |c2 - c2^| + |c2^| 2 |sin(b/2)|.  Writes, per run, the
-    suprema of U_eff and of W (see :mod:`escooter_cli.bounds`) to out[:, 0] and out[:, 1].
-    """
-    n_runs = params.shape[0]
-    for i in range(n_runs):
-        (m, hh, r, wb, sign, M, G, law, kp, kd, em, eh, er, ewb, alpha,
-         vscale, vbias, tb, rbias, rrbias, Ghat) = run_constants(params[i])
-        g_tilde = G - Ghat
-        bias_angle = 2.0 * abs(math.sin(0.5 * rbias))
-        bias_const = kp * abs(rbias) + kd * abs(rrbias)
-        u_sup = 0.0
-        w_sup = 0.0
-        for n in range(n_steps + 1):
-            k = 2 * n
-            v = v_a[k]
-            vd = vd_a[k]
-            tan_d = alpha * x_a[k]
-            dd = alpha * y_a[k] / (1.0 + tan_d * tan_d)
-            psid = yaw_rate(v, tan_d, wb)
-            psidd = yaw_acceleration(v, vd, tan_d, dd, wb)
-            c1 = centrifugal_torque(m, hh, r, psid, psidd, v, 0.0, sign)
-            c2 = centrifugal_torque(m, hh, r, psid, psidd, v, 1.0, sign) - c1
-            if law == LAW_FL:
-                vm = vscale * v + vbias
-                vdm = vscale * vd
-                tan_m = (tan_d + tb) / (1.0 - tan_d * tb)
-                psidm = yaw_rate(vm, tan_m, ewb)
-                psiddm = yaw_acceleration(vm, vdm, tan_m, dd, ewb)
-                e1 = centrifugal_torque(em, eh, er, psidm, psiddm, vm, 0.0, sign)
-                e2 = centrifugal_torque(em, eh, er, psidm, psiddm, vm, 1.0, sign) - e1
+    n = KC.shape[1]
+    TH = KC[K_TH0].copy()
+    OM = KC[K_OM0].copy()
+    OFF = KC[K_RBIAS].copy()
+    RRB = KC[K_RRBIAS].copy()
+    VB = KC[K_VBIAS].copy()
+    SRB = KC[K_SRBIAS].copy()
+    TOFF = np.tan(KC[K_SBIAS])
+    CO = np.cos(OFF)
+    SO = np.sin(OFF)
+    TAUH = np.zeros(n)
+    CHH = np.zeros(n)
+    C1 = np.zeros(n)
+    C2 = np.zeros(n)
+    E1 = np.zeros(n)
+    E2 = np.zeros(n)
+    # one array per summary: separate objects keep the fused loop vectorisable
+    FALLT = np.full(n, np.nan); NONFIN = np.zeros(n)
+    THMAX = np.zeros(n); THMAXT = np.full(n, np.nan); OMMAX = np.zeros(n); OMMAXT = np.full(n, np.nan)
+    THALL = np.zeros(n); TAUPEAK = np.zeros(n); TAUSQ = np.zeros(n); C2SUP = np.zeros(n); CH2SUP = np.zeros(n)
+    PCMAX = np.zeros(n); PEMAX = np.zeros(n)
+    have_noise = noise.shape[1] > 0
+    offsets = False
+    for q in (K_RBIAS, K_NROLL, K_SBIAS, K_NSTEER, K_SRBIAS, K_NSRATE):
+        offsets = offsets or bool(np.any(KC[q] != 0.0))
+    slots = np.where(rec_slot >= 0)[0]
+    sampled = update_steps > 0
+    nrec = 0
+    last = 2 * n_steps
+    _carry_coefficients(v_a[0], vd_a[0], x_a[0], y_a[0], KC, VB, TOFF, SRB, C1, C2, E1, E2)
+    for step in range(n_steps + 1):
+        k = 2 * step
+        t = step * h
+        is_update = update_steps == 0 or step % update_steps == 0
+        if have_noise and is_update:
+            _draw_noise(noise, step if update_steps == 0 else step // update_steps, KC, OFF, CO, SO, RRB, VB, TOFF,
+                        SRB)
+            _carry_coefficients(v_a[k], vd_a[k], x_a[k], y_a[k], KC, VB, TOFF, SRB, C1, C2, E1, E2)
+        if sampled and is_update:
+            _hold_torque(KC, TH, OM, E1, E2, OFF, CO, SO, RRB, TAUH, CHH)
+        if slots.size and step % rec_every == 0:
+            _record_point(slots, rec_slot, nrec, KC, TH, OM, FALLT, C1, C2, E1, E2, OFF, CO, SO, RRB, TAUH, CHH,
+                          sampled, rec, rec_len)
+        if step % rec_every == 0:
+            nrec += 1
+        do_step = step < n_steps
+        k1 = min(k + 1, last)
+        k2 = min(k + 2, last)
+        args = (step, t, h, do_step, v_a[k1], vd_a[k1], x_a[k1], y_a[k1], v_a[k2], vd_a[k2], x_a[k2], y_a[k2],
+                KC, TH, OM, C1, C2, E1, E2, OFF, CO, SO, RRB, VB, TOFF, SRB, TAUH, CHH,
+                FALLT, NONFIN, THMAX, THMAXT, OMMAX, OMMAXT, THALL, TAUPEAK, TAUSQ, C2SUP, CH2SUP, PCMAX, PEMAX)
+        if sampled:
+            if offsets:
+                _step_sampled_offset(*args)
             else:
-                e1 = 0.0
-                e2 = 0.0
-            cmax = abs(c1 - e1) + abs(c2 - e2) + abs(e2) * bias_angle
-            uhat = math.sqrt((abs(e1) + abs(e2)) ** 2 + Ghat * Ghat)
-            beta = uhat * bias_angle + bias_const
-            u = math.sqrt(cmax * cmax + g_tilde * g_tilde) + beta
-            w = cmax + beta
-            if u > u_sup:
-                u_sup = u
-            if w > w_sup:
-                w_sup = w
-        out[i, 0] = u_sup
-        out[i, 1] = w_sup
+                _step_sampled(*args)
+        else:
+            if offsets:
+                _step_continuous_offset(*args)
+            else:
+                _step_continuous(*args)
+        if not np.isnan(FALLT).any():  # every run has fallen: finish the a priori suprema alone
+            _apriori_accumulate(step + 1, n_steps, v_a, vd_a, x_a, y_a, KC, VB, TOFF, SRB, PCMAX, PEMAX)
+            break
+    fallen = ~np.isnan(FALLT)
+    SM[S_FALLEN] = np.where(fallen, 1.0, 0.0)
+    SM[S_FALLT] = FALLT
+    SM[S_NONFIN] = NONFIN
+    SM[S_ENDT] = np.where(fallen, np.maximum(FALLT - h, 0.0), n_steps * h)
+    SM[S_THMAX] = THMAX
+    SM[S_THMAXT] = THMAXT
+    SM[S_OMMAX] = OMMAX
+    SM[S_OMMAXT] = OMMAXT
+    SM[S_THALL] = THALL
+    SM[S_TAUPEAK] = TAUPEAK
+    SM[S_TAUSQ] = TAUSQ
+    SM[S_C2SUP] = C2SUP
+    SM[S_CH2SUP] = CH2SUP
+    SM[S_PCSUP] = PCMAX
+    SM[S_PESUP] = PEMAX
+
+
+@numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")
+def _apriori_accumulate(first, last, v_a, vd_a, x_a, y_a, KC, VB, TOFF, SRB, PCMAX, PEMAX):
+    """Fold steps first..last (inclusive) into the a priori suprema (see apriori_terms)."""
+    for step in range(first, last + 1):
+        k = 2 * step
+        v, vd, x, y = v_a[k], vd_a[k], x_a[k], y_a[k]
+        for i in range(KC.shape[1]):
+            c1, c2, e1, e2 = _run_coefficients(i, v, vd, x, y, KC, VB, TOFF, SRB, True)
+            pc, pe = apriori_terms(c1, c2, e1, e2, KC[K_BANGLE, i])
+            PCMAX[i] = max(PCMAX[i], pc)
+            PEMAX[i] = max(PEMAX[i], pe)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def apriori_suprema(n_steps, v_a, vd_a, x_a, y_a, KC, PCMAX, PEMAX):
+    """A priori suprema over the whole run, with |sin theta| <= 1: no simulation needed.
+
+    The same numbers the kernel accumulates alongside the integration. Gaussian noise has
+    no supremum and is not included.
+    """
+    PCMAX[:] = 0.0
+    PEMAX[:] = 0.0
+    _apriori_accumulate(0, n_steps, v_a, vd_a, x_a, y_a, KC, KC[K_VBIAS].copy(), np.tan(KC[K_SBIAS]),
+                        KC[K_SRBIAS].copy(), PCMAX, PEMAX)
 
 
 # ----------------------------------------------------------------------------- python side
@@ -311,19 +648,55 @@ class BatchResult:
     record_every: int
 
 
+#: batches are padded to a multiple of this many runs, so that every run is computed by the
+#: same (vectorised) instructions whatever the batch size: results do not depend on chunking
+PAD = 16
+
+
+def _pad(a: np.ndarray, n: int, axis: int = 0) -> np.ndarray:
+    extra = (-n) % PAD
+    if extra == 0:
+        return a
+    idx = np.concatenate([np.arange(n), np.full(extra, n - 1)])
+    return np.take(a, idx, axis=axis)
+
+
 def run_batch(grid: InputGrid, params: np.ndarray, record_slot: np.ndarray | None = None,
-              record_every: int = 1) -> BatchResult:
+              record_every: int = 1, noise: np.ndarray | None = None) -> BatchResult:
     """Integrate a batch of runs sharing one input grid.
 
     Parameters
     ----------
     grid : InputGrid
-    params : (n_runs, N_PARAMS) float array, columns :data:`PARAMS`
+    params : (n_runs, N_PARAMS) float array, columns :data:`PARAMS`; every run must have
+        the same ``update_steps``
     record_slot : (n_runs,) int array, slot index for runs whose time series is kept, else -1
     record_every : keep every this many steps
+    noise : (n_runs, n_updates, N_NOISE) standard normals (see :func:`simulate_runs`), or None
     """
-    params = np.ascontiguousarray(params, dtype=np.float64)
+    params = np.atleast_2d(np.asarray(params, dtype=np.float64))
     n_runs = params.shape[0]
+    updates = np.unique(params[:, P["update_steps"]])
+    if updates.size > 1:
+        out = np.empty((n_runs, N_SUMMARY))
+        parts = []
+        for u in updates:  # one kernel call per control rate
+            sel = np.where(params[:, P["update_steps"]] == u)[0]
+            slot = None if record_slot is None else np.asarray(record_slot)[sel]
+            parts.append((sel, run_batch(grid, params[sel], slot, record_every,
+                                         None if noise is None else noise[sel])))
+        n_slots = int(np.max(record_slot)) + 1 if record_slot is not None and np.max(record_slot) >= 0 else 0
+        n_rec = grid.n_steps // record_every + 1
+        rec = np.zeros((n_slots, n_rec if n_slots else 0, N_RECORD))
+        rec_len = np.zeros(n_slots, dtype=np.int64)
+        for sel, res in parts:
+            out[sel] = res.summary
+            if record_slot is not None:
+                for s in np.asarray(record_slot)[sel]:
+                    if s >= 0:
+                        rec[s] = res.records[s]
+                        rec_len[s] = res.record_len[s]
+        return BatchResult(out, rec, rec_len, int(record_every))
     if record_slot is None:
         record_slot = np.full(n_runs, -1, dtype=np.int64)
     record_slot = np.ascontiguousarray(record_slot, dtype=np.int64)
@@ -331,15 +704,51 @@ def run_batch(grid: InputGrid, params: np.ndarray, record_slot: np.ndarray | Non
     n_rec = grid.n_steps // record_every + 1
     rec = np.zeros((n_slots, n_rec if n_slots else 0, N_RECORD))
     rec_len = np.zeros(n_slots, dtype=np.int64)
-    out = np.empty((n_runs, N_SUMMARY))
-    simulate_runs(grid.h, grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, params,
-                  record_slot, int(record_every), rec, rec_len, out)
-    return BatchResult(out, rec, rec_len, int(record_every))
+    kc = _pad(run_constants(params, grid.h), n_runs, axis=1)
+    slots = _pad(record_slot, n_runs)
+    if n_runs % PAD:
+        slots = slots.copy()
+        slots[n_runs:] = -1
+    if noise is None:
+        noise = np.zeros((n_runs, 0, N_NOISE))
+    noise = _pad(np.ascontiguousarray(noise, dtype=np.float64), n_runs)
+    sm = np.zeros((N_SUMMARY, kc.shape[1]))  # rows after S_PESUP are derived below
+    simulate_runs(grid.h, grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, kc, int(updates[0]) if n_runs else 0,
+                  noise, slots, int(record_every), rec, rec_len, sm)
+    sm[S_USUP], sm[S_WSUP] = disturbance_suprema(kc, sm[S_C2SUP], sm[S_CH2SUP])
+    sm[S_UPRI], sm[S_WPRI] = prior_suprema(kc, sm[S_PCSUP], sm[S_PESUP])
+    return BatchResult(np.ascontiguousarray(sm[:, :n_runs].T), rec, rec_len, int(record_every))
+
+
+def disturbance_suprema(kc: np.ndarray, c_tilde_sq_sup, c_hat_sq_sup):
+    """sup U~ and sup W from the suprema of C~^2 and C^^2 along the run.
+
+    U~(t) = sqrt(C~^2 + G~^2) + beta(t) and W(t) = |C~| + beta(t), beta = U^ 2|sin(b/2)|
+    + K_p |b| + K_d |b_rate| for roll-sensor biases b (U^ = sqrt(C^^2 + G^^2)). Without a
+    roll bias beta is constant and these are the suprema exactly; with one, sup(a + b) <=
+    sup a + sup b makes them upper bounds (still rigorous inputs to the bounds).
+    """
+    g_hat = kc[K_GHAT]
+    g_til = kc[K_G] - g_hat
+    beta = np.sqrt(c_hat_sq_sup + g_hat * g_hat) * kc[K_BANGLE] + kc[K_BCONST]
+    return np.sqrt(c_tilde_sq_sup + g_til * g_til) + beta, np.sqrt(c_tilde_sq_sup) + beta
+
+
+def prior_suprema(kc: np.ndarray, cmax_sup, ehat_sup):
+    """A priori sup U~ and sup W from the suprema of the terms of :func:`apriori_terms`:
+    U~ <= sqrt(cmax^2 + G~^2) + beta, W <= cmax + beta, beta <= sqrt(ehat^2 + G^^2) 2|sin(b/2)|
+    + K_p |b| + K_d |b_rate| (sums of suprema bound the suprema of sums)."""
+    g_hat = kc[K_GHAT]
+    g_til = kc[K_G] - g_hat
+    beta = np.sqrt(ehat_sup**2 + g_hat * g_hat) * kc[K_BANGLE] + kc[K_BCONST]
+    return np.sqrt(cmax_sup**2 + g_til * g_til) + beta, cmax_sup + beta
 
 
 def apriori(grid: InputGrid, params: np.ndarray) -> np.ndarray:
-    """(n_runs, 2) a priori suprema of U_eff and W for each parameter row."""
-    params = np.ascontiguousarray(params, dtype=np.float64)
-    out = np.empty((params.shape[0], 2))
-    apriori_suprema(grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, params, out)
-    return out
+    """(n_runs, 2) a priori suprema of U~ and W for each parameter row (no simulation)."""
+    params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+    n = params.shape[0]
+    kc = _pad(run_constants(params, grid.h), n, axis=1)
+    pc, pe = np.zeros(kc.shape[1]), np.zeros(kc.shape[1])
+    apriori_suprema(grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, kc, pc, pe)
+    return np.column_stack(prior_suprema(kc, pc, pe))[:n]

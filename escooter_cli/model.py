@@ -31,14 +31,35 @@ def model_sign(variant: str) -> float:
     return CORRECTED if variant == "corrected" else PAPER_AS_PRINTED
 
 
-def yaw_rate(v, tan_delta, wheelbase):
-    """psi_dot = v tan(delta) / w_b  [rad/s] (paper eq. Map1)."""
-    return v * tan_delta / wheelbase
+def kinematic_curvature(tan_delta, wheelbase):
+    """kappa = tan(delta) / w_b  [1/m]: the curvature the rear contact point follows."""
+    return tan_delta / wheelbase
 
 
-def yaw_acceleration(v, v_dot, tan_delta, delta_dot, wheelbase):
-    """psi_ddot = (v delta_dot (1 + tan^2 delta) + v_dot tan delta) / w_b  [rad/s^2] (eq. Map2)."""
-    return (v * delta_dot * (1.0 + tan_delta * tan_delta) + v_dot * tan_delta) / wheelbase
+def yaw_rates(v, v_dot, curvature, curvature_rate):
+    r"""Yaw rate and yaw acceleration of the rear contact point (paper eqs. Map1, Map2).
+
+    .. math:: \dot\psi = v \kappa, \qquad \ddot\psi = v \dot\kappa + \dot v \kappa,
+              \qquad \kappa = \tan\delta / w_b,
+
+    which is the paper's Map1 and Map2, since
+    d(tan delta)/dt = delta_dot (1 + tan^2 delta).
+
+    Parameters
+    ----------
+    v : speed [m/s]; v_dot : dv/dt [m/s^2]
+    curvature : tan(delta) / w_b [1/m]; curvature_rate : its time derivative [1/(m s)]
+
+    Returns
+    -------
+    psi_dot [rad/s], psi_ddot [rad/s^2]
+    """
+    return v * curvature, v * curvature_rate + v_dot * curvature
+
+
+def tan_rate(delta_dot, tan_delta):
+    """d(tan delta)/dt = delta_dot (1 + tan^2 delta)  [1/s] from the steering rate [rad/s]."""
+    return delta_dot * (1.0 + tan_delta * tan_delta)
 
 
 def centrifugal_torque(mass, com_height, com_distance, psi_dot, psi_ddot, v, sin_theta, sign):
@@ -103,8 +124,13 @@ def damping_ratio(total_inertia, kd, k_eff):
 
 
 def default_settle_time(total_inertia, kd, k_eff):
-    """Five time constants of the slowest pole of M s^2 + K_d s + K_eff [s]; 0 if unstable."""
-    if k_eff <= 0:
-        return 0.0
-    slowest = linear_poles(total_inertia, kd, k_eff)[0].real
-    return 5.0 / -slowest
+    """Five time constants of the slowest pole of M s^2 + K_d s + K_eff [s]; 0 if unstable.
+
+    Works on scalars and arrays alike.
+    """
+    M, kd, k_eff = np.asarray(total_inertia, float), np.asarray(kd, float), np.asarray(k_eff, float)
+    disc = kd * kd - 4.0 * M * k_eff
+    slowest = np.where(disc >= 0, (-kd + np.sqrt(np.maximum(disc, 0.0))) / (2.0 * M), -kd / (2.0 * M))
+    with np.errstate(divide="ignore"):
+        out = np.where(k_eff > 0, 5.0 / -np.where(k_eff > 0, slowest, -1.0), 0.0)
+    return float(out) if out.ndim == 0 else out

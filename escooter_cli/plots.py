@@ -157,3 +157,186 @@ def simulation_figures(result, stem_dir: Path, formats=("png",), register=None) 
     files += save(response_figure(result, "tau_Nm", "balancing torque tau [N m]", 1.0, "Balancing torque"),
                   stem_dir / "torque", formats, register)
     return files
+
+
+# ----------------------------------------------------------------------------- Monte Carlo
+
+
+def _grid(n: int):
+    cols = min(2, n)
+    rows = int(np.ceil(n / cols))
+    return rows, cols
+
+
+def mc_envelope_figure(mc):
+    """theta(t): percentile bands of the reservoir runs, the nominal run, the nominal bounds."""
+    ts = mc.timeseries
+    names = [c.name for c in mc.scenario.controllers]
+    colors = controller_colors(names)
+    res = ts[ts["run"] >= 0]
+    n_res = res["run"].nunique()
+    rows, cols = _grid(len(names))
+    T = mc.scenario.duration
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(rows, cols, figsize=(6.2 * cols, 3.4 * rows), squeeze=False, sharex=True)
+        for ax, n in zip(axes.ravel(), names):
+            d = res[res["controller"] == n]
+            if not d.empty:
+                wide = d.pivot_table(index="time_s", columns="run", values="theta_rad") / DEG
+                t = wide.index.to_numpy()
+                q = np.nanpercentile(wide.to_numpy(), [0, 5, 50, 95, 100], axis=1)
+                ax.fill_between(t, q[0], q[4], color=colors[n], alpha=0.15, lw=0, label="min-max")
+                ax.fill_between(t, q[1], q[3], color=colors[n], alpha=0.35, lw=0, label="5-95 %")
+                ax.plot(t, q[2], color=colors[n], lw=1.0, label="median")
+            nom = ts[(ts["run"] == -1) & (ts["controller"] == n)]
+            ax.plot(nom["time_s"], nom["theta_rad"] / DEG, "k--", lw=0.9, label="nominal")
+            settle = mc.nominal.summary.set_index("controller").loc[n, "settle_time_s"]
+            _bound_lines(ax, mc.nominal.bounds, n, "theta", "0.3", DEG, settle, T)
+            ax.set_title(n)
+            ax.set_ylabel("roll angle theta [deg]")
+            ax.set_xlim(0, T)
+            ax.legend(loc="upper right", fontsize=7)
+        for ax in axes[-1]:
+            ax.set_xlabel("time t [s]")
+        for ax in axes.ravel()[len(names):]:
+            ax.set_visible(False)
+        fig.suptitle(f"Roll angle envelope of {n_res} reservoir runs (of {mc.design.runs}); "
+                     f"grey lines: nominal run's paper (dashed) and tight (dotted) bounds", fontsize=10)
+        fig.tight_layout()
+    return fig
+
+
+def mc_ecdf_figure(mc):
+    """ECDF of measured max |theta| per controller, with ECDFs of the per-run bounds."""
+    runs = mc.runs
+    names = [c.name for c in mc.scenario.controllers]
+    colors = controller_colors(names)
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(9.5, 4.8))
+        for n in names:
+            g = runs[runs["controller"] == n]
+            for col, ls, label in (("theta_max_rad", "-", "measured"),
+                                   ("theta_paper_post_bound_rad", "--", "paper bound"),
+                                   ("theta_tight_post_bound_rad", ":", "tight bound")):
+                x = np.sort(g[col].dropna().to_numpy()) / DEG
+                if x.size:
+                    ax.step(x, np.arange(1, x.size + 1) / x.size, where="post", color=colors[n], ls=ls, lw=1.2,
+                            label=f"{n} {label}")
+        ax.set_xlabel("max |theta| after the settle time [deg]")
+        ax.set_ylabel("fraction of runs [-]")
+        ax.set_title(f"ECDF over {mc.design.runs} runs: measured peak (solid), per-run paper (dashed) and tight "
+                     f"(dotted) bounds")
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+        fig.tight_layout()
+    return fig
+
+
+def mc_scatter_figure(mc):
+    """Measured max |theta| against each bound family, per run; above y = x means violated."""
+    runs = mc.runs
+    names = [c.name for c in mc.scenario.controllers]
+    colors = controller_colors(names)
+    fams = (("paper", "paper (Theorem 1)"), ("l1", "L1 worst case"), ("tight", "tight"))
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4.6))
+        for ax, (fam, title) in zip(axes, fams):
+            col = f"theta_{fam}_post_bound_rad"
+            vcol = f"theta_{fam}_post_violated"
+            hi = 0.0
+            n_viol = 0
+            for n in names:
+                g = runs[(runs["controller"] == n) & runs[col].notna()]
+                x, y = g[col].to_numpy() / DEG, g["theta_max_rad"].to_numpy() / DEG
+                ax.scatter(x, y, s=6, alpha=0.5, color=colors[n], label=n, lw=0)
+                hi = max(hi, float(np.max(x, initial=0)), float(np.max(y, initial=0)))
+                n_viol += int(g[vcol].fillna(False).astype(bool).sum())
+            ax.plot([0, hi * 1.05], [0, hi * 1.05], "k-", lw=0.8, label="y = x")
+            ax.set_xlim(0, hi * 1.05)
+            ax.set_ylim(0, hi * 1.05)
+            ax.set_xlabel(f"{title} bound (incl. free response) [deg]")
+            ax.set_ylabel("measured max |theta| [deg]")
+            ax.set_title(f"{title}: {n_viol} violation(s)")
+        axes[0].legend(loc="upper left", fontsize=7)
+        fig.suptitle(f"Measured peak against bound, one point per run and controller ({mc.design.runs} runs)",
+                     fontsize=10)
+        fig.tight_layout()
+    return fig
+
+
+def mc_convergence_figure(mc):
+    """Running mean of max |theta| and running violation / fall probabilities with 95 % bands."""
+    from .stats import Z95, wilson_interval
+
+    runs = mc.runs
+    names = [c.name for c in mc.scenario.controllers]
+    colors = controller_colors(names)
+    with plt.rc_context(STYLE):
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.4))
+        for n in names:
+            g = runs[runs["controller"] == n].sort_values("run")
+            x = g["theta_max_rad"].to_numpy() / DEG
+            k = np.arange(1, x.size + 1)
+            mean = np.cumsum(x) / k
+            var = np.maximum(np.cumsum(x * x) / k - mean**2, 0.0) * k / np.maximum(k - 1, 1)
+            half = Z95 * np.sqrt(var / k)
+            a1.plot(k, mean, color=colors[n], lw=1.1, label=n)
+            a1.fill_between(k, mean - half, mean + half, color=colors[n], alpha=0.2, lw=0)
+            v = g["theta_paper_post_violated"].fillna(False).astype(float).to_numpy()
+            p = np.cumsum(v) / k
+            lo, hi = wilson_interval(np.cumsum(v), k)
+            a2.plot(k, p, color=colors[n], lw=1.1, label=f"{n}: paper bound on |theta| violated")
+            a2.fill_between(k, lo, hi, color=colors[n], alpha=0.15, lw=0)
+            f = g["fallen"].astype(float).to_numpy()
+            if f.any():
+                a2.plot(k, np.cumsum(f) / k, color=colors[n], ls="--", lw=1.0, label=f"{n}: fell")
+        for ax in (a1, a2):
+            ax.set_xscale("log")
+            ax.set_xlabel("number of runs [-]")
+        a1.set_ylabel("running mean of max |theta| [deg]")
+        a1.set_title("Running mean with 95 % interval (s / sqrt n)")
+        a2.set_ylabel("running probability [-]")
+        a2.set_title("Running probabilities with 95 % Wilson intervals")
+        a1.legend(fontsize=7)
+        a2.legend(fontsize=7)
+        fig.tight_layout()
+    return fig
+
+
+def mc_sensitivity_figure(mc):
+    """Spearman rank correlation of each sampled input with max |theta| and peak |tau|."""
+    sens = mc.sensitivity
+    names = [c.name for c in mc.scenario.controllers if c.name in set(sens["controller"])]
+    if not names:
+        return None
+    with plt.rc_context(STYLE):
+        n_in = max(sens.groupby("controller")["input"].nunique())
+        fig, axes = plt.subplots(len(names), 2, figsize=(12, 0.45 * n_in * len(names) + 1.6), squeeze=False)
+        for row, n in zip(axes, names):
+            for ax, out, label in zip(row, ("theta_max_rad", "tau_peak_Nm"), ("max |theta|", "peak |tau|")):
+                s = sens[(sens["controller"] == n) & (sens["output"] == out)].copy()
+                s = s.assign(order=s["spearman"].abs().fillna(0)).sort_values("order")
+                y = np.arange(len(s))
+                rho = s["spearman"].fillna(0).to_numpy()
+                err = np.vstack([rho - s["spearman_low"].fillna(0).to_numpy(),
+                                 s["spearman_high"].fillna(0).to_numpy() - rho])
+                ax.barh(y, rho, xerr=err, color=["tab:red" if r > 0 else "tab:blue" for r in rho], alpha=0.7,
+                        capsize=2)
+                ax.set_yticks(y, [lab.replace(f"controllers.{n}.", "") for lab in s["input"]], fontsize=7)
+                ax.axvline(0, color="k", lw=0.6)
+                ax.set_xlim(-1, 1)
+                ax.set_xlabel(f"Spearman rank correlation with {label} [-]")
+                ax.set_title(f"{n}: {label}")
+        fig.suptitle(f"Sensitivity ranking ({mc.design.runs} runs; bars: 95 % intervals)", fontsize=10)
+        fig.tight_layout()
+    return fig
+
+
+def montecarlo_figures(mc, stem_dir: Path, formats=("png",), register=None) -> list[str]:
+    files = simulation_figures(mc.nominal, stem_dir, formats, register)
+    for name, make in (("mc_envelope", mc_envelope_figure), ("mc_max_roll_ecdf", mc_ecdf_figure),
+                       ("mc_measured_vs_bound", mc_scatter_figure), ("mc_convergence", mc_convergence_figure),
+                       ("mc_sensitivity", mc_sensitivity_figure)):
+        fig = make(mc)
+        if fig is not None:
+            files += save(fig, stem_dir / name, formats, register)
+    return files

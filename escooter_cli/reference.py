@@ -1,7 +1,8 @@
 """A reference solution: one run integrated by ``scipy.integrate.solve_ivp``.
 
 It evaluates the planner's input functions at whatever times the adaptive solver asks
-for and calls the engine's compiled right-hand side (:func:`escooter_cli.engine.stage`),
+for and calls the engine's compiled building blocks
+(:func:`escooter_cli.engine.closed_loop_acceleration`),
 so it checks the fixed-step integration and the input grid, not a second copy of the
 model. Used by the tests and the benchmark.
 """
@@ -17,12 +18,12 @@ from .errors import SimulationError
 
 def closed_loop_rhs(planner, row: np.ndarray):
     """f(t, [theta, theta_dot]) for one parameter row, inputs evaluated at t."""
-    consts = engine.run_constants(np.ascontiguousarray(row, dtype=np.float64))
-    stage = engine.stage
+    kc = np.ascontiguousarray(engine.run_constants(row, 1.0)[:, 0])
+    accel = engine.closed_loop_acceleration
 
     def rhs(t, y):
         sig = planner.signals(t)
-        acc = stage(float(sig.v), float(sig.v_dot), float(sig.x), float(sig.y), y[0], y[1], consts)[0]
+        acc = accel(float(sig.v), float(sig.v_dot), float(sig.x), float(sig.y), y[0], y[1], kc)[0]
         return (y[1], acc)
 
     return rhs

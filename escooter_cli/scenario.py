@@ -126,13 +126,28 @@ class Estimates(StrictModel):
 
 
 class Measurement(StrictModel):
-    """Errors of the signals the controller measures: measured = scale * true + bias."""
+    """Errors of the signals the controller measures: measured = scale * true + bias + noise.
 
-    speed_scale: float = F(1.0, "1", "measured speed = speed_scale * v + speed_bias", gt=0)
+    Noise is white and Gaussian, one independent sample per control update (per integration
+    step for continuous control) and held in between; the std values are per sample. Rates
+    measured by the controller are the derivatives of the measured signals where those
+    exist (a speed scale scales dv/dt too); the steering rate has its own bias and noise.
+    """
+
+    speed_scale: float = F(1.0, "1", "measured speed = speed_scale * v + speed_bias (+ noise)", gt=0)
     speed_bias: float = F(0.0, "m/s", "additive speed error")
+    speed_noise_std: float = F(0.0, "m/s", "standard deviation of the speed noise", ge=0)
     steering_bias_deg: float = F(0.0, "deg", "additive steering-angle error", ge=-45, le=45)
+    steering_noise_std_deg: float = F(0.0, "deg", "standard deviation of the steering-angle noise", ge=0, le=45)
+    steering_rate_bias_deg_s: float = F(0.0, "deg/s", "additive steering-rate error")
+    steering_rate_noise_std_deg_s: float = F(0.0, "deg/s", "standard deviation of the steering-rate noise", ge=0)
     roll_bias_deg: float = F(0.0, "deg", "additive roll-angle error", ge=-45, le=45)
+    roll_noise_std_deg: float = F(0.0, "deg", "standard deviation of the roll-angle noise", ge=0, le=45)
     roll_rate_bias_deg_s: float = F(0.0, "deg/s", "additive roll-rate error")
+    roll_rate_noise_std_deg_s: float = F(0.0, "deg/s", "standard deviation of the roll-rate noise", ge=0)
+
+    def has_noise(self) -> bool:
+        return any(getattr(self, k) > 0 for k in type(self).model_fields if "noise_std" in k)
 
 
 class Controller(StrictModel):
@@ -146,6 +161,9 @@ class Controller(StrictModel):
     kd: float = F(80.0, "N m s/rad", "derivative gain K_d", gt=0)
     estimates: Estimates = Field(default_factory=Estimates, description="the controller's parameter estimates")
     measurement: Measurement = Field(default_factory=Measurement, description="measurement errors")
+    control_rate_hz: float | None = F(
+        None, "Hz", "sampled-data control: update rate with zero-order hold (omitted: continuous-time control)", gt=0
+    )
 
 
 # ----------------------------------------------------------------------------- inputs: speed
@@ -440,6 +458,100 @@ class Plausibility(StrictModel):
     )
 
 
+# ----------------------------------------------------------------------------- uncertainty
+
+
+class _Dist(StrictModel):
+    relative: bool = Field(
+        False, description="true: the sampled number multiplies the nominal value (e.g. mean 1.0, std 0.1)"
+    )
+
+
+class FixedDist(_Dist):
+    """A fixed value (replaces the nominal one; not a sampling dimension)."""
+
+    distribution: Literal["fixed"] = Field(description="selects this kind: fixed")
+    value: float = F(..., "key unit", "the value, in the key's unit (or a factor if relative)")
+
+
+class UniformDist(_Dist):
+    distribution: Literal["uniform"] = Field(description="selects this kind: uniform")
+    low: float = F(..., "key unit", "lower end, in the key's unit (or a factor if relative)")
+    high: float = F(..., "key unit", "upper end, in the key's unit (or a factor if relative)")
+
+    @model_validator(mode="after")
+    def _order(self):
+        if not self.high > self.low:
+            raise ValueError(f"high ({self.high}) must exceed low ({self.low})")
+        return self
+
+
+class NormalDist(_Dist):
+    distribution: Literal["normal"] = Field(description="selects this kind: normal")
+    mean: float = F(..., "key unit", "mean, in the key's unit (or a factor if relative)")
+    std: float = F(..., "key unit", "standard deviation", gt=0)
+
+
+class TruncatedNormalDist(_Dist):
+    distribution: Literal["truncated_normal"] = Field(description="selects this kind: truncated_normal")
+    mean: float = F(..., "key unit", "mean of the untruncated normal")
+    std: float = F(..., "key unit", "standard deviation of the untruncated normal", gt=0)
+    low: float = F(..., "key unit", "lower truncation point")
+    high: float = F(..., "key unit", "upper truncation point")
+
+    @model_validator(mode="after")
+    def _order(self):
+        if not self.high > self.low:
+            raise ValueError(f"high ({self.high}) must exceed low ({self.low})")
+        return self
+
+
+class LogNormalDist(_Dist):
+    """exp(N(log median, sigma^2)): positive, skewed; natural for masses and inertias."""
+
+    distribution: Literal["lognormal"] = Field(description="selects this kind: lognormal")
+    median: float = F(..., "key unit", "median, in the key's unit (or a factor if relative)", gt=0)
+    sigma: float = F(..., "1", "standard deviation of the natural logarithm", gt=0)
+
+
+Distribution = Annotated[
+    Union[FixedDist, UniformDist, NormalDist, TruncatedNormalDist, LogNormalDist],
+    Field(discriminator="distribution"),
+]
+
+
+class Uncertainty(StrictModel):
+    """Monte Carlo over parameter and measurement errors (`escooter simulate` then samples runs).
+
+    Keys of `parameters` are scenario keys: `scooter.mass`, `initial.roll_deg`,
+    `controllers.NAME.kp`, `controllers.NAME.estimates.com_height`,
+    `controllers.NAME.measurement.roll_noise_std_deg`; `controllers.*.` applies one
+    sampled value to every controller. "key unit" is the unit of the key sampled (a
+    factor when relative). Quantities are sampled independently.
+    """
+
+    runs: int = F(1000, "1", "number of sampled runs", ge=1, le=10_000_000)
+    seed: int = F(0, "1", "seed of numpy's SeedSequence: same seed, same numbers", ge=0)
+    plan: Literal["random", "latin_hypercube", "sobol"] = Field(
+        "random", description="sampling plan: independent random, Latin hypercube or scrambled Sobol (scipy.stats.qmc)"
+    )
+    replicates: int = F(
+        10, "1", "independent randomised designs for the Monte Carlo standard errors of latin_hypercube and sobol",
+        ge=2, le=1000,
+    )
+    estimates: Literal["fixed", "relative_to_truth"] = Field(
+        "fixed",
+        description="fixed: controller estimates stay as the scenario says while the truth is sampled; "
+                    "relative_to_truth: each estimate keeps its nominal ratio to the run's true value",
+    )
+    reservoir: int = F(100, "1", "sampled runs whose time series are kept (envelopes, timeseries.csv)", ge=0, le=1000)
+    reservoir_interval: float = F(0.05, "s", "interval of the kept time series (a multiple of time_step)", gt=0)
+    parameters: dict[str, Distribution] = Field(
+        default_factory=dict, description="distribution of each uncertain quantity, by scenario key"
+    )
+
+
+
 class Scenario(StrictModel):
     """A complete scenario."""
 
@@ -459,6 +571,7 @@ class Scenario(StrictModel):
     analysis: Analysis = Field(default_factory=Analysis, description="analysis settings")
     plausibility: Plausibility = Field(default_factory=Plausibility, description="warning limits")
     controllers: list[Controller] = Field(min_length=1, description="the controllers to compare")
+    uncertainty: Uncertainty | None = Field(None, description="Monte Carlo section (omitted: one deterministic run)")
 
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":
@@ -483,6 +596,25 @@ class Scenario(StrictModel):
             problems.append(
                 f"analysis.settle_time {self.analysis.settle_time} s must be smaller than duration {self.duration} s"
             )
+        for c in self.controllers:
+            if c.control_rate_hz is not None and self.time_step < self.duration:
+                k = 1.0 / (c.control_rate_hz * self.time_step)
+                if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
+                    problems.append(
+                        f"controllers.{c.name}.control_rate_hz {c.control_rate_hz} Hz: the update period must be a "
+                        f"whole number (>= 1) of time steps of {self.time_step} s"
+                    )
+        if self.uncertainty is not None:
+            u = self.uncertainty
+            k = u.reservoir_interval / self.time_step
+            if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
+                problems.append(f"uncertainty.reservoir_interval {u.reservoir_interval} s must be a whole multiple "
+                                f"of time_step {self.time_step} s")
+            names_set = {c.name for c in self.controllers}
+            for key, dist in u.parameters.items():
+                msg = check_uncertain_key(key, names_set)
+                if msg:
+                    problems.append(f"uncertainty.parameters.{key}: {msg}")
         names = [c.name for c in self.controllers]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -522,6 +654,65 @@ class Scenario(StrictModel):
             for c in self.controllers
         ]
         return self.model_copy(update={"controllers": ctrls})
+
+
+
+# ----------------------------------------------------------------------------- scenario keys
+
+_SCALAR_SECTIONS = {"scooter": Scooter, "initial": Initial}
+_CONTROLLER_SECTIONS = {"estimates": Estimates, "measurement": Measurement}
+_CONTROLLER_SCALARS = ("kp", "kd")
+
+
+def key_field(key: str):
+    """The pydantic field a sampleable key refers to, and whether it is per controller.
+
+    Returns (FieldInfo, controller_name or None, relative_key) or raises KeyError with a
+    message; relative_key is ``kp``/``estimates.mass`` for controller keys, else the key.
+    """
+    parts = key.split(".")
+    if len(parts) == 2 and parts[0] in _SCALAR_SECTIONS:
+        model = _SCALAR_SECTIONS[parts[0]]
+        if parts[1] in model.model_fields:
+            return model.model_fields[parts[1]], None, key
+    if parts[0] == "controllers" and len(parts) in (3, 4):
+        name = parts[1]
+        if len(parts) == 3 and parts[2] in _CONTROLLER_SCALARS:
+            return Controller.model_fields[parts[2]], name, parts[2]
+        if len(parts) == 4 and parts[2] in _CONTROLLER_SECTIONS:
+            model = _CONTROLLER_SECTIONS[parts[2]]
+            if parts[3] in model.model_fields:
+                return model.model_fields[parts[3]], name, f"{parts[2]}.{parts[3]}"
+    raise KeyError(key)
+
+
+def sampleable_keys() -> list[str]:
+    keys = [f"{s}.{f}" for s, m in _SCALAR_SECTIONS.items() for f in m.model_fields]
+    keys += [f"controllers.NAME.{f}" for f in _CONTROLLER_SCALARS]
+    keys += [f"controllers.NAME.{s}.{f}" for s, m in _CONTROLLER_SECTIONS.items() for f in m.model_fields]
+    return keys
+
+
+def check_uncertain_key(key: str, controller_names: set[str]) -> str | None:
+    try:
+        _, name, _ = key_field(key)
+    except KeyError:
+        return ("not a sampleable key; use one of " + ", ".join(sampleable_keys())
+                + " (NAME a controller name or *)")
+    if name is not None and name != "*" and name not in controller_names:
+        return f"no controller named {name!r} (have {', '.join(sorted(controller_names))})"
+    return None
+
+
+def field_limits(field) -> list[tuple[str, float]]:
+    """(operator, value) constraints of a field, e.g. [('gt', 0)]."""
+    out = []
+    for meta in field.metadata:
+        for attr in ("gt", "ge", "lt", "le"):
+            v = getattr(meta, attr, None)
+            if v is not None:
+                out.append((attr, float(v)))
+    return out
 
 
 # ----------------------------------------------------------------------------- loading
@@ -686,6 +877,18 @@ def _constraints(field) -> str:
     return ", ".join(out)
 
 
+def _tag_field(model) -> str | None:
+    for name in ("type", "distribution"):
+        if name in model.model_fields and typing.get_origin(model.model_fields[name].annotation) is Literal:
+            return name
+    return None
+
+
+def _tag(model) -> str | None:
+    f = _tag_field(model)
+    return typing.get_args(model.model_fields[f].annotation)[0] if f else None
+
+
 def _type_text(annotation: Any) -> tuple[str, list[type[BaseModel]]]:
     """Human-readable type and the nested models to document below this key."""
     origin = typing.get_origin(annotation)
@@ -712,10 +915,13 @@ def _type_text(annotation: Any) -> tuple[str, list[type[BaseModel]]]:
             t, m = _type_text(a)
             texts.append(t)
             models += m
-        tags = [typing.get_args(m.model_fields["type"].annotation)[0] for m in models if "type" in m.model_fields]
+        tags = [_tag(m) for m in models if _tag(m)]
         if tags and len(tags) == len(texts):
-            return "mapping with type: " + ", ".join(tags), models
+            return f"mapping with {_tag_field(models[0])}: " + ", ".join(tags), models
         return " or ".join(texts), models
+    if origin is dict:
+        t, m = _type_text(args[1])
+        return f"mapping of scenario key to ({t})", m
     if origin is list:
         t, m = _type_text(args[0])
         return f"list of {t}", m
@@ -751,13 +957,14 @@ def _document(model: type[BaseModel], heading: str, prefix: str, lines: list[str
         extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
         rows.append((key, ttext + (f" ({cons})" if cons else ""), extra.get("unit", ""),
                      _default_text(field), field.description or ""))
-        is_list = typing.get_origin(field.annotation) is list
+        origin = typing.get_origin(field.annotation)
         for m in models:
-            if is_list:
+            if origin is list:
                 children.append((f"{key}[]", f"{key}[].", m))
-            elif "type" in m.model_fields:
-                tag = typing.get_args(m.model_fields["type"].annotation)[0]
-                children.append((f"{key} (type: {tag})", f"{key}.", m))
+            elif origin is dict:
+                children.append((f"{key}.KEY ({_tag_field(m)}: {_tag(m)})", f"{key}.KEY.", m))
+            elif _tag(m):
+                children.append((f"{key} ({_tag_field(m)}: {_tag(m)})", f"{key}.", m))
             else:
                 children.append((key, f"{key}.", m))
     lines.append(f"\n### `{heading}`\n")

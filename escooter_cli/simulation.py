@@ -48,28 +48,98 @@ def loop_info(scenario: Scenario, ctrl: Controller) -> LoopInfo:
     return LoopInfo(M, G, g_hat, k_eff, poles, model.damping_ratio(M, ctrl.kd, k_eff), stable, settle)
 
 
+SCOOTER_KEYS = ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase")
+_RAD_KEYS = {"steering_bias_deg", "steering_noise_std_deg", "roll_bias_deg", "roll_noise_std_deg",
+             "steering_rate_bias_deg_s", "steering_rate_noise_std_deg_s", "roll_rate_bias_deg_s",
+             "roll_rate_noise_std_deg_s", "roll_deg", "roll_rate_deg_s"}
+_MEASUREMENT_COLUMNS = {
+    "speed_scale": "speed_scale", "speed_bias": "speed_bias", "steering_bias_deg": "steering_bias",
+    "roll_bias_deg": "roll_bias", "roll_rate_bias_deg_s": "roll_rate_bias",
+    "steering_rate_bias_deg_s": "steering_rate_bias", "speed_noise_std": "noise_speed",
+    "steering_noise_std_deg": "noise_steering", "steering_rate_noise_std_deg_s": "noise_steering_rate",
+    "roll_noise_std_deg": "noise_roll", "roll_rate_noise_std_deg_s": "noise_roll_rate",
+}
+
+
+def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int = 1,
+                 values: dict[str, np.ndarray] | None = None, factors: dict[str, np.ndarray] | None = None,
+                 estimates_mode: str = "fixed") -> np.ndarray:
+    """Engine parameter rows for ``n`` runs of one controller.
+
+    Parameters
+    ----------
+    path_mode : the inputs come from a path (the planner steers with the estimated wheelbase)
+    values : absolute per-run values overriding the scenario, keyed ``scooter.mass``,
+        ``initial.roll_deg`` (scenario level) or ``kp``, ``estimates.mass``,
+        ``measurement.roll_bias_deg`` (this controller); scenario units (degrees)
+    factors : per-run multipliers applied after ``values`` (relative distributions)
+    estimates_mode : ``fixed`` (estimates as the scenario says) or ``relative_to_truth``
+        (each estimate keeps its nominal ratio to the run's true value)
+    """
+    values = values or {}
+    factors = factors or {}
+
+    def get(key, default):
+        v = values.get(key)
+        out = np.full(n, float(default)) if v is None else np.broadcast_to(np.asarray(v, float), (n,)).copy()
+        f = factors.get(key)
+        return out if f is None else out * np.asarray(f, float)
+
+    sc, nominal_est, meas = scenario.scooter, scenario.estimates(ctrl), ctrl.measurement
+    truth = {k: get(f"scooter.{k}", getattr(sc, k)) for k in SCOOTER_KEYS}
+    est = {}
+    for k in SCOOTER_KEYS:
+        nominal = getattr(nominal_est, k)
+        base = nominal
+        if estimates_mode == "relative_to_truth" and getattr(sc, k) != 0:
+            base = truth[k] * (nominal / getattr(sc, k))
+        v = values.get(f"estimates.{k}")
+        e = np.broadcast_to(np.asarray(base if v is None else v, float), (n,)).copy()
+        f = factors.get(f"estimates.{k}")
+        est[k] = e if f is None else e * np.asarray(f, float)
+    kp, kd = get("kp", ctrl.kp), get("kd", ctrl.kd)
+    g = scenario.gravity
+    M = model.total_roll_inertia(truth["roll_inertia"], truth["mass"], truth["com_height"])
+    G = model.gravity_torque(truth["mass"], truth["com_height"], g)
+    fl = ctrl.law == "pd_fl"
+    g_hat = model.gravity_torque(est["mass"], est["com_height"], g) if fl else np.zeros(n)
+    k_eff = model.upright_stiffness(kp, G, g_hat)
+    if scenario.analysis.settle_time == "auto":
+        settle = np.asarray(model.default_settle_time(M, kd, k_eff), float) * np.ones(n)
+    else:
+        settle = np.full(n, float(scenario.analysis.settle_time))
+    rows = np.zeros((n, engine.N_PARAMS))
+    cols = {
+        "mass": truth["mass"], "com_height": truth["com_height"], "com_distance": truth["com_distance"],
+        "roll_inertia": truth["roll_inertia"], "wheelbase": truth["wheelbase"], "gravity": g,
+        "sign": model.model_sign(scenario.model),
+        "theta0": get("initial.roll_deg", scenario.initial.roll_deg) * DEG,
+        "theta_dot0": get("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s) * DEG,
+        "law": engine.LAW_FL if fl else engine.LAW_PD, "kp": kp, "kd": kd,
+        "est_mass": est["mass"], "est_com_height": est["com_height"], "est_com_distance": est["com_distance"],
+        "est_roll_inertia": est["roll_inertia"], "est_wheelbase": est["wheelbase"],
+        "alpha": est["wheelbase"] if path_mode else 1.0,
+        "settle_time": settle, "fall_angle": scenario.analysis.fall_angle_deg * DEG,
+        "update_steps": _update_steps(scenario, ctrl),
+    }
+    for key, col in _MEASUREMENT_COLUMNS.items():
+        v = get(f"measurement.{key}", getattr(meas, key))
+        cols[col] = v * DEG if key in _RAD_KEYS else v
+    for k, v in cols.items():
+        rows[:, P[k]] = v
+    return rows
+
+
+def _update_steps(scenario: Scenario, ctrl: Controller) -> int:
+    """Integration steps per control update (0: continuous-time control)."""
+    if ctrl.control_rate_hz is None:
+        return 0
+    return int(round(1.0 / (ctrl.control_rate_hz * scenario.time_step)))
+
+
 def controller_params(scenario: Scenario, ctrl: Controller, planner: Planner) -> np.ndarray:
     """The engine's parameter row for one controller on the scenario's true scooter."""
-    sc, est, meas = scenario.scooter, scenario.estimates(ctrl), ctrl.measurement
-    info = loop_info(scenario, ctrl)
-    row = np.zeros(engine.N_PARAMS)
-    values = {
-        "mass": sc.mass, "com_height": sc.com_height, "com_distance": sc.com_distance,
-        "roll_inertia": sc.roll_inertia, "wheelbase": sc.wheelbase, "gravity": scenario.gravity,
-        "sign": model.model_sign(scenario.model),
-        "theta0": scenario.initial.roll_deg * DEG, "theta_dot0": scenario.initial.roll_rate_deg_s * DEG,
-        "law": engine.LAW_FL if ctrl.law == "pd_fl" else engine.LAW_PD, "kp": ctrl.kp, "kd": ctrl.kd,
-        "est_mass": est.mass, "est_com_height": est.com_height, "est_com_distance": est.com_distance,
-        "est_roll_inertia": est.roll_inertia, "est_wheelbase": est.wheelbase,
-        "alpha": planner.alpha(est.wheelbase),
-        "speed_scale": meas.speed_scale, "speed_bias": meas.speed_bias,
-        "steering_bias": meas.steering_bias_deg * DEG, "roll_bias": meas.roll_bias_deg * DEG,
-        "roll_rate_bias": meas.roll_rate_bias_deg_s * DEG,
-        "settle_time": info.settle_time, "fall_angle": scenario.analysis.fall_angle_deg * DEG,
-    }
-    for k, v in values.items():
-        row[P[k]] = v
-    return row
+    return build_params(scenario, ctrl, planner.path_mode, 1)[0]
 
 
 @dataclass
@@ -161,19 +231,29 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def assumption_problems(scenario: Scenario, ctrl: Controller, info: LoopInfo) -> dict[str, list[str]]:
-    """Unmet assumptions of each bound family for one controller (empty list: all met)."""
+def assumption_problems(scenario: Scenario, ctrl: Controller, stable: bool = True,
+                        noisy: bool | None = None) -> dict[str, list[str]]:
+    """Unmet assumptions of each bound family for one controller (empty list: all met).
+
+    The bounds assume continuous-time control without sensor noise of unbounded size;
+    the paper's and the tight bound assume a stable upright (the L1 bound does not:
+    |C cos theta + G sin theta| <= sqrt(C^2 + G^2) for every theta).
+    """
     common: list[str] = []
+    if noisy if noisy is not None else ctrl.measurement.has_noise():
+        common.append("unbounded (Gaussian) sensor noise")
+    if ctrl.control_rate_hz is not None:
+        common.append(f"sampled-data control at {ctrl.control_rate_hz:g} Hz, not continuous-time")
     out = {"paper": list(common), "l1": list(common), "tight": list(common)}
-    if not info.stable:
+    if not stable:
         out["paper"].append("upright unstable in the linearised loop")
         out["tight"].append("upright unstable in the linearised loop")
     return out
 
 
-def bound_inputs(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) -> bnd.BoundInputs:
-    """Per-run inputs of :func:`escooter_cli.bounds.evaluate` from a batch's summaries."""
-    p, s = prep.params, batch.summary
+def bound_inputs(params: np.ndarray, summary: np.ndarray, prior: np.ndarray) -> bnd.BoundInputs:
+    """Per-run inputs of :func:`escooter_cli.bounds.evaluate` from parameter rows and summaries."""
+    p, s = params, summary
     M = p[:, P["roll_inertia"]] + p[:, P["mass"]] * p[:, P["com_height"]] ** 2
     G = p[:, P["mass"]] * p[:, P["gravity"]] * p[:, P["com_height"]]
     g_hat = np.where(p[:, P["law"]] == engine.LAW_FL,
@@ -194,11 +274,11 @@ RIGOROUS = {"paper": False, "l1": True, "tight": True}
 
 
 def _bounds_frame(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) -> pd.DataFrame:
-    res = bnd.evaluate(bound_inputs(prep, batch, prior))
+    res = bnd.evaluate(bound_inputs(prep.params, batch.summary, prior))
     rows = []
     sc = prep.scenario
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
-        unmet = assumption_problems(sc, c, info)
+        unmet = assumption_problems(sc, c, info.stable)
         for q in bnd.QUANTITIES:
             for fam in bnd.FAMILIES:
                 for sup in bnd.SUPREMA:
@@ -232,36 +312,38 @@ def _bounds_frame(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) 
     return frame
 
 
+def timeseries_frame(sc: Scenario, grid: engine.InputGrid, row: np.ndarray, name: str, rec: np.ndarray,
+                     every: int) -> pd.DataFrame:
+    """Tidy time series of one recorded run: the recorded state plus the inputs it saw."""
+    n = rec.shape[0]
+    t = np.arange(n) * every * grid.h
+    k = 2 * every * np.arange(n)
+    alpha = row[P["alpha"]]
+    v, vd = grid.v[k], grid.v_dot[k]
+    tan_d = alpha * grid.x[k]
+    delta = np.arctan(tan_d)
+    ddot = alpha * grid.y[k] / (1.0 + tan_d * tan_d)
+    wb = row[P["wheelbase"]]
+    psid, psidd = model.yaw_rates(v, vd, model.kinematic_curvature(tan_d, wb),
+                                  model.kinematic_curvature(alpha * grid.y[k], wb))
+    G = model.gravity_torque(row[P["mass"]], row[P["com_height"]], row[P["gravity"]])
+    c_true = rec[:, engine.R["c_true"]]
+    return pd.DataFrame({
+        "time_s": t, "controller": name,
+        "theta_rad": rec[:, engine.R["theta"]], "theta_dot_rad_s": rec[:, engine.R["theta_dot"]],
+        "tau_Nm": rec[:, engine.R["tau"]],
+        "delta_rad": delta, "delta_dot_rad_s": ddot, "v_m_s": v, "v_dot_m_s2": vd,
+        "psi_dot_rad_s": psid, "psi_ddot_rad_s2": psidd,
+        "C_Nm": c_true, "U_Nm": np.sqrt(c_true**2 + G**2),
+        "C_tilde_Nm": rec[:, engine.R["c_tilde"]], "U_tilde_Nm": rec[:, engine.R["u_eff"]],
+    })
+
+
 def _timeseries_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
-    sc, grid = prep.scenario, prep.grid
-    every = batch.record_every
-    frames = []
-    t_all = np.arange(grid.n_steps // every + 1) * every * grid.h
-    for j, c in enumerate(sc.controllers):
-        n = int(batch.record_len[j])
-        rec = batch.records[j, :n]
-        t = t_all[:n]
-        k = 2 * every * np.arange(n)
-        row = prep.params[j]
-        alpha = row[P["alpha"]]
-        v, vd = grid.v[k], grid.v_dot[k]
-        tan_d = alpha * grid.x[k]
-        delta = np.arctan(tan_d)
-        ddot = alpha * grid.y[k] / (1.0 + tan_d * tan_d)
-        wb = sc.scooter.wheelbase
-        psid = model.yaw_rate(v, tan_d, wb)
-        psidd = model.yaw_acceleration(v, vd, tan_d, ddot, wb)
-        G = model.gravity_torque(sc.scooter.mass, sc.scooter.com_height, sc.gravity)
-        c_true = rec[:, engine.R["c_true"]]
-        frames.append(pd.DataFrame({
-            "time_s": t, "controller": c.name,
-            "theta_rad": rec[:, engine.R["theta"]], "theta_dot_rad_s": rec[:, engine.R["theta_dot"]],
-            "tau_Nm": rec[:, engine.R["tau"]],
-            "delta_rad": delta, "delta_dot_rad_s": ddot, "v_m_s": v, "v_dot_m_s2": vd,
-            "psi_dot_rad_s": psid, "psi_ddot_rad_s2": psidd,
-            "C_Nm": c_true, "U_Nm": np.sqrt(c_true**2 + G**2),
-            "C_tilde_Nm": rec[:, engine.R["c_tilde"]], "U_tilde_Nm": rec[:, engine.R["u_eff"]],
-        }))
+    sc = prep.scenario
+    frames = [timeseries_frame(sc, prep.grid, prep.params[j], c.name,
+                               batch.records[j, : int(batch.record_len[j])], batch.record_every)
+              for j, c in enumerate(sc.controllers)]
     return pd.concat(frames, ignore_index=True)
 
 
@@ -291,7 +373,8 @@ def _geometry(prep: Prepared):
         start = (0.0, 0.0)
     for j, c in enumerate(sc.controllers):
         alpha = prep.params[j, P["alpha"]]
-        psid = model.yaw_rate(grid.v, alpha * grid.x, sc.scooter.wheelbase)
+        psid, _ = model.yaw_rates(grid.v, grid.v_dot, model.kinematic_curvature(alpha * grid.x, sc.scooter.wheelbase),
+                                  model.kinematic_curvature(alpha * grid.y, sc.scooter.wheelbase))
         x, y = _trajectory(t, grid.v, psid, heading)
         trajectories[c.name] = (x[::20] + start[0], y[::20] + start[1])
     return trajectories, path_xy
@@ -309,7 +392,8 @@ def _warnings(prep: Prepared, batch: engine.BatchResult, summary: pd.DataFrame) 
             continue
         seen_alpha[alpha] = c.name
         tan_d = alpha * grid.x
-        psid = model.yaw_rate(grid.v, tan_d, sc.scooter.wheelbase)
+        psid, _ = model.yaw_rates(grid.v, grid.v_dot, model.kinematic_curvature(tan_d, sc.scooter.wheelbase),
+                                  model.kinematic_curvature(alpha * grid.y, sc.scooter.wheelbase))
         lat = np.abs(grid.v * psid)
         limit = lim.friction_coefficient * sc.gravity
         if lat.max() > limit:
@@ -358,6 +442,30 @@ def _identical_notes(prep: Prepared) -> list[str]:
     return notes
 
 
+def noise_updates(n_steps: int, update_steps: int) -> int:
+    """Number of noise samples a run draws: one per control update (per step if continuous)."""
+    return n_steps + 1 if update_steps == 0 else n_steps // update_steps + 1
+
+
+def nominal_noise(prep: Prepared) -> np.ndarray | None:
+    """Noise of the nominal run of each noisy controller, from its own stream of the seed
+    (``uncertainty.seed``, 0 without an uncertainty section); None when nobody is noisy."""
+    from .uncertainty import NOMINAL_KEY
+
+    sc = prep.scenario
+    noisy = [c.measurement.has_noise() for c in sc.controllers]
+    if not any(noisy):
+        return None
+    seed = sc.uncertainty.seed if sc.uncertainty is not None else 0
+    n_upd = max(noise_updates(prep.grid.n_steps, int(r[P["update_steps"]])) for r in prep.params)
+    out = np.zeros((len(sc.controllers), n_upd, engine.N_NOISE))
+    for j, is_noisy in enumerate(noisy):
+        if is_noisy:
+            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(NOMINAL_KEY, j)))
+            out[j] = rng.standard_normal((n_upd, engine.N_NOISE))
+    return out
+
+
 def simulate(scenario: Scenario) -> SimulationResult:
     """Simulate every controller of a scenario (one deterministic run each).
 
@@ -374,8 +482,8 @@ def simulate(scenario: Scenario) -> SimulationResult:
     sc = prep.scenario
     every = int(round(sc.analysis.output_interval / sc.time_step))
     slots = np.arange(len(sc.controllers), dtype=np.int64)
-    batch = engine.run_batch(prep.grid, prep.params, slots, every)
-    prior = engine.apriori(prep.grid, prep.params)
+    batch = engine.run_batch(prep.grid, prep.params, slots, every, nominal_noise(prep))
+    prior = batch.summary[:, [S["u_prior"], S["w_prior"]]]
     summary = _summary_frame(prep, batch)
     timeseries = _timeseries_frame(prep, batch)
     warnings = _warnings(prep, batch, summary)

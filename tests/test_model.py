@@ -103,19 +103,34 @@ def test_paper_check_values():
 
 
 def test_yaw_maps_match_differentiation_of_map1():
-    """psi_dd (Map2) is the time derivative of psi_d (Map1) for smooth v(t), delta(t)."""
+    """psi_dd is the time derivative of psi_d (Map1) and equals the paper's Map2."""
     t = sp.symbols("t")
     wb = sp.Rational(84, 100)
     v = 2 + sp.sin(t)
     delta = sp.Rational(1, 10) * sp.cos(2 * t)
     psid = v * sp.tan(delta) / wb
     psidd = sp.diff(psid, t)
+    map2 = v / wb * sp.diff(delta, t) * (1 + sp.tan(delta) ** 2) + sp.diff(v, t) / wb * sp.tan(delta)
     for tv in np.linspace(0, 5, 11):
         vv, vdv = float(v.subs(t, tv)), float(sp.diff(v, t).subs(t, tv))
         dv, ddv = float(delta.subs(t, tv)), float(sp.diff(delta, t).subs(t, tv))
-        assert model.yaw_rate(vv, np.tan(dv), 0.84) == pytest.approx(float(psid.subs(t, tv)), rel=1e-12)
-        assert model.yaw_acceleration(vv, vdv, np.tan(dv), ddv, 0.84) == pytest.approx(float(psidd.subs(t, tv)),
-                                                                                     rel=1e-10, abs=1e-12)
+        a, b = model.yaw_rates(vv, vdv, model.kinematic_curvature(np.tan(dv), 0.84),
+                               model.kinematic_curvature(model.tan_rate(ddv, np.tan(dv)), 0.84))
+        assert a == pytest.approx(float(psid.subs(t, tv)), rel=1e-12)
+        assert b == pytest.approx(float(psidd.subs(t, tv)), rel=1e-10, abs=1e-12)
+        assert b == pytest.approx(float(map2.subs(t, tv)), rel=1e-10, abs=1e-12)
+
+
+def test_centrifugal_torque_is_affine_in_sin_theta():
+    """The engine splits C = c1 + c2 sin(theta); this must stay exact if the model changes."""
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        args = rng.uniform(0.1, 2, 6)
+        s = rng.uniform(-1, 1)
+        for sign in (model.CORRECTED, model.PAPER_AS_PRINTED):
+            c0 = model.centrifugal_torque(*args, 0.0, sign)
+            c1 = model.centrifugal_torque(*args, 1.0, sign)
+            assert model.centrifugal_torque(*args, s, sign) == pytest.approx(c0 + s * (c1 - c0), rel=1e-12, abs=1e-12)
 
 
 def test_pd_and_fl_pd_laws():

@@ -1,0 +1,413 @@
+"""Monte Carlo studies: many sampled runs of every controller, summarised with intervals.
+
+``run_montecarlo(scenario)`` draws the design once for all runs, cuts the runs into
+chunks, integrates each chunk in the batched engine (in this process, in worker processes
+or on a Dask cluster), and keeps per-run summaries only, plus the time series of the
+nominal run and of a bounded reservoir of sampled runs. The results are identical for
+any chunk size and any number of workers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from . import bounds as bnd
+from . import engine
+from . import stats as st
+from .engine import P, S
+from .errors import ScenarioError, SimulationError
+from .executor import SerialExecutor
+from .inputs import DEG
+from .scenario import Scenario
+from .simulation import (SimulationResult, assumption_problems, bound_inputs, build_params, noise_updates,
+                         prepare, simulate, timeseries_frame)
+from .uncertainty import Design, check_sampled_ranges, make_design, noise_stream, reservoir_runs
+
+#: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
+NOISE_BUDGET = 64 * 2**20
+
+
+# ----------------------------------------------------------------------------- the plan
+
+
+@dataclass
+class Plan:
+    """Read-only data shared by all chunks of a study (sent once to each worker)."""
+
+    grid: engine.InputGrid
+    seed: int
+    noisy: np.ndarray            # (n_ctrl,) bool: the controller draws noise
+    n_updates: np.ndarray        # (n_ctrl,) noise samples per run
+    record_every: int
+
+
+@dataclass
+class Task:
+    start: int                   # first run index of the chunk
+    params: np.ndarray           # (n_ctrl, n, N_PARAMS)
+    reservoir: np.ndarray        # run indices in [start, start + n) whose series are kept
+
+
+@dataclass
+class ChunkResult:
+    start: int
+    summary: np.ndarray          # (n, n_ctrl, N_SUMMARY)
+    prior: np.ndarray            # (n, n_ctrl, 2)
+    records: np.ndarray          # (n_ctrl, n_reservoir, n_rec, N_RECORD)
+    record_len: np.ndarray       # (n_ctrl, n_reservoir)
+    reservoir: np.ndarray
+
+
+def run_chunk(plan: Plan, task: Task) -> ChunkResult:
+    """Integrate one chunk of runs for every controller (a pure function of plan and task)."""
+    n_ctrl, n, _ = task.params.shape
+    summary = np.empty((n, n_ctrl, engine.N_SUMMARY))
+    prior = np.empty((n, n_ctrl, 2))
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[task.reservoir - task.start] = np.arange(task.reservoir.size)
+    n_rec = plan.grid.n_steps // plan.record_every + 1
+    records = np.zeros((n_ctrl, task.reservoir.size, n_rec, engine.N_RECORD))
+    record_len = np.zeros((n_ctrl, task.reservoir.size), dtype=np.int64)
+    for j in range(n_ctrl):
+        noise = None
+        if plan.noisy[j]:
+            noise = np.empty((n, int(plan.n_updates[j]), engine.N_NOISE))
+            for i in range(n):
+                noise[i] = noise_stream(plan.seed, task.start + i, j).standard_normal(noise.shape[1:])
+        res = engine.run_batch(plan.grid, task.params[j], slot, plan.record_every, noise)
+        summary[:, j] = res.summary
+        prior[:, j] = res.summary[:, [S["u_prior"], S["w_prior"]]]
+        if task.reservoir.size:
+            records[j] = res.records
+            record_len[j] = res.record_len
+    return ChunkResult(task.start, summary, prior, records, record_len, task.reservoir)
+
+
+# ----------------------------------------------------------------------------- the result
+
+
+@dataclass
+class MonteCarloResult:
+    """Result of :func:`run_montecarlo`.
+
+    Attributes
+    ----------
+    nominal : the deterministic run of the nominal scenario (all its tables and figures)
+    runs : one row per run and controller (sampled values, measured peaks, bounds, flags)
+    summary : per controller and metric: mean, std, quantiles, standard errors, intervals
+    sensitivity : Spearman and partial rank correlations of each sampled input with
+        measured max |theta| and peak |tau|, with 95 % intervals
+    timeseries : the nominal (run -1) and reservoir runs' time series
+    design : the sampling design
+    notes : statements for the reader (independence, identical controllers, Sobol sizes)
+    """
+
+    scenario: Scenario
+    nominal: SimulationResult
+    runs: pd.DataFrame
+    summary: pd.DataFrame
+    sensitivity: pd.DataFrame
+    timeseries: pd.DataFrame
+    design: Design
+    reservoir: np.ndarray
+    notes: list[str] = field(default_factory=list)
+    wall_time_s: float = 0.0
+    workers: int = 1
+
+    def to_pandas(self) -> pd.DataFrame:
+        return self.runs
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def _final_values(scenario: Scenario, params: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-run values in scenario units, by relative key, for range checks and runs.csv."""
+    deg = 1.0 / DEG
+    cols = {
+        "scooter.mass": ("mass", 1), "scooter.com_height": ("com_height", 1),
+        "scooter.com_distance": ("com_distance", 1), "scooter.roll_inertia": ("roll_inertia", 1),
+        "scooter.wheelbase": ("wheelbase", 1), "initial.roll_deg": ("theta0", deg),
+        "initial.roll_rate_deg_s": ("theta_dot0", deg), "kp": ("kp", 1), "kd": ("kd", 1),
+        "estimates.mass": ("est_mass", 1), "estimates.com_height": ("est_com_height", 1),
+        "estimates.com_distance": ("est_com_distance", 1), "estimates.roll_inertia": ("est_roll_inertia", 1),
+        "estimates.wheelbase": ("est_wheelbase", 1),
+        "measurement.speed_scale": ("speed_scale", 1), "measurement.speed_bias": ("speed_bias", 1),
+        "measurement.speed_noise_std": ("noise_speed", 1),
+        "measurement.steering_bias_deg": ("steering_bias", deg),
+        "measurement.steering_noise_std_deg": ("noise_steering", deg),
+        "measurement.steering_rate_bias_deg_s": ("steering_rate_bias", deg),
+        "measurement.steering_rate_noise_std_deg_s": ("noise_steering_rate", deg),
+        "measurement.roll_bias_deg": ("roll_bias", deg), "measurement.roll_noise_std_deg": ("noise_roll", deg),
+        "measurement.roll_rate_bias_deg_s": ("roll_rate_bias", deg),
+        "measurement.roll_rate_noise_std_deg_s": ("noise_roll_rate", deg),
+    }
+    return {k: params[:, P[c]] * f for k, (c, f) in cols.items()}
+
+
+def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndarray:
+    """(n_ctrl, runs, N_PARAMS) parameter rows of every sampled run; checks the sampled ranges."""
+    unc = scenario.uncertainty
+    out = []
+    finals = {}
+    for ctrl in scenario.controllers:
+        values, factors = design.per_controller(ctrl.name)
+        rows = build_params(scenario, ctrl, path_mode, design.runs, values, factors, unc.estimates)
+        out.append(rows)
+        finals[ctrl.name] = _final_values(scenario, rows)
+    check_sampled_ranges(scenario, design, finals)
+    params = np.stack(out)
+    long = params[:, :, P["settle_time"]] >= scenario.duration
+    if long.any():
+        j, i = np.argwhere(long)[0]
+        raise ScenarioError([(
+            "analysis.settle_time",
+            f"the automatic settle time reaches {params[j, i, P['settle_time']]:.4g} s in {int(long.sum())} sampled "
+            f"run(s) (first: run {i}, controller {scenario.controllers[j].name}), not shorter than the duration "
+            f"{scenario.duration} s; set analysis.settle_time or lengthen the run",
+        )])
+    return params
+
+
+def default_chunk_size(runs: int, workers: int, noise_bytes_per_run: int) -> int:
+    """Enough chunks to keep every worker busy (about 4 each), none larger than the noise budget."""
+    size = max(16, min(4096, math.ceil(runs / max(1, 4 * workers))))
+    if noise_bytes_per_run:
+        size = max(1, min(size, NOISE_BUDGET // noise_bytes_per_run))
+    return size
+
+
+def make_tasks(params: np.ndarray, reservoir: np.ndarray, chunk: int) -> list[Task]:
+    runs = params.shape[1]
+    tasks = []
+    for start in range(0, runs, chunk):
+        stop = min(runs, start + chunk)
+        res = reservoir[(reservoir >= start) & (reservoir < stop)]
+        tasks.append(Task(start, np.ascontiguousarray(params[:, start:stop]), res))
+    return tasks
+
+
+def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None = None, executor=None,
+                   chunk_size: int | None = None, progress=None) -> MonteCarloResult:
+    """Monte Carlo study of a scenario with an ``uncertainty`` section.
+
+    Parameters
+    ----------
+    runs, seed : override ``uncertainty.runs`` and ``uncertainty.seed``
+    executor : :mod:`escooter_cli.executor` executor (default: serial in this process)
+    chunk_size : runs per chunk (default: from the run count, workers and noise memory)
+    progress : callable(done_runs, total_runs), called as chunks complete
+    """
+    import time
+
+    t0 = time.perf_counter()
+    if scenario.uncertainty is None:
+        raise SimulationError("the scenario has no uncertainty section: nothing to sample")
+    unc = scenario.uncertainty
+    if runs is not None or seed is not None:
+        upd = {}
+        if runs is not None:
+            upd["runs"] = int(runs)
+        if seed is not None:
+            upd["seed"] = int(seed)
+        scenario = scenario.model_copy(update={"uncertainty": unc.model_copy(update=upd)})
+        unc = scenario.uncertainty
+    if unc.runs < 1:
+        raise ScenarioError([("uncertainty.runs", f"must be at least 1, got {unc.runs}")])
+    nominal = simulate(scenario)
+    prep = nominal.prepared
+    sc = prep.scenario
+    design = make_design(sc)
+    params = study_params(sc, design, prep.planner.path_mode)
+    n_ctrl = len(sc.controllers)
+    noisy = np.array([bool(np.any(params[j][:, [P[k] for k in ("noise_roll", "noise_roll_rate", "noise_speed",
+                                                                    "noise_steering", "noise_steering_rate")]] > 0))
+                      for j in range(n_ctrl)])
+    n_upd = np.array([noise_updates(prep.grid.n_steps, int(params[j, 0, P["update_steps"]])) for j in range(n_ctrl)])
+    every = int(round(unc.reservoir_interval / sc.time_step))
+    plan = Plan(prep.grid, design.seed, noisy, n_upd, every)
+    reservoir = reservoir_runs(design.seed, design.runs, unc.reservoir)
+    executor = executor or SerialExecutor()
+    bytes_per_run = int(sum(n_upd[j] * engine.N_NOISE * 8 for j in range(n_ctrl) if noisy[j]))
+    chunk = chunk_size or default_chunk_size(design.runs, getattr(executor, "workers", 1), bytes_per_run)
+    tasks = make_tasks(params, reservoir, int(chunk))
+    done = [0]
+
+    def on_done(i, res):
+        done[0] += res.summary.shape[0]
+        if progress:
+            progress(done[0], design.runs)
+
+    results = executor.map(run_chunk, plan, tasks, on_done)
+    results.sort(key=lambda r: r.start)
+    got = sum(r.summary.shape[0] for r in results)
+    if got != design.runs or [r.start for r in results] != [t.start for t in tasks]:
+        raise SimulationError(f"the executor returned {got} of {design.runs} runs; refusing to write a partial study")
+    summary = np.concatenate([r.summary for r in results], axis=0)     # (runs, n_ctrl, N_SUMMARY)
+    prior = np.concatenate([r.prior for r in results], axis=0)
+    mc = _assemble(sc, design, params, summary, prior, results, reservoir, nominal, every)
+    mc.wall_time_s = time.perf_counter() - t0
+    mc.workers = getattr(executor, "workers", 1)
+    return mc
+
+
+# ----------------------------------------------------------------------------- tables
+
+METRICS = (
+    ("theta_max_rad", "theta_max", 1.0), ("theta_max_time_s", "theta_max_time", 1.0),
+    ("theta_dot_max_rad_s", "theta_dot_max", 1.0), ("tau_peak_Nm", "tau_peak", 1.0),
+)
+FAM_LABEL = {"paper": "paper", "l1": "l1", "tight": "tight"}
+SUP_LABEL = {"a_posteriori": "post", "a_priori": "prior"}
+
+
+def bound_columns(q: str, fam: str, sup: str) -> tuple[str, str, str]:
+    unit = "rad" if q == "theta" else "rad_s"
+    stem = f"{q}_{FAM_LABEL[fam]}_{SUP_LABEL[sup]}"
+    return f"{stem}_bound_{unit}", f"{stem}_ratio", f"{stem}_violated"
+
+
+def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.ndarray,
+               prior: np.ndarray) -> pd.DataFrame:
+    """One row per run and controller: sampled values, measured peaks, every bound, flags."""
+    frames = []
+    for j, ctrl in enumerate(sc.controllers):
+        s = summary[:, j]
+        p = params[j]
+        fallen = s[:, S["fallen"]] > 0
+        t_run = s[:, S["end_time"]]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms = np.where(t_run > 0, np.sqrt(s[:, S["tau_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
+                           s[:, S["tau_peak"]])
+        cols = {"run": np.arange(design.runs), "controller": ctrl.name, "replicate": design.replicate}
+        finals = _final_values(sc, p)
+        for d in design.dims:
+            if d.controller is None or d.applies_to(ctrl.name):
+                cols[d.column] = finals[d.rel_key] if d.rel_key in finals else design.values[:, design.dims.index(d)]
+        for name, key, _ in METRICS:
+            cols[name] = s[:, S[key]]
+        cols["tau_rms_Nm"] = rms
+        cols["settle_time_s"] = p[:, P["settle_time"]]
+        M = p[:, P["roll_inertia"]] + p[:, P["mass"]] * p[:, P["com_height"]] ** 2
+        G = p[:, P["mass"]] * p[:, P["gravity"]] * p[:, P["com_height"]]
+        g_hat = np.where(p[:, P["law"]] == engine.LAW_FL,
+                         p[:, P["est_mass"]] * p[:, P["gravity"]] * p[:, P["est_com_height"]], 0.0)
+        cols["k_eff_Nm_rad"] = p[:, P["kp"]] - G + g_hat
+        cols["upright_stable"] = cols["k_eff_Nm_rad"] > 0
+        cols["fallen"] = fallen
+        cols["fall_time_s"] = np.where(fallen, s[:, S["fall_time"]], np.nan)
+        cols["nonfinite"] = s[:, S["nonfinite"]] > 0
+        res = bnd.evaluate(bound_inputs(p, s, prior[:, j]))
+        for (q, fam, sup), r in res.items():
+            b, ratio, viol = bound_columns(q, fam, sup)
+            cols[b] = r["total"]
+            cols[ratio] = r["ratio"]
+            cols[viol] = pd.array(np.where(r["available"], r["violated"], None), dtype="boolean")
+        cols["M_kgm2"] = M
+        frames.append(pd.DataFrame(cols))
+    return pd.concat(frames, ignore_index=True)
+
+
+def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFrame:
+    """Per controller and metric: statistics with Monte Carlo standard errors and intervals."""
+    rows = []
+    rep_for_se = design.replicate if design.plan != "random" else None
+    cont = [m[0] for m in METRICS] + ["tau_rms_Nm"] + [bound_columns(q, f, "a_posteriori")[i]
+                                                       for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)]
+    for ctrl in sc.controllers:
+        g = runs[runs["controller"] == ctrl.name]
+        rep = g["replicate"].to_numpy() if rep_for_se is not None else None
+        for col in cont:
+            x = g[col].to_numpy(dtype=float)
+            ok = np.isfinite(x)
+            if not ok.any():
+                rows.append({"controller": ctrl.name, "metric": col, "kind": "continuous", "n": 0,
+                             "note": "not available in any run"})
+                continue
+            d = st.describe(x[ok], rep[ok] if rep is not None else None)
+            rows.append({"controller": ctrl.name, "metric": col, "kind": "continuous", **d,
+                         "interval": "mean +- 1.96 SE" + (" (replicates)" if rep is not None else ""),
+                         "note": "" if ok.all() else f"{int((~ok).sum())} runs without a value"})
+        binaries = [("fallen", "fell")]
+        for q in bnd.QUANTITIES:
+            for f in bnd.FAMILIES:
+                for sup in bnd.SUPREMA:
+                    binaries.append((bound_columns(q, f, sup)[2], f"{q} {f} bound ({sup}) violated"))
+        for col, label in binaries:
+            x = g[col]
+            known = x.notna().to_numpy()
+            k = int(x[known].astype(bool).sum())
+            n = int(known.sum())
+            if n == 0:
+                rows.append({"controller": ctrl.name, "metric": f"P({col})", "kind": "probability", "n": 0,
+                             "note": "bound not available in any run"})
+                continue
+            lo, hi = st.wilson_interval(k, n)
+            xs = x[known].astype(float).to_numpy()
+            se = st.mean_standard_error(xs, rep[known] if rep is not None else None) if n > 1 else float("nan")
+            rows.append({"controller": ctrl.name, "metric": f"P({col})", "kind": "probability", "n": n,
+                         "mean": k / n, "count": k, "ci_low": float(lo), "ci_high": float(hi), "mean_se": se,
+                         "interval": "Wilson 95 %",
+                         "note": label + ("" if n == len(x) else f"; {len(x) - n} runs without this bound")})
+    cols = ["controller", "metric", "kind", "n", "count", "mean", "std", "q05", "q50", "q95", "q99", "mean_se",
+            "ci_low", "ci_high", "interval", "note"]
+    df = pd.DataFrame(rows)
+    for c in cols:
+        if c not in df:
+            df[c] = np.nan
+    df["count"] = df["count"].astype("Int64")
+    return df[cols]
+
+
+def sensitivity_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFrame:
+    rows = []
+    for ctrl in sc.controllers:
+        g = runs[runs["controller"] == ctrl.name]
+        dims = [d for d in design.dims if (d.controller is None or d.applies_to(ctrl.name)) and d.column in g]
+        if not dims:
+            continue
+        X = np.column_stack([g[d.column].to_numpy(float) for d in dims])
+        for out in ("theta_max_rad", "tau_peak_Nm"):
+            y = g[out].to_numpy(float)
+            pr = st.prcc_with_ci(X, y)
+            for k, d in enumerate(dims):
+                rho, lo, hi = st.spearman_with_ci(X[:, k], y)
+                rows.append({"controller": ctrl.name, "output": out, "input": d.column,
+                             "spearman": rho, "spearman_low": lo, "spearman_high": hi,
+                             "prcc": pr[k, 0], "prcc_low": pr[k, 1], "prcc_high": pr[k, 2]})
+    return pd.DataFrame(rows, columns=["controller", "output", "input", "spearman", "spearman_low",
+                                       "spearman_high", "prcc", "prcc_low", "prcc_high"])
+
+
+def _assemble(sc, design, params, summary, prior, results, reservoir, nominal, every) -> MonteCarloResult:
+    runs = runs_frame(sc, design, params, summary, prior)
+    summ = summary_frame(sc, runs, design)
+    sens = sensitivity_frame(sc, runs, design)
+    # reservoir time series
+    frames = [nominal.timeseries.assign(run=-1)]
+    for r in results:
+        for s_idx, run in enumerate(r.reservoir):
+            for j, ctrl in enumerate(sc.controllers):
+                n = int(r.record_len[j, s_idx])
+                frames.append(timeseries_frame(sc, nominal.prepared.grid, params[j, run], ctrl.name,
+                                               r.records[j, s_idx, :n], every).assign(run=int(run)))
+    ts = pd.concat(frames, ignore_index=True)
+    ts = ts[["run"] + [c for c in ts.columns if c != "run"]]
+    notes = [
+        f"{design.runs} runs, plan {design.plan}"
+        + (f" in {design.n_replicates} independent replicates" if design.plan != "random" else "")
+        + f", seed {design.seed}; the {len(design.dims)} uncertain quantities are sampled independently"
+        + (f" ({', '.join(d.key for d in design.dims)})" if design.dims else ""),
+        f"estimates: {sc.uncertainty.estimates}",
+    ] + list(design.warnings) + list(nominal.notes)
+    for j, ctrl in enumerate(sc.controllers):
+        unmet = assumption_problems(sc, ctrl, True, bool(np.any(
+            params[j][:, [P[k] for k in ("noise_roll", "noise_roll_rate", "noise_speed", "noise_steering",
+                                         "noise_steering_rate")]] > 0)))["l1"]
+        if unmet:
+            notes.append(f"{ctrl.name}: bounds are not guarantees here ({'; '.join(unmet)})")
+    return MonteCarloResult(sc, nominal, runs, summ, sens, ts, design, reservoir, notes)
