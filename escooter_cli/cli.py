@@ -254,8 +254,11 @@ def simulate(
                                     progress=progress)
             except KeyboardInterrupt:
                 bar.stop()
+                executor.close(wait=False)
                 err_console.print(f"interrupted after {done[0]} of {total} runs; nothing was written", markup=False)
                 raise typer.Exit(130)
+            finally:
+                executor.close()
         with outputs.output_dir(target, force) as od:
             write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
             od.write_csv("runs.csv", mc.runs)

@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import llvmlite.binding as _llvm
 import numba
 import numpy as np
+from numba import types as nbtypes
+from numba.extending import intrinsic, overload
 
 from . import model
 
@@ -47,7 +49,7 @@ _llvm.set_option("", "-vectorize-memory-check-threshold=4096")
 #: reassociation and signed-zero freedom, but no assumptions about NaN or infinity, so a
 #: diverging run is still seen. Every run goes through the same vectorised instructions
 #: (batches are padded, see PAD), so the results do not depend on the chunking.
-FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
+FASTMATH = False
 
 # ----------------------------------------------------------------------------- layouts
 
@@ -141,6 +143,27 @@ def run_constants(params: np.ndarray, h: float) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- building blocks
 
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a * b + c with a single rounding (LLVM's llvm.fma), in compiled code only."""
+    sig = nbtypes.float64(nbtypes.float64, nbtypes.float64, nbtypes.float64)
+
+    def codegen(context, builder, signature, args):
+        args = [context.cast(builder, v, t, nbtypes.float64) for v, t in zip(args, signature.args)]
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@overload(model.fma, inline="always")
+def _model_fma(a, b, c):
+    """Compiled model functions call model.fma: make it the fused instruction."""
+    if all(isinstance(x, (nbtypes.Float, nbtypes.Integer)) for x in (a, b, c)):
+        return lambda a, b, c: fma(float(a), float(b), float(c))
+    return None
+
+
 _TWO_OVER_PI = 2.0 / np.pi
 _PIO2_HI = 1.57079632673412561417e+00   # Cody-Waite split of pi/2 (fdlibm)
 _PIO2_LO = 6.07710050650619224932e-11
@@ -159,15 +182,15 @@ def sincos(x):
     arithmetic instead of a branch.
     """
     k = np.rint(x * _TWO_OVER_PI)
-    r = (x - k * _PIO2_HI) - k * _PIO2_LO
+    r = fma(-k, _PIO2_LO, fma(-k, _PIO2_HI, x))
     z = r * r
-    s = r + r * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    s = fma(r * z, fma(z, fma(z, fma(z, fma(z, fma(z, _S6, _S5), _S4), _S3), _S2), _S1), r)
+    c = fma(z * z, fma(z, fma(z, fma(z, fma(z, fma(z, _C6, _C5), _C4), _C3), _C2), _C1), fma(-0.5, z, 1.0))
     q = k - 4.0 * np.floor(0.25 * k)
     half = np.floor(0.5 * q)
     odd = q - 2.0 * half
     sign = 1.0 - 2.0 * half
-    sn = sign * (odd * c + (1.0 - odd) * s)
+    sn = sign * (odd * c + (1.0 - odd) * s)   # exact selections (odd is 0 or 1)
     cs = sign * (odd * -s + (1.0 - odd) * c)
     return sn, cs
 
@@ -180,8 +203,8 @@ def sincos_small(d):
     sin(theta + d) and cos(theta + d) then follow by the angle-sum identities.
     """
     z = d * d
-    s = d + d * z * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
-    c = 1.0 - 0.5 * z + z * z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    s = fma(d * z, fma(z, fma(z, fma(z, fma(z, fma(z, _S6, _S5), _S4), _S3), _S2), _S1), d)
+    c = fma(z * z, fma(z, fma(z, fma(z, fma(z, fma(z, _C6, _C5), _C4), _C3), _C2), _C1), fma(-0.5, z, 1.0))
     return s, c
 
 
@@ -324,12 +347,6 @@ def _step_impl(step, t, h, do_step, v1, vd1, x1, y1, v2, vd2, x2, y2, KC, TH, OM
             co = CO[i]
             so = SO[i]
         c1a, c2a, e1a, e2a = C1[i], C2[i], E1[i], E2[i]
-        # a priori suprema (no dependence on the state: accumulated for the whole run);
-        # the C^ terms only matter with a roll offset (bias_angle = 0 otherwise)
-        pc, pe = apriori_terms(c1a, c2a, e1a, e2a, KC[K_BANGLE, i])
-        PCMAX[i] = max(PCMAX[i], pc)
-        if OFFSETS:
-            PEMAX[i] = max(PEMAX[i], pe)
         sn, cs = sincos(th)
         if SAMPLED:
             tau = TAUH[i]
@@ -339,6 +356,47 @@ def _step_impl(step, t, h, do_step, v1, vd1, x1, y1, v2, vd2, x2, y2, KC, TH, OM
         else:
             tau, c_hat = measured_torque(th, om + rrb, sn, cs, e1a, e2a, kp, kd, g_hat)
         a1, c_true = plant_acceleration(sn, cs, tau, c1a, c2a, M, G)
+        tau1 = tau  # the step point's torque (tau is reused by the later stages)
+        # ---- RK4 (the last step only evaluates its step point); statements are ordered so
+        # that few values are live at once (fewer register spills in the vectorised loop)
+        c1b, c2b, e1b, e2b = _run_coefficients(i, v1, vd1, x1, y1, KC, VB, TOFF, SRB, OFFSETS)
+        d2 = hh2 * om
+        th2 = th + d2
+        om2 = fma(hh2, a1, om)
+        sd, cd = sincos_small(d2)
+        s2 = fma(sn, cd, cs * sd)
+        k2 = fma(cs, cd, -(sn * sd))
+        if not SAMPLED:
+            if OFFSETS:
+                tau, _ = controller_torque(th2, om2, s2, k2, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
+            else:
+                tau, _ = measured_torque(th2, om2 + rrb, s2, k2, e1b, e2b, kp, kd, g_hat)
+        a2 = plant_acceleration(s2, k2, tau, c1b, c2b, M, G)[0]
+        d3 = hh2 * om2
+        th3 = th + d3
+        om3 = fma(hh2, a2, om)
+        sd, cd = sincos_small(d3)
+        s3 = fma(sn, cd, cs * sd)
+        k3 = fma(cs, cd, -(sn * sd))
+        if not SAMPLED:
+            if OFFSETS:
+                tau, _ = controller_torque(th3, om3, s3, k3, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
+            else:
+                tau, _ = measured_torque(th3, om3 + rrb, s3, k3, e1b, e2b, kp, kd, g_hat)
+        a3 = plant_acceleration(s3, k3, tau, c1b, c2b, M, G)[0]
+        c1c, c2c, e1c, e2c = _run_coefficients(i, v2, vd2, x2, y2, KC, VB, TOFF, SRB, OFFSETS)
+        d4 = h * om3
+        th4 = th + d4
+        om4 = fma(h, a3, om)
+        sd, cd = sincos_small(d4)
+        s4 = fma(sn, cd, cs * sd)
+        k4 = fma(cs, cd, -(sn * sd))
+        if not SAMPLED:
+            if OFFSETS:
+                tau, _ = controller_torque(th4, om4, s4, k4, e1c, e2c, kp, kd, off, co, so, rrb, g_hat)
+            else:
+                tau, _ = measured_torque(th4, om4 + rrb, s4, k4, e1c, e2c, kp, kd, g_hat)
+        a4 = plant_acceleration(s4, k4, tau, c1c, c2c, M, G)[0]
         # ---- the step point
         bad = not (np.isfinite(th) & np.isfinite(om) & np.isfinite(a1))
         ath = abs(th)
@@ -355,8 +413,8 @@ def _step_impl(step, t, h, do_step, v1, vd1, x1, y1, v2, vd2, x2, y2, KC, TH, OM
         if OFFSETS:
             CH2SUP[i] = max(CH2SUP[i], c_hat * c_hat) if live else CH2SUP[i]
         THALL[i] = max(THALL[i], ath) if live else THALL[i]
-        TAUPEAK[i] = max(TAUPEAK[i], abs(tau)) if live else TAUPEAK[i]
-        TAUSQ[i] = TAUSQ[i] + (tau * tau * h if (live & do_step) else 0.0)
+        TAUPEAK[i] = max(TAUPEAK[i], abs(tau1)) if live else TAUPEAK[i]
+        TAUSQ[i] = TAUSQ[i] + (tau1 * tau1 * h if (live & do_step) else 0.0)
         settle = KC[K_SETTLE, i]
         in_win = live & (step >= settle)
         first = step == settle
@@ -366,48 +424,15 @@ def _step_impl(step, t, h, do_step, v1, vd1, x1, y1, v2, vd2, x2, y2, KC, TH, OM
         up_om = in_win & (first | (aom > OMMAX[i]))
         OMMAX[i] = aom if up_om else OMMAX[i]
         OMMAXT[i] = t if up_om else OMMAXT[i]
-        # ---- RK4 (the last step only evaluates its step point)
-        c1b, c2b, e1b, e2b = _run_coefficients(i, v1, vd1, x1, y1, KC, VB, TOFF, SRB, OFFSETS)
-        c1c, c2c, e1c, e2c = _run_coefficients(i, v2, vd2, x2, y2, KC, VB, TOFF, SRB, OFFSETS)
-        d2 = hh2 * om
-        th2 = th + d2
-        om2 = om + hh2 * a1
-        sd, cd = sincos_small(d2)
-        s2 = sn * cd + cs * sd
-        k2 = cs * cd - sn * sd
-        if not SAMPLED:
-            if OFFSETS:
-                tau, _ = controller_torque(th2, om2, s2, k2, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
-            else:
-                tau, _ = measured_torque(th2, om2 + rrb, s2, k2, e1b, e2b, kp, kd, g_hat)
-        a2 = plant_acceleration(s2, k2, tau, c1b, c2b, M, G)[0]
-        d3 = hh2 * om2
-        th3 = th + d3
-        om3 = om + hh2 * a2
-        sd, cd = sincos_small(d3)
-        s3 = sn * cd + cs * sd
-        k3 = cs * cd - sn * sd
-        if not SAMPLED:
-            if OFFSETS:
-                tau, _ = controller_torque(th3, om3, s3, k3, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
-            else:
-                tau, _ = measured_torque(th3, om3 + rrb, s3, k3, e1b, e2b, kp, kd, g_hat)
-        a3 = plant_acceleration(s3, k3, tau, c1b, c2b, M, G)[0]
-        d4 = h * om3
-        th4 = th + d4
-        om4 = om + h * a3
-        sd, cd = sincos_small(d4)
-        s4 = sn * cd + cs * sd
-        k4 = cs * cd - sn * sd
-        if not SAMPLED:
-            if OFFSETS:
-                tau, _ = controller_torque(th4, om4, s4, k4, e1c, e2c, kp, kd, off, co, so, rrb, g_hat)
-            else:
-                tau, _ = measured_torque(th4, om4 + rrb, s4, k4, e1c, e2c, kp, kd, g_hat)
-        a4 = plant_acceleration(s4, k4, tau, c1c, c2c, M, G)[0]
+        # a priori suprema (no dependence on the state: accumulated for the whole run);
+        # the C^ terms only matter with a roll offset (bias_angle = 0 otherwise)
+        pc, pe = apriori_terms(c1a, c2a, e1a, e2a, KC[K_BANGLE, i])
+        PCMAX[i] = max(PCMAX[i], pc)
+        if OFFSETS:
+            PEMAX[i] = max(PEMAX[i], pe)
         coarse = max(abs(d2), max(abs(d3), abs(d4))) > _PI_4
-        th_new = th + h6 * (om + 2.0 * om2 + 2.0 * om3 + om4)
-        om_new = om + h6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+        th_new = fma(h6, fma(2.0, om2 + om3, om + om4), th)
+        om_new = fma(h6, fma(2.0, a2 + a3, a1 + a4), om)
         th_new = np.nan if coarse else th_new
         TH[i] = th_new if live else th   # a fallen run stays where it fell
         OM[i] = om_new if live else om
@@ -570,7 +595,8 @@ def simulate_runs(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, noise, rec_
                 _step_continuous_offset(*args)
             else:
                 _step_continuous(*args)
-        if not np.isnan(FALLT).any():  # every run has fallen: finish the a priori suprema alone
+        if step % 64 == 63 and not np.isnan(FALLT).any():
+            # every run has fallen: finish the a priori suprema alone
             _apriori_accumulate(step + 1, n_steps, v_a, vd_a, x_a, y_a, KC, VB, TOFF, SRB, PCMAX, PEMAX)
             break
     fallen = ~np.isnan(FALLT)
@@ -648,16 +674,20 @@ class BatchResult:
     record_every: int
 
 
-#: batches are padded to a multiple of this many runs, so that every run is computed by the
-#: same (vectorised) instructions whatever the batch size: results do not depend on chunking
+#: Batches are padded (with copies of their last run) to a multiple of PAD runs and to at
+#: least PAD_MIN, so that every run is computed by the same vectorised instructions: LLVM
+#: runs a scalar copy of the loop for remainders and for trip counts below the cost of its
+#: runtime alias checks (44-48 runs here), and with fused multiply-adds the scalar and the
+#: vector code may round differently. Padding makes the results independent of chunking.
 PAD = 16
+PAD_MIN = 128
 
 
 def _pad(a: np.ndarray, n: int, axis: int = 0) -> np.ndarray:
-    extra = (-n) % PAD
-    if extra == 0:
+    total = max(PAD_MIN, -(-n // PAD) * PAD)
+    if total == n:
         return a
-    idx = np.concatenate([np.arange(n), np.full(extra, n - 1)])
+    idx = np.concatenate([np.arange(n), np.full(total - n, n - 1)])
     return np.take(a, idx, axis=axis)
 
 
@@ -706,7 +736,7 @@ def run_batch(grid: InputGrid, params: np.ndarray, record_slot: np.ndarray | Non
     rec_len = np.zeros(n_slots, dtype=np.int64)
     kc = _pad(run_constants(params, grid.h), n_runs, axis=1)
     slots = _pad(record_slot, n_runs)
-    if n_runs % PAD:
+    if slots.size > n_runs:
         slots = slots.copy()
         slots[n_runs:] = -1
     if noise is None:

@@ -1,8 +1,8 @@
 """Running chunks of a study: in this process, in local worker processes, or on Dask.
 
-A study is cut into chunks of runs; each chunk is an independent call of
-:func:`escooter_cli.montecarlo.run_chunk` on a shared, read-only plan. Results are put
-back in chunk order, so the tables never depend on which worker finished first.
+A study is cut into chunks of runs; each chunk is an independent, self-contained call of
+:func:`escooter_cli.chunks.run_chunk`. Results are put back in chunk order, so the tables
+never depend on which worker finished first.
 """
 
 from __future__ import annotations
@@ -14,9 +14,6 @@ from typing import Callable, Sequence
 
 from .errors import SimulationError
 
-_WORKER_PLAN = None
-
-
 def default_workers() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
@@ -24,13 +21,9 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _init_worker(plan) -> None:
-    global _WORKER_PLAN
-    _WORKER_PLAN = plan
-
-
-def _call_in_worker(fn, task):
-    return fn(_WORKER_PLAN, task)
+def _warm_worker() -> None:
+    """Import the engine in a fresh worker (loads the compiled kernels from numba's cache)."""
+    from . import chunks  # noqa: F401
 
 
 class SerialExecutor:
@@ -39,32 +32,49 @@ class SerialExecutor:
     name = "serial"
     workers = 1
 
-    def map(self, fn: Callable, plan, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
+    def map(self, fn: Callable, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
         out = []
         for i, task in enumerate(tasks):
-            res = fn(plan, task)
+            res = fn(task)
             out.append(res)
             if on_done:
                 on_done(i, res)
         return out
 
+    def close(self) -> None:
+        pass
+
 
 class ProcessExecutor:
-    """Chunks in local worker processes (``forkserver`` on Linux: clean, thread-free children)."""
+    """Chunks in local worker processes, kept alive between studies.
+
+    ``forkserver`` on Linux: children fork from a clean server that has imported only the
+    engine and loaded its compiled kernels (no threads, no pandas), so they start fast and
+    share those pages.
+    """
 
     name = "processes"
 
     def __init__(self, workers: int):
         self.workers = int(workers)
+        self._pool = None
 
-    def map(self, fn: Callable, plan, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
-        methods = mp.get_all_start_methods()
-        ctx = mp.get_context("forkserver" if "forkserver" in methods else "spawn")
+    def _get_pool(self):
+        if self._pool is None:
+            methods = mp.get_all_start_methods()
+            if "forkserver" in methods:
+                ctx = mp.get_context("forkserver")
+                ctx.set_forkserver_preload(["escooter_cli._warm"])
+            else:  # pragma: no cover - not Linux
+                ctx = mp.get_context("spawn")
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_warm_worker)
+        return self._pool
+
+    def map(self, fn: Callable, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
+        pool = self._get_pool()
         results: list = [None] * len(tasks)
-        pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
-                                   initargs=(plan,))
+        pending = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
         try:
-            pending = {pool.submit(_call_in_worker, fn, t): i for i, t in enumerate(tasks)}
             while pending:
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for fut in done:
@@ -73,10 +83,22 @@ class ProcessExecutor:
                     if on_done:
                         on_done(i, results[i])
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
+            for fut in pending:
+                fut.cancel()
+            self.close(wait=False)
             raise
-        pool.shutdown(wait=True)
         return results
+
+    def close(self, wait: bool = True) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=wait, cancel_futures=True)
+            self._pool = None
+
+    def __del__(self):  # pragma: no cover - interpreter shutdown order varies
+        try:
+            self.close(wait=False)
+        except Exception:
+            pass
 
 
 def make_executor(workers: int | None = None, scheduler: str | None = None, executor: str | None = None):

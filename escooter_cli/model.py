@@ -26,6 +26,13 @@ CORRECTED = 1.0
 PAPER_AS_PRINTED = -1.0
 
 
+def fma(a, b, c):
+    """a * b + c. Plain arithmetic here; the engine's compiled code evaluates it as one
+    fused multiply-add (a single rounding), which is exact by definition and therefore
+    gives the same bits in every process and on every core."""
+    return a * b + c
+
+
 def model_sign(variant: str) -> float:
     """sigma for a scenario's ``model`` key."""
     return CORRECTED if variant == "corrected" else PAPER_AS_PRINTED
@@ -54,7 +61,7 @@ def yaw_rates(v, v_dot, curvature, curvature_rate):
     -------
     psi_dot [rad/s], psi_ddot [rad/s^2]
     """
-    return v * curvature, v * curvature_rate + v_dot * curvature
+    return v * curvature, fma(v, curvature_rate, v_dot * curvature)
 
 
 def tan_rate(delta_dot, tan_delta):
@@ -70,7 +77,7 @@ def centrifugal_torque(mass, com_height, com_distance, psi_dot, psi_ddot, v, sin
     mass [kg], com_height h [m], com_distance r [m], psi_dot [rad/s], psi_ddot [rad/s^2],
     v [m/s], sin_theta [1], sign: +1 corrected, -1 as printed in the paper.
     """
-    return mass * com_height * (com_distance * psi_ddot + psi_dot * (v + sign * com_height * psi_dot * sin_theta))
+    return mass * com_height * fma(com_distance, psi_ddot, psi_dot * fma(sign * com_height * psi_dot, sin_theta, v))
 
 
 def gravity_torque(mass, com_height, gravity):
@@ -88,12 +95,13 @@ def roll_acceleration(cos_theta, sin_theta, tau, total_inertia, c_term, g_term):
 
     Takes cos and sin of theta so that callers evaluating them once can share them.
     """
-    return (tau + c_term * cos_theta + g_term * sin_theta) / total_inertia
+    # multiplied by the reciprocal: compiled code computes 1/M once for the four RK4 stages
+    return fma(c_term, cos_theta, fma(g_term, sin_theta, tau)) * (1.0 / total_inertia)
 
 
 def pd_torque(theta_m, theta_dot_m, kp, kd):
     """tau = -K_d theta_dot - K_p theta  [N m] (eq. PD), on measured roll and roll rate."""
-    return -kd * theta_dot_m - kp * theta_m
+    return -fma(kd, theta_dot_m, kp * theta_m)
 
 
 def linearizing_torque(cos_m, sin_m, c_hat, g_hat):
@@ -102,7 +110,7 @@ def linearizing_torque(cos_m, sin_m, c_hat, g_hat):
     cos_m, sin_m are the cosine and sine of the measured roll; c_hat, g_hat the
     controller's C^ and G^ [N m]. FL-PD: tau = pd_torque(...) + linearizing_torque(...).
     """
-    return -c_hat * cos_m - g_hat * sin_m
+    return -fma(c_hat, cos_m, g_hat * sin_m)
 
 
 def upright_stiffness(kp, g_true, g_hat):

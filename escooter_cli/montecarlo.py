@@ -25,66 +25,11 @@ from .inputs import DEG
 from .scenario import Scenario
 from .simulation import (SimulationResult, assumption_problems, bound_inputs, build_params, noise_updates,
                          prepare, simulate, timeseries_frame)
-from .uncertainty import Design, check_sampled_ranges, make_design, noise_stream, reservoir_runs
+from .chunks import Plan, Task, run_chunk
+from .uncertainty import Design, check_sampled_ranges, make_design, reservoir_runs
 
 #: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
 NOISE_BUDGET = 64 * 2**20
-
-
-# ----------------------------------------------------------------------------- the plan
-
-
-@dataclass
-class Plan:
-    """Read-only data shared by all chunks of a study (sent once to each worker)."""
-
-    grid: engine.InputGrid
-    seed: int
-    noisy: np.ndarray            # (n_ctrl,) bool: the controller draws noise
-    n_updates: np.ndarray        # (n_ctrl,) noise samples per run
-    record_every: int
-
-
-@dataclass
-class Task:
-    start: int                   # first run index of the chunk
-    params: np.ndarray           # (n_ctrl, n, N_PARAMS)
-    reservoir: np.ndarray        # run indices in [start, start + n) whose series are kept
-
-
-@dataclass
-class ChunkResult:
-    start: int
-    summary: np.ndarray          # (n, n_ctrl, N_SUMMARY)
-    prior: np.ndarray            # (n, n_ctrl, 2)
-    records: np.ndarray          # (n_ctrl, n_reservoir, n_rec, N_RECORD)
-    record_len: np.ndarray       # (n_ctrl, n_reservoir)
-    reservoir: np.ndarray
-
-
-def run_chunk(plan: Plan, task: Task) -> ChunkResult:
-    """Integrate one chunk of runs for every controller (a pure function of plan and task)."""
-    n_ctrl, n, _ = task.params.shape
-    summary = np.empty((n, n_ctrl, engine.N_SUMMARY))
-    prior = np.empty((n, n_ctrl, 2))
-    slot = np.full(n, -1, dtype=np.int64)
-    slot[task.reservoir - task.start] = np.arange(task.reservoir.size)
-    n_rec = plan.grid.n_steps // plan.record_every + 1
-    records = np.zeros((n_ctrl, task.reservoir.size, n_rec, engine.N_RECORD))
-    record_len = np.zeros((n_ctrl, task.reservoir.size), dtype=np.int64)
-    for j in range(n_ctrl):
-        noise = None
-        if plan.noisy[j]:
-            noise = np.empty((n, int(plan.n_updates[j]), engine.N_NOISE))
-            for i in range(n):
-                noise[i] = noise_stream(plan.seed, task.start + i, j).standard_normal(noise.shape[1:])
-        res = engine.run_batch(plan.grid, task.params[j], slot, plan.record_every, noise)
-        summary[:, j] = res.summary
-        prior[:, j] = res.summary[:, [S["u_prior"], S["w_prior"]]]
-        if task.reservoir.size:
-            records[j] = res.records
-            record_len[j] = res.record_len
-    return ChunkResult(task.start, summary, prior, records, record_len, task.reservoir)
 
 
 # ----------------------------------------------------------------------------- the result
@@ -174,20 +119,23 @@ def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndar
 
 
 def default_chunk_size(runs: int, workers: int, noise_bytes_per_run: int) -> int:
-    """Enough chunks to keep every worker busy (about 4 each), none larger than the noise budget."""
-    size = max(16, min(4096, math.ceil(runs / max(1, 4 * workers))))
+    """Chunks of up to 2048 runs (the engine's speed rises with the chunk size) in a
+    number that is a multiple of the workers, so that none sits idle at the end; none
+    larger than the noise budget."""
+    n_chunks = max(1, workers) * max(1, math.ceil(runs / (max(1, workers) * 2048)))
+    size = max(16, math.ceil(runs / n_chunks))
     if noise_bytes_per_run:
         size = max(1, min(size, NOISE_BUDGET // noise_bytes_per_run))
     return size
 
 
-def make_tasks(params: np.ndarray, reservoir: np.ndarray, chunk: int) -> list[Task]:
+def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk: int, tag: int = 0) -> list[Task]:
     runs = params.shape[1]
     tasks = []
     for start in range(0, runs, chunk):
         stop = min(runs, start + chunk)
         res = reservoir[(reservoir >= start) & (reservoir < stop)]
-        tasks.append(Task(start, np.ascontiguousarray(params[:, start:stop]), res))
+        tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), res, tag))
     return tasks
 
 
@@ -234,7 +182,7 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     executor = executor or SerialExecutor()
     bytes_per_run = int(sum(n_upd[j] * engine.N_NOISE * 8 for j in range(n_ctrl) if noisy[j]))
     chunk = chunk_size or default_chunk_size(design.runs, getattr(executor, "workers", 1), bytes_per_run)
-    tasks = make_tasks(params, reservoir, int(chunk))
+    tasks = make_tasks(plan, params, reservoir, int(chunk))
     done = [0]
 
     def on_done(i, res):
@@ -242,13 +190,13 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
         if progress:
             progress(done[0], design.runs)
 
-    results = executor.map(run_chunk, plan, tasks, on_done)
+    results = executor.map(run_chunk, tasks, on_done)
     results.sort(key=lambda r: r.start)
     got = sum(r.summary.shape[0] for r in results)
     if got != design.runs or [r.start for r in results] != [t.start for t in tasks]:
         raise SimulationError(f"the executor returned {got} of {design.runs} runs; refusing to write a partial study")
     summary = np.concatenate([r.summary for r in results], axis=0)     # (runs, n_ctrl, N_SUMMARY)
-    prior = np.concatenate([r.prior for r in results], axis=0)
+    prior = summary[:, :, [S["u_prior"], S["w_prior"]]]
     mc = _assemble(sc, design, params, summary, prior, results, reservoir, nominal, every)
     mc.wall_time_s = time.perf_counter() - t0
     mc.workers = getattr(executor, "workers", 1)

@@ -317,8 +317,9 @@ def mc_sensitivity_figure(mc):
                 s = s.assign(order=s["spearman"].abs().fillna(0)).sort_values("order")
                 y = np.arange(len(s))
                 rho = s["spearman"].fillna(0).to_numpy()
-                err = np.vstack([rho - s["spearman_low"].fillna(0).to_numpy(),
-                                 s["spearman_high"].fillna(0).to_numpy() - rho])
+                lo = s["spearman_low"].fillna(s["spearman"]).fillna(0).to_numpy()
+                hi = s["spearman_high"].fillna(s["spearman"]).fillna(0).to_numpy()
+                err = np.vstack([np.maximum(rho - lo, 0.0), np.maximum(hi - rho, 0.0)])
                 ax.barh(y, rho, xerr=err, color=["tab:red" if r > 0 else "tab:blue" for r in rho], alpha=0.7,
                         capsize=2)
                 ax.set_yticks(y, [lab.replace(f"controllers.{n}.", "") for lab in s["input"]], fontsize=7)

@@ -23,11 +23,12 @@ import numpy as np
 from scipy import stats
 from scipy.stats import qmc
 
+from .chunks import NOISE_KEY, noise_stream  # noqa: F401  (re-exported: one definition)
 from .errors import ScenarioError
 from .scenario import (FixedDist, LogNormalDist, NormalDist, Scenario, TruncatedNormalDist, UniformDist,
                        field_limits, key_field)
 
-DESIGN_KEY, NOISE_KEY, RESERVOIR_KEY, NOMINAL_KEY = 0, 1, 2, 3
+DESIGN_KEY, RESERVOIR_KEY, NOMINAL_KEY = 0, 2, 3
 
 
 def as_seed_sequence(seed) -> np.random.SeedSequence:
@@ -37,11 +38,6 @@ def as_seed_sequence(seed) -> np.random.SeedSequence:
     if isinstance(seed, np.random.Generator):
         return seed.bit_generator.seed_seq
     return np.random.SeedSequence(int(seed))
-
-
-def noise_stream(seed: int, run: int, controller: int) -> np.random.Generator:
-    """The noise generator of one run and controller (independent of chunking)."""
-    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(NOISE_KEY, int(run), int(controller))))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,224 @@
+"""Throughput, accuracy, memory and scaling of the engine on the paper's Monte Carlo case.
+
+The case: FL-PD with uncertain estimates (the PDFLU controller of
+studies/paper_montecarlo.yaml), no sensor noise, 30 s at a 1 ms step. Prints
+
+* runs per second of the engine with default settings (all cores), from the executor's
+  wall time, and of the whole study call;
+* the same runs through a straightforward per-run ``scipy.integrate.solve_ivp`` loop
+  (RK45, rtol 1e-8, atol 1e-10, the planner's input functions) and the ratio;
+* the largest difference in measured max |theta| between the engine and a solve_ivp
+  reference at rtol 1e-10, atol 1e-12;
+* peak resident memory of all processes together (this one and its workers, sampled
+  from /proc) at 10,000 and 100,000 runs;
+* wall time at 1x, 2x, 4x the runs and 1x, 2x the duration.
+
+Usage: python benchmarks/bench_engine.py [--quick]   (--quick: smaller counts)
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import threading
+import time
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from escooter_cli import load_scenario
+from escooter_cli.executor import default_workers, make_executor
+from escooter_cli.montecarlo import run_montecarlo
+from escooter_cli.reference import solve_reference
+from escooter_cli.simulation import build_params, prepare
+
+DEG = np.pi / 180
+
+
+def case(duration: float = 30.0, reservoir: int = 0):
+    """The paper's Monte Carlo case with the FL-PD controller only and no noise."""
+    path = Path(str(resources.files("escooter_cli") / "studies" / "paper_montecarlo.yaml"))
+    sc = load_scenario(path)
+    ctrl = sc.controller("PDFLU")
+    assert not ctrl.measurement.has_noise()
+    unc = sc.uncertainty.model_copy(update={"reservoir": reservoir})
+    return sc.model_copy(update={"controllers": [ctrl], "uncertainty": unc, "duration": duration})
+
+
+class MemorySampler:
+    """Peak of the summed resident memory of this process and all its descendants.
+
+    ``peak`` sums RSS (pages shared between the fork server and its workers count once
+    per process); ``peak_pss`` sums PSS (shared pages divided among their sharers), which
+    is what the machine actually holds.
+    """
+
+    def __init__(self, interval: float = 0.05):
+        self.interval = interval
+        self.peak = 0
+        self.peak_pss = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    @staticmethod
+    def _tree(pid: int) -> list[int]:
+        out, todo = [], [pid]
+        while todo:
+            p = todo.pop()
+            out.append(p)
+            try:
+                for task in os.listdir(f"/proc/{p}/task"):
+                    with open(f"/proc/{p}/task/{task}/children") as fh:
+                        todo += [int(c) for c in fh.read().split()]
+            except OSError:
+                pass
+        return out
+
+    @staticmethod
+    def _rss(pid: int) -> int:
+        try:
+            with open(f"/proc/{pid}/status") as fh:
+                for line in fh:
+                    if line.startswith("VmRSS:"):
+                        return int(line.split()[1]) * 1024
+        except OSError:
+            pass
+        return 0
+
+    @staticmethod
+    def _pss(pid: int) -> int:
+        try:
+            with open(f"/proc/{pid}/smaps_rollup") as fh:
+                for line in fh:
+                    if line.startswith("Pss:"):
+                        return int(line.split()[1]) * 1024
+        except OSError:
+            pass
+        return 0
+
+    def _run(self):
+        while not self._stop.is_set():
+            tree = self._tree(os.getpid())
+            self.peak = max(self.peak, sum(self._rss(p) for p in tree))
+            self.peak_pss = max(self.peak_pss, sum(self._pss(p) for p in tree))
+            time.sleep(self.interval)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+
+
+def study(sc, runs: int, executor):
+    t0 = time.perf_counter()
+    mc = run_montecarlo(sc, runs=runs, executor=executor)
+    return mc, time.perf_counter() - t0
+
+
+def engine_rate(sc, runs: int, executor) -> tuple[float, float]:
+    """(runs/s from the executor's wall time, runs/s of the whole call)."""
+    timings = {}
+    orig_map = executor.map
+
+    def timed_map(fn, tasks, on_done=None):
+        t0 = time.perf_counter()
+        out = orig_map(fn, tasks, on_done)
+        timings["map"] = time.perf_counter() - t0
+        return out
+
+    executor.map = timed_map
+    try:
+        mc, wall = study(sc, runs, executor)
+    finally:
+        executor.map = orig_map
+    return runs / timings["map"], runs / wall
+
+
+def reference_runs(sc, n: int, rtol: float, atol: float, seed: int = 1):
+    """Measured max |theta| after the settle time for n sampled runs, by solve_ivp."""
+    from escooter_cli.uncertainty import make_design
+
+    prep = prepare(sc)
+    design = make_design(sc, runs=sc.uncertainty.runs)
+    values, factors = design.per_controller(sc.controllers[0].name)
+    rows = build_params(prep.scenario, prep.scenario.controllers[0], prep.planner.path_mode, design.runs,
+                        values, factors, sc.uncertainty.estimates)
+    idx = np.random.default_rng(seed).choice(design.runs, size=n, replace=False)
+    t = np.arange(prep.grid.n_steps + 1) * prep.grid.h
+    out, walls = {}, []
+    for i in idx:
+        t0 = time.perf_counter()
+        sol = solve_reference(prep.planner, rows[i], sc.duration, rtol=rtol, atol=atol)
+        walls.append(time.perf_counter() - t0)
+        settle = rows[i][prep_index("settle_time")]
+        th = sol.sol(t[t >= settle - 1e-12])[0]
+        out[int(i)] = float(np.max(np.abs(th)))
+    return out, float(np.mean(walls))
+
+
+def prep_index(name):
+    from escooter_cli.engine import P
+
+    return P[name]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="smaller run counts (a smoke test of the script)")
+    args = ap.parse_args()
+    base_runs = 2000 if args.quick else 10000
+    workers = default_workers()
+    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({workers} usable), "
+          f"{platform.processor() or platform.platform()}")
+    print(f"python {platform.python_version()}, numpy {np.__version__}")
+    sc = case()
+    executor = make_executor(None)
+    print(f"case: {sc.controllers[0].name} (FL-PD, uncertain estimates, no noise), {sc.duration:g} s at "
+          f"{sc.time_step * 1e3:g} ms, executor {executor.name} with {executor.workers} worker(s)")
+
+    study(sc, 2 * 16 * workers, executor)  # warm-up: compile caches, worker start
+    rate_map, rate_all = engine_rate(sc, base_runs, executor)
+    print(f"\n[throughput] {base_runs} runs: {rate_map:,.0f} runs/s in the engine (executor wall time), "
+          f"{rate_all:,.0f} runs/s for the whole study call (design, nominal run, tables)")
+
+    n_ref = 2 if args.quick else 3
+    _, wall_fast = reference_runs(sc, n_ref, rtol=1e-8, atol=1e-10)
+    ivp_rate = 1.0 / wall_fast
+    print(f"[solve_ivp] per-run RK45 loop (rtol 1e-8, atol 1e-10), {n_ref} runs: {ivp_rate:.3f} runs/s; "
+          f"engine / solve_ivp = {rate_map / ivp_rate:,.0f}x")
+
+    n_acc = 3 if args.quick else 5
+    ref, _ = reference_runs(sc, n_acc, rtol=1e-10, atol=1e-12, seed=2)
+    mc = run_montecarlo(sc, runs=sc.uncertainty.runs, executor=executor)
+    eng = mc.runs.set_index("run")["theta_max_rad"]
+    diffs = [abs(eng.loc[i] - v) for i, v in ref.items()]
+    print(f"[accuracy] max |theta| after the settle time, engine vs solve_ivp (rtol 1e-10, atol 1e-12), "
+          f"{n_acc} runs: largest difference {max(diffs):.2e} rad")
+
+    executor.close()
+    for runs in ((base_runs, 10 * base_runs)):
+        fresh = make_executor(None)
+        with MemorySampler() as mem:
+            study(sc, runs, fresh)
+            fresh.close()
+        print(f"[memory] {runs:,} runs: peak resident memory of all processes {mem.peak_pss / 2**20:,.0f} MiB "
+              f"(sum of PSS; sum of RSS, counting shared pages once per process: {mem.peak / 2**20:,.0f} MiB)")
+    executor = make_executor(None)
+
+    print("[scaling] wall time of the study call")
+    for factor in (1, 2, 4):
+        _, wall = study(sc, factor * base_runs // 2, executor)
+        print(f"  runs x{factor} ({factor * base_runs // 2:,} runs, 30 s): {wall:.2f} s")
+    for dur in (30.0, 60.0):
+        _, wall = study(case(dur), base_runs // 2, executor)
+        print(f"  duration {dur:g} s ({base_runs // 2:,} runs): {wall:.2f} s")
+    executor.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,75 @@
+"""The unit of work of a study: one chunk of runs through the engine.
+
+Kept free of pandas, scipy and plotting so that worker processes (local or on a Dask
+cluster) import only numpy, numba and the engine.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import engine
+
+NOISE_KEY = 1  # spawn-key prefix of the per-run noise streams (see uncertainty.py)
+
+
+def noise_stream(seed: int, run: int, controller: int) -> np.random.Generator:
+    """The noise generator of one run and controller: ``SeedSequence(seed).spawn(2)[1]
+    .spawn(runs)[run].spawn(n)[controller]``, rebuilt from its spawn key alone."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(NOISE_KEY, int(run), int(controller))))
+
+
+@dataclass
+class Plan:
+    """Read-only data shared by all chunks of one batch of runs."""
+
+    grid: engine.InputGrid
+    seed: int
+    noisy: np.ndarray            # (n_ctrl,) bool: the controller draws noise
+    n_updates: np.ndarray        # (n_ctrl,) noise samples per run
+    record_every: int
+
+
+@dataclass
+class Task:
+    plan: Plan
+    start: int                   # first run index of the chunk
+    params: np.ndarray           # (n_ctrl, n, N_PARAMS)
+    reservoir: np.ndarray        # run indices in [start, start + n) whose series are kept
+    tag: int = 0                 # which batch of a study the chunk belongs to (sweeps)
+
+
+@dataclass
+class ChunkResult:
+    tag: int
+    start: int
+    summary: np.ndarray          # (n, n_ctrl, N_SUMMARY)
+    records: np.ndarray          # (n_ctrl, n_reservoir, n_rec, N_RECORD)
+    record_len: np.ndarray       # (n_ctrl, n_reservoir)
+    reservoir: np.ndarray
+
+
+def run_chunk(task: Task) -> ChunkResult:
+    """Integrate one chunk of runs for every controller (a pure function of the task)."""
+    plan = task.plan
+    n_ctrl, n, _ = task.params.shape
+    summary = np.empty((n, n_ctrl, engine.N_SUMMARY))
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[task.reservoir - task.start] = np.arange(task.reservoir.size)
+    n_rec = plan.grid.n_steps // plan.record_every + 1
+    records = np.zeros((n_ctrl, task.reservoir.size, n_rec if task.reservoir.size else 0, engine.N_RECORD))
+    record_len = np.zeros((n_ctrl, task.reservoir.size), dtype=np.int64)
+    for j in range(n_ctrl):
+        noise = None
+        if plan.noisy[j]:
+            noise = np.empty((n, int(plan.n_updates[j]), engine.N_NOISE))
+            for i in range(n):
+                noise[i] = noise_stream(plan.seed, task.start + i, j).standard_normal(noise.shape[1:])
+        res = engine.run_batch(plan.grid, task.params[j], slot, plan.record_every, noise)
+        summary[:, j] = res.summary
+        if task.reservoir.size:
+            records[j] = res.records
+            record_len[j] = res.record_len
+    return ChunkResult(task.tag, task.start, summary, records, record_len, task.reservoir)

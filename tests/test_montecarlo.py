@@ -1,0 +1,276 @@
+"""Monte Carlo: reproducibility across chunking and workers, sampling plans, intervals,
+noise, sampled-data control, falls, flat memory."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+from scipy.integrate import solve_ivp
+
+from escooter_cli import engine, model
+from escooter_cli import stats as est
+from escooter_cli.errors import ScenarioError
+from escooter_cli.executor import ProcessExecutor
+from escooter_cli.montecarlo import run_montecarlo
+from escooter_cli.scenario import scenario_from_dict
+from escooter_cli.simulation import simulate
+from escooter_cli.uncertainty import make_design, noise_stream
+
+from .conftest import STUDIES, study_dict
+
+DEG = np.pi / 180
+
+
+def small(study: str = "paper_montecarlo", duration: float = 5.0, runs: int = 40, **unc) -> dict:
+    d = copy.deepcopy(study_dict(study))
+    d["duration"] = duration
+    d["uncertainty"].update({"runs": runs, "reservoir": 5, **unc})
+    return d
+
+
+@pytest.fixture(scope="module")
+def mc_small():
+    return run_montecarlo(scenario_from_dict(small()))
+
+
+def test_same_seed_same_numbers_for_any_chunk_size(mc_small):
+    sc = scenario_from_dict(small())
+    for chunk in (1, 7, 33):
+        other = run_montecarlo(sc, chunk_size=chunk)
+        pd.testing.assert_frame_equal(other.runs, mc_small.runs, check_exact=True)
+        pd.testing.assert_frame_equal(other.timeseries, mc_small.timeseries, check_exact=True)
+        pd.testing.assert_frame_equal(other.summary, mc_small.summary, check_exact=True)
+
+
+def test_noise_streams_do_not_depend_on_chunking():
+    d = small("noisy_roll", duration=3.0, runs=12)
+    sc = scenario_from_dict(d)
+    a = run_montecarlo(sc, chunk_size=5)
+    b = run_montecarlo(sc, chunk_size=12)
+    pd.testing.assert_frame_equal(a.runs, b.runs, check_exact=True)
+    # each run's stream is SeedSequence(seed).spawn(...)[run].spawn(...)[controller]
+    root = np.random.SeedSequence(7).spawn(2)[1].spawn(12)[4].spawn(3)[1]
+    assert np.array_equal(np.random.default_rng(root).standard_normal(5), noise_stream(7, 4, 1).standard_normal(5))
+
+
+def test_workers_give_the_same_numbers(mc_small):
+    ex = ProcessExecutor(2)
+    try:
+        other = run_montecarlo(scenario_from_dict(small()), executor=ex, chunk_size=9)
+    finally:
+        ex.close()
+    pd.testing.assert_frame_equal(other.runs, mc_small.runs, check_exact=True)
+
+
+def test_zero_width_distributions_reproduce_the_deterministic_run():
+    d = copy.deepcopy(study_dict("paper"))
+    d["duration"] = 6.0
+    d["uncertainty"] = {"runs": 5, "reservoir": 0, "parameters": {
+        "scooter.mass": {"distribution": "fixed", "value": 14.0},
+        "controllers.PDFLU.measurement.speed_scale": {"distribution": "fixed", "value": 1.0, "relative": True},
+        "initial.roll_deg": {"distribution": "uniform", "low": 10.0, "high": 10.000000000001}}}
+    sc = scenario_from_dict(d)
+    mc = run_montecarlo(sc)
+    det = simulate(sc)
+    for _, row in det.summary.iterrows():
+        g = mc.runs[mc.runs["controller"] == row["controller"]]
+        # the nominal roll (10 deg) is reproduced to the last bit by the fixed values
+        assert np.allclose(g["theta_max_rad"], row["theta_max_rad"], rtol=1e-9, atol=0)
+    fixed_only = copy.deepcopy(d)
+    fixed_only["uncertainty"]["parameters"].pop("initial.roll_deg")
+    mc2 = run_montecarlo(scenario_from_dict(fixed_only))
+    for _, row in det.summary.iterrows():
+        g = mc2.runs[mc2.runs["controller"] == row["controller"]]
+        assert (g["theta_max_rad"] == row["theta_max_rad"]).all()
+        assert (g["tau_peak_Nm"] == row["tau_peak_Nm"]).all()
+
+
+@pytest.mark.parametrize("plan", ["random", "latin_hypercube", "sobol"])
+def test_sampling_plans_have_the_right_marginals(plan):
+    d = small(runs=2560, plan=plan, replicates=10)
+    d["uncertainty"]["parameters"] = {
+        "scooter.mass": {"distribution": "uniform", "low": 12.0, "high": 16.0},
+        "scooter.com_height": {"distribution": "normal", "mean": 0.34, "std": 0.02},
+        "scooter.com_distance": {"distribution": "truncated_normal", "mean": 0.6, "std": 0.1, "low": 0.5, "high": 0.8},
+        "scooter.roll_inertia": {"distribution": "lognormal", "median": 0.54, "sigma": 0.2},
+        "controllers.PD.kp": {"distribution": "uniform", "low": 0.9, "high": 1.1, "relative": True},
+    }
+    design = make_design(scenario_from_dict(d))
+    v = {dim.key: design.values[:, j] for j, dim in enumerate(design.dims)}
+    refs = {
+        "scooter.mass": stats.uniform(12.0, 4.0),
+        "scooter.com_height": stats.norm(0.34, 0.02),
+        "scooter.com_distance": stats.truncnorm((0.5 - 0.6) / 0.1, (0.8 - 0.6) / 0.1, loc=0.6, scale=0.1),
+        "scooter.roll_inertia": stats.lognorm(0.2, scale=0.54),
+        "controllers.PD.kp": stats.uniform(0.9, 0.2),
+    }
+    for key, ref in refs.items():
+        assert stats.kstest(v[key], ref.cdf).pvalue > 0.01, key
+    if plan == "latin_hypercube":  # every replicate puts exactly one point in each of its n strata
+        for r in range(design.n_replicates):
+            u = design.u[design.replicate == r]
+            for j in range(u.shape[1]):
+                assert np.array_equal(np.sort(np.floor(u[:, j] * len(u))), np.arange(len(u)))
+    assert not design.warnings  # 256 per replicate: a power of two
+
+
+def test_sobol_warns_unless_the_replicates_are_powers_of_two():
+    d = small(runs=1000, plan="sobol", replicates=10)
+    design = make_design(scenario_from_dict(d))
+    assert any("power of two" in w for w in design.warnings)
+
+
+def test_wilson_interval_against_published_values():
+    """Newcombe (1998), Stat. Med. 17:857, Table I: 81/263 -> 0.2553-0.3662, 15/148 -> 0.0624-0.1605,
+    0/20 -> 0-0.1611, 1/29 -> 0.0061-0.1718."""
+    for k, n, lo, hi in ((81, 263, 0.2553, 0.3662), (15, 148, 0.0624, 0.1605), (0, 20, 0.0, 0.1611),
+                         (1, 29, 0.0061, 0.1718)):
+        a, b = est.wilson_interval(k, n)
+        assert a == pytest.approx(lo, abs=5e-5) and b == pytest.approx(hi, abs=5e-5)
+
+
+def test_rank_correlations():
+    rng = np.random.default_rng(0)
+    x1, x2 = rng.random(400), rng.random(400)
+    y = np.exp(3 * x1) + 0.01 * rng.random(400)
+    rho, lo, hi = est.spearman_with_ci(x1, y)
+    assert rho == pytest.approx(stats.spearmanr(x1, y).statistic) and lo < rho < hi
+    pr = est.prcc_with_ci(np.column_stack([x1, x2]), y)
+    assert pr[0, 0] > 0.99 and abs(pr[1, 0]) < 0.15 and pr[1, 1] < 0 < pr[1, 2]
+
+
+def test_falls_are_counted_exactly():
+    """Runs whose sampled initial roll exceeds the fall angle are down at t = 0; the others
+    (overdamped PD on a straight road) never reach it: P(fall) is the share above 30 deg."""
+    d = {"duration": 3.0, "inputs": {"path": {"type": "straight"}, "speed": {"type": "constant", "speed": 2.0}},
+         "analysis": {"fall_angle_deg": 30.0, "settle_time": 1.0},
+         "controllers": [{"name": "PD", "law": "pd"}],
+         "uncertainty": {"runs": 200, "seed": 3, "reservoir": 0,
+                         "parameters": {"initial.roll_deg": {"distribution": "uniform", "low": 0.0, "high": 40.0}}}}
+    mc = run_montecarlo(scenario_from_dict(d))
+    r = mc.runs
+    assert (r["fallen"] == (r["initial.roll_deg"] > 30.0)).all()
+    k = int(r["fallen"].sum())
+    row = mc.summary.set_index(["controller", "metric"]).loc[("PD", "P(fallen)")]
+    assert row["mean"] == k / 200 and row["count"] == k
+    lo, hi = est.wilson_interval(k, 200)
+    assert (row["ci_low"], row["ci_high"]) == pytest.approx((lo, hi))
+    assert r.loc[r["fallen"], "fall_time_s"].eq(0.0).all()
+
+
+def test_noise_makes_pd_and_pdu_differ_and_marks_the_bounds():
+    mc = run_montecarlo(scenario_from_dict(small("noisy_roll", duration=4.0, runs=8)))
+    r = mc.runs.set_index(["controller", "run"])
+    assert not np.allclose(r.loc["PD", "theta_max_rad"], r.loc["PDU", "theta_max_rad"])
+    assert any("PDU: bounds are not guarantees here" in n for n in mc.notes)
+    b = mc.nominal.bounds
+    assert (b.loc[b["controller"] == "PDU", "assumptions"].str.contains("Gaussian")).all()
+    assert not b.loc[b["controller"] == "PDU", "guarantee"].any()
+    assert b.loc[b["controller"] == "PD", "guarantee"].any()
+
+
+def test_sampled_data_control_matches_a_piecewise_reference():
+    """PD updated at 50 Hz with zero-order hold, against solve_ivp over each hold interval."""
+    d = {"duration": 2.0, "time_step": 0.001, "initial": {"roll_deg": 8.0},
+         "inputs": {"path": {"type": "circle", "radius": 10.0}, "speed": {"type": "constant", "speed": 3.0}},
+         "analysis": {"output_interval": 0.02, "settle_time": 0.0},
+         "controllers": [{"name": "S", "law": "pd", "kp": 300.0, "kd": 40.0, "control_rate_hz": 50.0}]}
+    r = simulate(scenario_from_dict(d))
+    m, h, rr, wb, g = 14.0, 0.34, 0.63, 0.84, 9.81
+    M, G = model.total_roll_inertia(0.54, m, h), model.gravity_torque(m, h, g)
+    kappa = 1 / 10.0
+    psid, psidd = model.yaw_rates(3.0, 0.0, np.tan(np.arctan(wb * kappa)) / wb, 0.0)
+    y = np.array([8 * DEG, 0.0])
+    out = [y[0]]
+    for k in range(100):
+        tau = model.pd_torque(y[0], y[1], 300.0, 40.0)
+
+        def f(t, s):
+            C = model.centrifugal_torque(m, h, rr, psid, psidd, 3.0, np.sin(s[0]), 1.0)
+            return [s[1], model.roll_acceleration(np.cos(s[0]), np.sin(s[0]), tau, M, C, G)]
+
+        y = solve_ivp(f, (0, 0.02), y, rtol=1e-12, atol=1e-14).y[:, -1]
+        out.append(y[0])
+    assert np.max(np.abs(r.timeseries["theta_rad"].to_numpy() - np.array(out))) < 1e-9
+    tau_rec = r.timeseries["tau_Nm"].to_numpy()
+    assert tau_rec[1] == pytest.approx(model.pd_torque(out[1], np.nan_to_num(0.0), 300.0, 0.0), rel=0.5)
+
+
+def test_kept_arrays_do_not_grow_with_runs_times_steps():
+    a = run_montecarlo(scenario_from_dict(small(runs=16)))
+    b = run_montecarlo(scenario_from_dict(small(runs=64)))
+    assert len(a.timeseries) == len(b.timeseries)            # nominal + a fixed reservoir
+    assert len(b.runs) == 4 * len(a.runs)                      # one row per run and controller
+    n_steps = int(round(5.0 / 0.001))
+    from escooter_cli.chunks import run_chunk
+    from escooter_cli.montecarlo import make_tasks
+
+    # the engine returns O(runs) summaries; recordings only for the reservoir, on its own grid
+    res = run_chunk(make_tasks(_plan(), np.zeros((1, 64, engine.N_PARAMS)) + _row(), np.array([3]), 64)[0])
+    assert res.summary.shape == (64, 1, engine.N_SUMMARY)
+    assert res.records.shape[1] == 1 and res.records.shape[2] == n_steps // 50 + 1
+
+
+def _plan():
+    from escooter_cli.chunks import Plan
+    from escooter_cli.simulation import prepare
+
+    prep = prepare(scenario_from_dict(small(runs=4)))
+    return Plan(prep.grid, 0, np.array([False]), np.array([1]), 50)
+
+
+def _row():
+    from escooter_cli.simulation import prepare
+
+    return prepare(scenario_from_dict(small(runs=4))).params[1]
+
+
+def test_sampled_values_outside_the_allowed_range_are_refused():
+    d = small()
+    d["uncertainty"]["parameters"]["scooter.mass"] = {"distribution": "normal", "mean": 14.0, "std": 10.0}
+    with pytest.raises(ScenarioError, match=r"uncertainty.parameters.scooter.mass: \d+ of 40 sampled values"):
+        run_montecarlo(scenario_from_dict(d))
+
+
+def test_unknown_uncertain_key_is_refused(cli, tmp_path):
+    d = small()
+    d["uncertainty"]["parameters"]["scooter.colour"] = {"distribution": "fixed", "value": 1.0}
+    d["uncertainty"]["parameters"]["controllers.NOPE.kp"] = {"distribution": "fixed", "value": 1.0}
+    import yaml
+
+    p = tmp_path / "u.yaml"
+    p.write_text(yaml.safe_dump(d))
+    res = cli("validate", p)
+    assert res.exit_code == 2
+    assert "uncertainty.parameters.scooter.colour: not a sampleable key" in res.stderr
+    assert "no controller named 'NOPE'" in res.stderr
+
+
+def test_cli_monte_carlo_outputs(cli, tmp_path):
+    import yaml
+
+    p = tmp_path / "mc.yaml"
+    p.write_text(yaml.safe_dump(small(runs=24)))
+    out = tmp_path / "o"
+    res = cli("simulate", p, "--out", out, "--workers", "1", "--runs", "20", "--seed", "5")
+    assert res.exit_code == 0, res.output
+    for f in ("runs.csv", "mc_summary.csv", "sensitivity.csv", "timeseries.csv", "summary.csv", "bounds.csv",
+              "mc_envelope.png", "mc_max_roll_ecdf.png", "mc_measured_vs_bound.png", "mc_convergence.png",
+              "mc_sensitivity.png", "roll.png", "manifest.json"):
+        assert (out / f).is_file(), f
+    runs = pd.read_csv(out / "runs.csv")
+    assert len(runs) == 20 * 2 and set(runs["controller"]) == {"PD", "PDFLU"}
+    ts = pd.read_csv(out / "timeseries.csv")
+    assert ts["run"].min() == -1 and ts["run"].nunique() == 6
+    s = pd.read_csv(out / "mc_summary.csv")
+    assert {"P(fallen)", "P(theta_paper_post_violated)", "theta_max_rad"} <= set(s["metric"])
+    assert "P(fall)" in res.stdout and "runs" in res.stderr  # the table, and the progress bar on stderr
+    res2 = cli("simulate", p, "--out", tmp_path / "o2", "--workers", "1", "--runs", "20", "--seed", "5",
+               "--chunk-size", "3")
+    assert (out / "runs.csv").read_bytes() == (tmp_path / "o2" / "runs.csv").read_bytes()
+    res = cli("simulate", STUDIES / "paper.yaml", "--out", tmp_path / "x", "--runs", "5")
+    assert res.exit_code == 2 and "need an uncertainty section" in res.stderr
