@@ -21,6 +21,14 @@ def noise_stream(seed: int, run: int, controller: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(NOISE_KEY, int(run), int(controller))))
 
 
+NOMINAL_KEY = 3  # spawn-key prefix of the nominal run's noise (see uncertainty.py)
+
+
+def nominal_noise_stream(seed: int, controller: int) -> np.random.Generator:
+    """The nominal run's noise of one controller (a scenario without uncertainty, or run -1)."""
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(NOMINAL_KEY, int(controller))))
+
+
 @dataclass
 class Plan:
     """Read-only data shared by all chunks of one batch of runs."""
@@ -30,15 +38,24 @@ class Plan:
     noisy: np.ndarray            # (n_ctrl,) bool: the controller draws noise
     n_updates: np.ndarray        # (n_ctrl,) noise samples per run
     record_every: int
+    noise_ids: np.ndarray | None = None  # (n_ctrl,) controller index of the noise streams
+    nominal: bool = False        # draw the nominal run's noise streams (deterministic studies)
+
+    def stream(self, run: int, controller: int) -> np.random.Generator:
+        if self.nominal:
+            return nominal_noise_stream(self.seed, controller)
+        return noise_stream(self.seed, run, controller)
 
 
 @dataclass
 class Task:
     plan: Plan
-    start: int                   # first run index of the chunk
+    start: int                   # position of the chunk's first row in its batch
     params: np.ndarray           # (n_ctrl, n, N_PARAMS)
-    reservoir: np.ndarray        # run indices in [start, start + n) whose series are kept
+    reservoir: np.ndarray        # positions in [start, start + n) whose series are kept
     tag: int = 0                 # which batch of a study the chunk belongs to (sweeps)
+    run_ids: np.ndarray | None = None  # (n,) run index of each row for the noise streams;
+    #                                    None: start, start + 1, ... (a plain Monte Carlo)
 
 
 @dataclass
@@ -61,12 +78,14 @@ def run_chunk(task: Task) -> ChunkResult:
     n_rec = plan.grid.n_steps // plan.record_every + 1
     records = np.zeros((n_ctrl, task.reservoir.size, n_rec if task.reservoir.size else 0, engine.N_RECORD))
     record_len = np.zeros((n_ctrl, task.reservoir.size), dtype=np.int64)
+    run_ids = task.run_ids if task.run_ids is not None else np.arange(task.start, task.start + n)
+    ctrl_ids = plan.noise_ids if plan.noise_ids is not None else np.arange(n_ctrl)
     for j in range(n_ctrl):
         noise = None
         if plan.noisy[j]:
             noise = np.empty((n, int(plan.n_updates[j]), engine.N_NOISE))
             for i in range(n):
-                noise[i] = noise_stream(plan.seed, task.start + i, j).standard_normal(noise.shape[1:])
+                noise[i] = plan.stream(int(run_ids[i]), int(ctrl_ids[j])).standard_normal(noise.shape[1:])
         res = engine.run_batch(plan.grid, task.params[j], slot, plan.record_every, noise)
         summary[:, j] = res.summary
         if task.reservoir.size:

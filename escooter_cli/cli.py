@@ -14,6 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Optional
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -32,6 +33,8 @@ app = typer.Typer(
 )
 studies_app = typer.Typer(help="The example studies shipped with escooter.", no_args_is_help=True)
 app.add_typer(studies_app, name="studies")
+sweep_app = typer.Typer(help="Sweeps: K_p x K_d gain maps, or any scalar scenario key.", no_args_is_help=True)
+app.add_typer(sweep_app, name="sweep")
 
 _WIDTH = max(100, shutil.get_terminal_size((120, 24)).columns)
 out_console = Console(highlight=False, width=_WIDTH)
@@ -187,11 +190,11 @@ def print_montecarlo(mc) -> None:
         out_console.print(f"note: {note}", markup=False)
 
 
-def _progress_bar():
+def _progress_bar(what: str = "runs"):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
         TimeRemainingColumn
 
-    return Progress(TextColumn("runs"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    return Progress(TextColumn(escape(what)), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     TextColumn("left"), TimeRemainingColumn(), console=err_console, transient=False)
 
 
@@ -292,6 +295,161 @@ def write_simulation(od, result, formats, timeseries=None, figures=True) -> None
     od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
     if figures:
         plots.simulation_figures(result, od.tmp, formats, od.path)
+
+
+def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_size, controller, max_torque_nm,
+                  max_roll_deg, make_grid):
+    from . import outputs, plots
+    from .executor import make_executor
+    from .scenario import dump_scenario, load_scenario
+
+    started = time.perf_counter()
+    sc = load_scenario(scenario)
+    target = out if out is not None else Path("out") / f"{scenario.stem}_sweep_{kind}"
+    outputs.check_output_dir(target, force)
+    if sc.uncertainty is None and (runs is not None or seed is not None):
+        fail("--runs and --seed need an uncertainty section in the scenario (see `escooter schema`)")
+    spec = sc.sweep
+    ctrl = controller or (spec.controllers if spec is not None else None)
+    max_t = max_torque_nm if max_torque_nm is not None else (spec.max_torque_nm if spec else None)
+    max_r = max_roll_deg if max_roll_deg is not None else (spec.max_roll_deg if spec else None)
+    call = make_grid(sc)
+    executor = make_executor(workers)
+    formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+    with _progress_bar("grid points") as bar:
+        task = bar.add_task("points", total=None)
+
+        def progress(n, total):
+            bar.update(task, completed=n, total=total)
+
+        try:
+            result = call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
+        except KeyboardInterrupt:
+            bar.stop()
+            executor.close(wait=False)
+            err_console.print("interrupted; nothing was written", markup=False)
+            raise typer.Exit(130)
+        finally:
+            executor.close()
+    with outputs.output_dir(target, force) as od:
+        od.write_csv("sweep.csv", result.table)
+        od.write_csv("recommended.csv", result.recommendation)
+        od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
+        od.write_text("sweep_notes.txt", "\n".join(result.notes) + "\n")
+        plots.sweep_figures(result, od.tmp, formats, od.path)
+        od.commit(outputs.base_manifest(
+            "sweep", scenario, started, mode=f"sweep {kind}", sweep_kind=kind, key=result.key,
+            axes={k: [float(x) for x in v] for k, v in result.axes.items()}, runs=result.runs,
+            seed=sc.uncertainty.seed if sc.uncertainty is not None and seed is None else seed,
+            workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
+            controllers=sorted(set(result.table["controller"]))))
+    print_recommendation(result)
+    n_pts = result.table["point"].nunique()
+    out_console.print(f"{n_pts} grid points x {result.table['controller'].nunique()} controller(s) x "
+                      f"{result.runs} run(s) in {result.wall_time_s:.1f} s on {result.workers} worker(s); wrote "
+                      f"{target}/ (sweep.csv, recommended.csv, sweep_*.png, pareto.png, manifest.json)",
+                      markup=False)
+
+
+def print_recommendation(result) -> None:
+    t = result.table
+    unstable = t[~t["upright_stable"]]
+    for n, g in unstable.groupby("controller"):
+        out_console.print(f"{n}: {len(g)} of {t[t['controller'] == n].shape[0]} grid points have an unstable "
+                          f"upright (linearised loop); they are hatched, not scored", markup=False)
+    rec = result.recommendation
+    if rec is None or rec.empty:
+        return
+    lim = []
+    if rec["max_torque_Nm"].notna().any():
+        lim.append(f"q95 peak |τ| <= {rec['max_torque_Nm'].iloc[0]:g} N m")
+    if rec["max_roll_deg"].notna().any():
+        lim.append(f"q95 max |θ| <= {rec['max_roll_deg'].iloc[0]:g} deg")
+    head = "recommended (" + (", ".join(lim) if lim else "no limits given: least peak torque") + ")"
+    for _, r in rec.iterrows():
+        if r["found"]:
+            what = (f"K_p = {r['kp_Nm_rad']:.4g} N m/rad, K_d = {r['kd_Nms_rad']:.4g} N m s/rad"
+                    if result.kind == "gains" else f"{result.key} = "
+                    f"{result.table.loc[result.table['point'] == r['point'], list(result.axes)[0]].iloc[0]:.4g}")
+            out_console.print(f"{head}: {r['controller']}: {what} (q95 peak |τ| {r['tau_peak_q95_Nm']:.4g} N m, "
+                              f"q95 max |θ| {r['theta_max_q95_deg']:.4g} deg)", markup=False)
+        else:
+            out_console.print(f"{head}: {r['controller']}: none; {r['reason']}", markup=False)
+    for note in result.notes:
+        out_console.print(f"note: {note}", markup=False)
+
+
+@sweep_app.command("gains")
+def sweep_gains_cmd(
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    kp: Annotated[Optional[str], typer.Option("--kp", help="K_p grid: start:stop:count, log:start:stop:count or a,b,c [N m/rad].")] = None,
+    kd: Annotated[Optional[str], typer.Option("--kd", help="K_d grid, same forms [N m s/rad].")] = None,
+    controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) to sweep (default: all).")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")] = False,
+    fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")] = [],  # noqa: B006
+    runs: Annotated[Optional[int], typer.Option("--runs", help="Runs per grid point (uncertainty section).")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed (uncertainty section).")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Worker processes (default: all cores).")] = None,
+    chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")] = None,
+    max_torque_nm: Annotated[Optional[float], typer.Option("--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")] = None,
+    max_roll_deg: Annotated[Optional[float], typer.Option("--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")] = None,
+):
+    """Map every controller over a K_p x K_d grid; recommend the least-torque pair within limits."""
+
+    def make_grid(sc):
+        from .sweep import check_gains, parse_spec, sweep_gains
+
+        spec = sc.sweep
+        kp_s = kp if kp is not None else (spec.kp if spec is not None else None)
+        kd_s = kd if kd is not None else (spec.kd if spec is not None else None)
+        if kp_s is None or kd_s is None:
+            fail("give --kp and --kd (or a sweep section with kp and kd in the scenario)")
+        kp_v = parse_spec(kp_s, "--kp") if isinstance(kp_s, str) else np.asarray(kp_s, float)
+        kd_v = parse_spec(kd_s, "--kd") if isinstance(kd_s, str) else np.asarray(kd_s, float)
+        check_gains(sc, kp_v, kd_v, controller or (spec.controllers if spec is not None else None))
+
+        def call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r):
+            return sweep_gains(sc, kp_v, kd_v, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
+
+        return call
+
+    run_guarded(lambda: _sweep_common("gains", scenario, out, force, fmt, runs, seed, workers, chunk_size,
+                                      controller, max_torque_nm, max_roll_deg, make_grid))
+
+
+@sweep_app.command("param")
+def sweep_param_cmd(
+    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    key: Annotated[str, typer.Option("--key", help="Scalar scenario key, e.g. scooter.com_height or controllers.PD.kd.")],
+    values: Annotated[str, typer.Option("--values", help="Values: start:stop:count, log:start:stop:count or a,b,c (the key's units).")],
+    controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) to evaluate (default: all).")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")] = False,
+    fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")] = [],  # noqa: B006
+    runs: Annotated[Optional[int], typer.Option("--runs", help="Runs per value (uncertainty section).")] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed (uncertainty section).")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", help="Worker processes (default: all cores).")] = None,
+    chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")] = None,
+    max_torque_nm: Annotated[Optional[float], typer.Option("--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")] = None,
+    max_roll_deg: Annotated[Optional[float], typer.Option("--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")] = None,
+):
+    """Sweep one scalar scenario key (controllers by name) and show its effect on balance."""
+
+    def make_grid(sc):
+        from .sweep import check_param, parse_spec, sweep_param
+
+        vals = parse_spec(values, "--values")
+        check_param(sc, key, vals, controller)
+
+        def call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r):
+            return sweep_param(sc, key, vals, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
+
+        return call
+
+    run_guarded(lambda: _sweep_common("param", scenario, out, force, fmt, runs, seed, workers, chunk_size,
+                                      controller, max_torque_nm, max_roll_deg, make_grid))
+
 
 
 @app.command()

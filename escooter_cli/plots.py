@@ -341,3 +341,196 @@ def montecarlo_figures(mc, stem_dir: Path, formats=("png",), register=None) -> l
         if fig is not None:
             files += save(fig, stem_dir / name, formats, register)
     return files
+
+
+# ----------------------------------------------------------------------------- sweeps
+
+
+def _edges(values: np.ndarray, log: bool) -> np.ndarray:
+    v = np.asarray(values, float)
+    if v.size == 1:
+        return np.array([v[0] * 0.9, v[0] * 1.1]) if v[0] else np.array([-0.5, 0.5])
+    if log:
+        lv = np.log(v)
+        mid = 0.5 * (lv[1:] + lv[:-1])
+        return np.exp(np.concatenate([[lv[0] - (mid[0] - lv[0])], mid, [lv[-1] + (lv[-1] - mid[-1])]]))
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
+
+
+def _is_log(v: np.ndarray) -> bool:
+    v = np.asarray(v, float)
+    if v.size < 3 or np.any(v <= 0):
+        return False
+    return np.allclose(np.diff(np.log(v)), np.diff(np.log(v))[0], rtol=1e-6) and not np.allclose(
+        np.diff(v), np.diff(v)[0], rtol=1e-6)
+
+
+GAIN_PANELS = (
+    ("theta_max_q95_rad", DEG, "measured max |theta|, 95 % quantile [deg]", "viridis"),
+    ("theta_paper_bound_q95_rad", DEG, "paper's |theta|max (Theorem 1) [deg]", "viridis"),
+    ("theta_tight_bound_q95_rad", DEG, "tight bound on |theta| [deg]", "viridis"),
+    ("ratio_measured_paper_q95", 1.0, "measured / paper bound, 95 % quantile [-]", "coolwarm"),
+    ("tau_peak_q95_Nm", 1.0, "peak |tau|, 95 % quantile [N m]", "magma"),
+    ("theta_paper_violation_rate", 1.0, "share of runs exceeding the paper's bound [-]", "Reds"),
+)
+
+
+def sweep_gain_figure(result, controller: str):
+    """Six K_p x K_d maps for one controller; unstable-upright cells hatched, own gains starred."""
+    from matplotlib.patches import Rectangle
+
+    t = result.table[result.table["controller"] == controller]
+    kp, kd = result.axes["kp_Nm_rad"], result.axes["kd_Nms_rad"]
+    logx, logy = _is_log(kp), _is_log(kd)
+    ex, ey = _edges(kp, logx), _edges(kd, logy)
+    own = result.scenario.controller(controller)
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(2, 3, figsize=(15, 8.6), constrained_layout=True)
+        for ax, (col, scale, label, cmap) in zip(axes.ravel(), GAIN_PANELS):
+            grid = np.full((kd.size, kp.size), np.nan)
+            unstable = np.zeros((kd.size, kp.size), bool)
+            for _, r in t.iterrows():
+                i = int(np.argmin(np.abs(kd - r["kd_Nms_rad"])))
+                j = int(np.argmin(np.abs(kp - r["kp_Nm_rad"])))
+                unstable[i, j] = not r["upright_stable"]
+                if r["upright_stable"] and pd.notna(r[col]):
+                    grid[i, j] = r[col] / scale
+            norm = None
+            if col == "ratio_measured_paper_q95":
+                from matplotlib.colors import TwoSlopeNorm
+
+                finite = grid[np.isfinite(grid)]
+                hi = max(1.05, float(finite.max()) if finite.size else 2.0)
+                lo = min(0.95, float(finite.min()) if finite.size else 0.0)
+                norm = TwoSlopeNorm(vcenter=1.0, vmin=lo, vmax=hi)
+            kw = {}
+            if col.endswith("violation_rate"):
+                kw = {"vmin": 0.0, "vmax": 1.0}  # a share: 0 is white, 1 is dark
+            mesh = ax.pcolormesh(ex, ey, np.ma.masked_invalid(grid), cmap=cmap, norm=norm, shading="flat", **kw)
+            fig.colorbar(mesh, ax=ax, shrink=0.9)
+            if col == "ratio_measured_paper_q95" and np.isfinite(grid).sum() >= 4:
+                try:
+                    cs = ax.contour(kp, kd, grid, levels=[1.0], colors="k", linewidths=1.6)
+                    ax.clabel(cs, fmt={1.0: "ratio = 1"}, fontsize=8)
+                except ValueError:
+                    pass
+            for i in range(kd.size):
+                for j in range(kp.size):
+                    if unstable[i, j]:
+                        ax.add_patch(Rectangle((ex[j], ey[i]), ex[j + 1] - ex[j], ey[i + 1] - ey[i], fill=False,
+                                               hatch="///", edgecolor="0.4", lw=0))
+            ax.plot(own.kp, own.kd, marker="*", ms=14, color="w", mec="k", ls="none", label="scenario's gains")
+            if logx:
+                ax.set_xscale("log")
+            if logy:
+                ax.set_yscale("log")
+            ax.set_xlim(ex[0], ex[-1])
+            ax.set_ylim(ey[0], ey[-1])
+            ax.set_xlabel("K_p [N m/rad]")
+            ax.set_ylabel("K_d [N m s/rad]")
+            ax.set_title(label)
+        axes[0, 0].legend(loc="upper left", fontsize=7)
+        runs = f"{result.runs} runs per point" if result.runs > 1 else "one deterministic run per point"
+        fig.suptitle(f"{controller}: gain map ({runs}); hatched: upright unstable in the linearised loop", fontsize=11)
+    return fig
+
+
+def pareto_front(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices of the non-dominated points when both x and y are to be small."""
+    order = np.lexsort((y, x))
+    front, best = [], np.inf
+    for i in order:
+        if y[i] < best:
+            front.append(i)
+            best = y[i]
+    return np.array(front, dtype=int)
+
+
+def sweep_pareto_figure(result):
+    """95 % max |theta| against 95 % peak |tau| for the stable, fall-free points; the
+    non-dominated gain pairs (no other pair is better in both) are joined and labelled."""
+    t = result.table
+    names = list(dict.fromkeys(t["controller"]))
+    colors = controller_colors(names)
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(9.5, 6))
+        for n in names:
+            g = t[(t["controller"] == n) & t["upright_stable"] & (t["fall_rate"] == 0)]
+            if g.empty:
+                continue
+            x = g["tau_peak_q95_Nm"].to_numpy()
+            y = g["theta_max_q95_rad"].to_numpy() / DEG
+            ax.scatter(x, y, s=10, color=colors[n], alpha=0.35, lw=0)
+            f = pareto_front(x, y)
+            ax.plot(x[f], y[f], "-o", color=colors[n], ms=4, lw=1.2, label=f"{n}: non-dominated")
+            for i in f:
+                lab = (f"{g['kp_Nm_rad'].iloc[i]:.4g}/{g['kd_Nms_rad'].iloc[i]:.4g}" if result.kind == "gains"
+                       else f"{g[list(result.axes)[0]].iloc[i]:.4g}")
+                ax.annotate(lab, (x[i], y[i]), textcoords="offset points", xytext=(4, 3), fontsize=7,
+                            color=colors[n])
+        ax.set_xlabel("peak |tau|, 95 % quantile over runs [N m]")
+        ax.set_ylabel("max |theta| after the settle time, 95 % quantile [deg]")
+        what = "K_p/K_d" if result.kind == "gains" else result.key
+        ax.set_title(f"Roll against torque over the sweep (labels: {what})")
+        ax.legend(loc="upper right")
+        fig.tight_layout()
+    return fig
+
+
+def sweep_param_figure(result, controller: str):
+    """Measured peaks, bounds, torque, falls and violations against the swept value."""
+    t = result.table[result.table["controller"] == controller].sort_values(list(result.axes)[0])
+    col = list(result.axes)[0]
+    x = t[col].to_numpy()
+    stable = t["upright_stable"].to_numpy()
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(2, 2, figsize=(12.5, 8), constrained_layout=True)
+        a = axes[0, 0]
+        a.plot(x, t["theta_max_q95_rad"] / DEG, "k-o", ms=3, label="measured, 95 % quantile")
+        a.plot(x, t["theta_max_max_rad"] / DEG, "k:", lw=1, label="measured, max over runs")
+        for fam, ls in (("paper", "--"), ("l1", "-."), ("tight", ":")):
+            a.plot(x, t[f"theta_{fam}_bound_q95_rad"] / DEG, ls, lw=1.4, label=f"{fam} bound (95 % quantile)")
+        a.set_ylabel("max |theta| [deg]")
+        a.set_title("Roll angle after the settle time")
+        a.legend(fontsize=7)
+        b = axes[0, 1]
+        b.plot(x, t["tau_peak_q95_Nm"], "-o", ms=3, label="peak |tau|, 95 % quantile")
+        b.plot(x, t["tau_rms_q95_Nm"], "-s", ms=3, label="RMS tau, 95 % quantile")
+        b.set_ylabel("torque [N m]")
+        b.set_title("Balancing torque")
+        b.legend(fontsize=7)
+        c = axes[1, 0]
+        c.plot(x, t["fall_rate"], "-o", ms=3, color="tab:red", label="fall rate")
+        c.fill_between(x, t["fall_rate_low"], t["fall_rate_high"], color="tab:red", alpha=0.2, lw=0,
+                       label="95 % Wilson interval")
+        c.set_ylabel("share of runs [-]")
+        c.set_ylim(-0.02, 1.02)
+        c.set_title("Falls")
+        c.legend(fontsize=7)
+        d = axes[1, 1]
+        for fam in ("paper", "l1", "tight"):
+            d.plot(x, t[f"theta_{fam}_violation_rate"], "-o", ms=3, label=f"{fam}")
+        d.set_ylabel("share of runs exceeding the bound [-]")
+        d.set_title("Violations of the bounds on |theta|")
+        d.legend(fontsize=7)
+        for ax in axes.ravel():
+            ax.set_xlabel(f"{result.key} [scenario units]")
+            for xi, s in zip(x, stable):
+                if not s:
+                    ax.axvspan(xi, xi, color="0.5", alpha=0.6)
+            if (~stable).any():
+                ax.fill_between(x, 0, 1, where=~stable, transform=ax.get_xaxis_transform(), color="0.5",
+                                alpha=0.25, lw=0, hatch="///")
+        runs = f"{result.runs} runs per value" if result.runs > 1 else "one deterministic run per value"
+        fig.suptitle(f"{controller}: sweep of {result.key} ({runs}); grey: upright unstable", fontsize=11)
+    return fig
+
+
+def sweep_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
+    files = []
+    for n in dict.fromkeys(result.table["controller"]):
+        fig = sweep_gain_figure(result, n) if result.kind == "gains" else sweep_param_figure(result, n)
+        files += save(fig, stem_dir / f"sweep_{n}", formats, register)
+    files += save(sweep_pareto_figure(result), stem_dir / "pareto", formats, register)
+    return files

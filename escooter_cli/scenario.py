@@ -552,6 +552,16 @@ class Uncertainty(StrictModel):
 
 
 
+class SweepSpec(StrictModel):
+    """Defaults for `escooter sweep gains` (command-line options take precedence)."""
+
+    kp: str | list[float] | None = F(None, "N m/rad", "K_p grid: start:stop:count, log:start:stop:count, a,b,c or a list")
+    kd: str | list[float] | None = F(None, "N m s/rad", "K_d grid, same forms")
+    controllers: list[Name] | None = Field(None, description="controllers to sweep (omitted: all)")
+    max_torque_nm: float | None = F(None, "N m", "limit on the 95 % quantile of peak |tau|", gt=0)
+    max_roll_deg: float | None = F(None, "deg", "limit on the 95 % quantile of max |theta|", gt=0)
+
+
 class Scenario(StrictModel):
     """A complete scenario."""
 
@@ -572,6 +582,7 @@ class Scenario(StrictModel):
     plausibility: Plausibility = Field(default_factory=Plausibility, description="warning limits")
     controllers: list[Controller] = Field(min_length=1, description="the controllers to compare")
     uncertainty: Uncertainty | None = Field(None, description="Monte Carlo section (omitted: one deterministic run)")
+    sweep: SweepSpec | None = Field(None, description="defaults for `escooter sweep gains`")
 
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":

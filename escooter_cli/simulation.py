@@ -450,7 +450,7 @@ def noise_updates(n_steps: int, update_steps: int) -> int:
 def nominal_noise(prep: Prepared) -> np.ndarray | None:
     """Noise of the nominal run of each noisy controller, from its own stream of the seed
     (``uncertainty.seed``, 0 without an uncertainty section); None when nobody is noisy."""
-    from .uncertainty import NOMINAL_KEY
+    from .chunks import nominal_noise_stream
 
     sc = prep.scenario
     noisy = [c.measurement.has_noise() for c in sc.controllers]
@@ -461,8 +461,7 @@ def nominal_noise(prep: Prepared) -> np.ndarray | None:
     out = np.zeros((len(sc.controllers), n_upd, engine.N_NOISE))
     for j, is_noisy in enumerate(noisy):
         if is_noisy:
-            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(NOMINAL_KEY, j)))
-            out[j] = rng.standard_normal((n_upd, engine.N_NOISE))
+            out[j] = nominal_noise_stream(seed, j).standard_normal((n_upd, engine.N_NOISE))
     return out
 
 

@@ -23,12 +23,12 @@ import numpy as np
 from scipy import stats
 from scipy.stats import qmc
 
-from .chunks import NOISE_KEY, noise_stream  # noqa: F401  (re-exported: one definition)
+from .chunks import NOISE_KEY, NOMINAL_KEY, noise_stream  # noqa: F401  (re-exported: one definition)
 from .errors import ScenarioError
 from .scenario import (FixedDist, LogNormalDist, NormalDist, Scenario, TruncatedNormalDist, UniformDist,
                        field_limits, key_field)
 
-DESIGN_KEY, RESERVOIR_KEY, NOMINAL_KEY = 0, 2, 3
+DESIGN_KEY, RESERVOIR_KEY = 0, 2
 
 
 def as_seed_sequence(seed) -> np.random.SeedSequence:

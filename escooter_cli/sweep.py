@@ -1,0 +1,438 @@
+"""Parameter sweeps: K_p x K_d maps and one-dimensional sweeps of any scalar key.
+
+Every grid point is evaluated for every selected controller. With an uncertainty section,
+all points use the same sampled runs (common random numbers: one design, and each run's
+noise stream depends on the run, not on the point), so differences between points come
+from the swept values alone. Without one, each point is one deterministic run. All
+points go through the batched engine and the same executor as a Monte Carlo study.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from . import bounds as bnd
+from . import engine, model
+from . import stats as st
+from .chunks import Plan, Task, run_chunk
+from .engine import P, S
+from .errors import ScenarioError, SimulationError
+from .executor import SerialExecutor
+from .inputs import DEG
+from .montecarlo import _final_values, default_chunk_size
+from .scenario import Scenario, scenario_from_dict, scenario_to_dict
+from .simulation import bound_inputs, build_params, noise_updates, prepare
+from .uncertainty import check_sampled_ranges, make_design
+
+# ----------------------------------------------------------------------------- specs and keys
+
+
+def parse_spec(text: str, option: str) -> np.ndarray:
+    """Grid values from ``start:stop:count`` (linear), ``log:start:stop:count`` or ``a,b,c``."""
+    t = str(text).strip()
+
+    def bad(why: str):
+        raise ScenarioError([(option, f"{t!r}: {why}; use start:stop:count, log:start:stop:count or a,b,c")])
+
+    try:
+        if t.startswith("log:"):
+            parts = t[4:].split(":")
+            if len(parts) != 3:
+                bad("a log spec has three fields after log:")
+            a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
+            if a <= 0 or b <= 0:
+                bad("log spacing needs positive start and stop")
+            values = np.geomspace(a, b, n) if n >= 1 else bad("count must be at least 1")
+        elif ":" in t:
+            parts = t.split(":")
+            if len(parts) != 3:
+                bad("a linear spec has three fields")
+            a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
+            values = np.linspace(a, b, n) if n >= 1 else bad("count must be at least 1")
+        else:
+            values = np.array([float(x) for x in t.split(",") if x.strip() != ""])
+    except ValueError:
+        bad("not numbers")
+    if values.size == 0:
+        bad("no values")
+    if not np.all(np.isfinite(values)):
+        bad("values must be finite")
+    if values.size > 10_000:
+        bad(f"{values.size} values; at most 10,000 per axis")
+    return np.asarray(values, dtype=float)
+
+
+def set_key(data: dict, key: str, value) -> None:
+    """Set a dotted scenario key in a (resolved) scenario mapping; controllers by name."""
+    parts = key.split(".")
+    node = data
+    for i, part in enumerate(parts[:-1]):
+        if isinstance(node, list):
+            match = [c for c in node if isinstance(c, dict) and c.get("name") == part]
+            if not match:
+                names = ", ".join(c.get("name", "?") for c in node)
+                raise ScenarioError([("--key", f"{key}: no controller named {part!r} (have {names})")])
+            node = match[0]
+            continue
+        if not isinstance(node, dict) or part not in node:
+            where = ".".join(parts[: i + 1])
+            raise ScenarioError([("--key", f"{key}: {where!r} is not a section of this scenario "
+                                            f"(see `escooter schema`)")])
+        node = node[part]
+    last = parts[-1]
+    if not isinstance(node, dict):
+        raise ScenarioError([("--key", f"{key}: does not name a scalar key")])
+    if last not in node:
+        raise ScenarioError([("--key", f"{key}: {last!r} is not a key here; keys: {', '.join(sorted(node))}")])
+    if isinstance(node[last], (dict, list)) or isinstance(node[last], bool):
+        raise ScenarioError([("--key", f"{key}: is not a number (it holds {type(node[last]).__name__})")])
+    node[last] = value
+
+
+def with_value(scenario: Scenario, key: str, value: float) -> Scenario:
+    """The scenario with one scalar key changed, validated again (so the value is checked)."""
+    data = scenario_to_dict(scenario)
+    set_key(data, key, float(value))
+    try:
+        return scenario_from_dict(data)
+    except ScenarioError as exc:
+        raise ScenarioError([("--values", f"{key} = {value:g}: {msg}" if not path else f"{key} = {value:g}: "
+                                                                                     f"{path}: {msg}")
+                             for path, msg in exc.problems]) from None
+
+
+# ----------------------------------------------------------------------------- evaluation
+
+
+@dataclass
+class SweepResult:
+    """Result of :func:`sweep_gains` or :func:`sweep_param`.
+
+    Attributes
+    ----------
+    table : one row per grid point and controller (see the README for the columns)
+    kind : ``gains`` or ``param``; key : the swept key (param sweeps)
+    axes : the grid values, by column name
+    recommendation : one row per controller (or empty), with the reason when nothing fits
+    """
+
+    scenario: Scenario
+    kind: str
+    table: pd.DataFrame
+    axes: dict[str, np.ndarray]
+    key: str | None = None
+    runs: int = 1
+    recommendation: pd.DataFrame | None = None
+    notes: list[str] = field(default_factory=list)
+    wall_time_s: float = 0.0
+    workers: int = 1
+
+
+def _selected(scenario: Scenario, names: list[str] | None) -> list[int]:
+    all_names = [c.name for c in scenario.controllers]
+    if not names:
+        return list(range(len(all_names)))
+    unknown = [n for n in names if n not in all_names]
+    if unknown:
+        raise ScenarioError([("--controller", f"no controller named {', '.join(map(repr, unknown))} "
+                                              f"(have {', '.join(all_names)})")])
+    return [all_names.index(n) for n in names]
+
+
+def _point_rows(sc: Scenario, ctrl_idx: list[int], design, runs: int, path_mode: bool,
+                overrides: dict[str, float] | None = None) -> np.ndarray:
+    """(n_sel, runs, N_PARAMS) rows of one grid point."""
+    out = []
+    finals = {}
+    for j in ctrl_idx:
+        ctrl = sc.controllers[j]
+        if design is None:
+            values, factors = {}, {}
+            mode = "fixed"
+        else:
+            values, factors = design.per_controller(ctrl.name)
+            mode = sc.uncertainty.estimates
+        values = dict(values)
+        for k, v in (overrides or {}).items():
+            values[k] = np.asarray(v, float)
+        rows = build_params(sc, ctrl, path_mode, runs, values, factors, mode)
+        out.append(rows)
+        finals[ctrl.name] = _final_values(sc, rows)
+    if design is not None:
+        check_sampled_ranges(sc, design, finals)
+    return np.stack(out)
+
+
+def _loop_columns(rows: np.ndarray, h: float) -> dict[str, np.ndarray]:
+    """Nominal linearised loop of each point (first run's parameters): rows (n_pts, NP)."""
+    kc = engine.run_constants(rows, h)
+    M, G, g_hat = kc[engine.K_M], kc[engine.K_G], kc[engine.K_GHAT]
+    k_eff = rows[:, P["kp"]] - G + g_hat
+    with np.errstate(invalid="ignore"):
+        zeta = np.where(k_eff > 0, rows[:, P["kd"]] / (2.0 * np.sqrt(np.where(k_eff > 0, k_eff, 1.0) * M)), np.nan)
+    return {"damping_ratio": zeta, "k_eff_Nm_rad": k_eff, "upright_stable": k_eff > 0}
+
+
+def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -> dict[str, np.ndarray]:
+    """Statistics over the runs of every point for one controller.
+
+    rows: (n_pts * n_runs, NP) parameter rows; summary: (n_pts * n_runs, N_SUMMARY).
+    """
+    s, p = summary, rows
+    res = bnd.evaluate(bound_inputs(p, s, s[:, [S["u_prior"], S["w_prior"]]]))
+    shape = (n_pts, n_runs)
+    fallen = (s[:, S["fallen"]] > 0).reshape(shape)
+    t_run = s[:, S["end_time"]]
+    rms = np.where(t_run > 0, np.sqrt(s[:, S["tau_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
+                   s[:, S["tau_peak"]]).reshape(shape)
+    th = np.where(s[:, S["fallen"]] > 0, np.maximum(s[:, S["theta_max"]], p[:, P["fall_angle"]]),
+                  s[:, S["theta_max"]]).reshape(shape)
+    om = s[:, S["theta_dot_max"]].reshape(shape)
+    tau = s[:, S["tau_peak"]].reshape(shape)
+    out: dict[str, np.ndarray] = {"runs": np.full(n_pts, n_runs)}
+    for name, x, unit in (("theta_max", th, "rad"), ("theta_dot_max", om, "rad_s")):
+        out[f"{name}_mean_{unit}"] = x.mean(axis=1)
+        out[f"{name}_q95_{unit}"] = np.quantile(x, 0.95, axis=1)
+        out[f"{name}_max_{unit}"] = x.max(axis=1)
+    for fam in bnd.FAMILIES:
+        r = res[("theta", fam, "a_posteriori")]
+        avail = r["available"].reshape(shape)
+        total = np.where(avail, r["total"].reshape(shape), np.nan)
+        with np.errstate(invalid="ignore"):
+            q = np.nanquantile(np.where(avail.any(axis=1, keepdims=True), total, 0.0), 0.95, axis=1) \
+                if avail.any() else np.full(n_pts, np.nan)
+        out[f"theta_{fam}_bound_q95_rad"] = np.where(avail.any(axis=1), q, np.nan)
+        out[f"theta_{fam}_available_share"] = avail.mean(axis=1)
+        viol = r["violated"].reshape(shape)
+        n_av = avail.sum(axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[f"theta_{fam}_violation_rate"] = np.where(n_av > 0, (viol & avail).sum(axis=1) / n_av, np.nan)
+    ratio = res[("theta", "paper", "a_posteriori")]["ratio"].reshape(shape)
+    out["ratio_measured_paper_q95"] = np.quantile(ratio, 0.95, axis=1)
+    out["ratio_measured_paper_max"] = ratio.max(axis=1)
+    kf = fallen.sum(axis=1)
+    lo, hi = st.wilson_interval(kf, np.full(n_pts, n_runs))
+    out.update({"fall_rate": kf / n_runs, "fall_rate_low": np.atleast_1d(lo), "fall_rate_high": np.atleast_1d(hi),
+                "tau_peak_q95_Nm": np.quantile(tau, 0.95, axis=1), "tau_peak_max_Nm": tau.max(axis=1),
+                "tau_rms_q95_Nm": np.quantile(rms, 0.95, axis=1)})
+    return out
+
+
+def _gain_rows(base_rows: np.ndarray, sc: Scenario, kp: np.ndarray, kd: np.ndarray) -> np.ndarray:
+    """Rows of every (K_p, K_d) point from one controller's sampled runs: (n_pts * runs, NP),
+    the settle time recomputed where it is automatic (it depends on the gains)."""
+    n_pts, n_runs = kp.size, base_rows.shape[0]
+    rows = np.tile(base_rows, (n_pts, 1))
+    rows[:, P["kp"]] = np.repeat(kp, n_runs)
+    rows[:, P["kd"]] = np.repeat(kd, n_runs)
+    if sc.analysis.settle_time == "auto":
+        kc = engine.run_constants(rows, sc.time_step)
+        k_eff = rows[:, P["kp"]] - kc[engine.K_G] + kc[engine.K_GHAT]
+        rows[:, P["settle_time"]] = np.asarray(model.default_settle_time(kc[engine.K_M], rows[:, P["kd"]], k_eff))
+    return rows
+
+
+def _run_points(base: Scenario, columns: dict[str, np.ndarray], ctrl_idx: list[int], point_rows, group_of,
+                runs: int | None, seed: int | None, executor, chunk_size: int | None, progress):
+    """Evaluate all points: ``point_rows(group, j, design, n_runs)`` gives one controller's rows
+    (n_pts_in_group * runs, NP) for a group of points sharing their inputs."""
+    import time
+
+    t0 = time.perf_counter()
+    executor = executor or SerialExecutor()
+    unc = base.uncertainty
+    if unc is not None and (runs is not None or seed is not None):
+        upd = {k: v for k, v in (("runs", runs), ("seed", seed)) if v is not None}
+        base = base.model_copy(update={"uncertainty": unc.model_copy(update=upd)})
+        unc = base.uncertainty
+    n_runs = unc.runs if unc is not None else 1
+    design = make_design(base) if unc is not None else None
+    seed_ = unc.seed if unc is not None else 0
+    n_points = len(next(iter(columns.values())))
+    groups = group_of(n_points)                  # list of (scenario, prep, point indices)
+    tasks, layout = [], []
+    for gi, (sc, prep, idx) in enumerate(groups):
+        params = np.stack([point_rows(sc, prep, idx, j, design, n_runs) for j in ctrl_idx])
+        # a loop too slow to settle within the run: judged on its last sample only, and said so
+        params[:, :, P["settle_time"]] = np.minimum(params[:, :, P["settle_time"]], sc.duration)
+        run_ids = np.tile(np.arange(n_runs), len(idx))
+        noise_cols = [P[c] for c in ("noise_roll", "noise_roll_rate", "noise_speed", "noise_steering",
+                                     "noise_steering_rate")]
+        noisy = np.array([bool(np.any(params[k][:, noise_cols] > 0)) for k in range(len(ctrl_idx))])
+        n_upd = np.array([noise_updates(prep.grid.n_steps, int(params[k, 0, P["update_steps"]]))
+                          for k in range(len(ctrl_idx))])
+        plan = Plan(prep.grid, seed_, noisy, n_upd, prep.grid.n_steps, noise_ids=np.array(ctrl_idx),
+                    nominal=unc is None)
+        bytes_per_run = int(sum(n_upd[k] * engine.N_NOISE * 8 for k in range(len(ctrl_idx)) if noisy[k]))
+        chunk = chunk_size or default_chunk_size(params.shape[1], getattr(executor, "workers", 1), bytes_per_run)
+        for start in range(0, params.shape[1], chunk):
+            stop = min(params.shape[1], start + chunk)
+            tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), np.zeros(0, np.int64),
+                              gi, run_ids[start:stop]))
+        layout.append((sc, idx, params))
+    total_rows = sum(p.shape[1] for _, _, p in layout)
+    done = [0]
+
+    def on_done(i, res):
+        done[0] += res.summary.shape[0]
+        if progress:
+            progress(int(done[0] * n_points // max(total_rows, 1)), n_points)
+
+    results = executor.map(run_chunk, tasks, on_done)
+    by_group: dict[int, list] = {}
+    for r in results:
+        by_group.setdefault(r.tag, []).append(r)
+    frames = []
+    for gi, (sc, idx, params) in enumerate(layout):
+        res = sorted(by_group.get(gi, []), key=lambda r: r.start)
+        summary = np.concatenate([r.summary for r in res], axis=0)
+        if summary.shape[0] != params.shape[1]:
+            raise SimulationError(f"the executor returned {summary.shape[0]} of {params.shape[1]} runs; refusing "
+                                  f"to write a partial sweep")
+        for k, j in enumerate(ctrl_idx):
+            first = params[k][::n_runs]
+            frame = {"point": np.asarray(idx)}
+            frame.update({name: np.asarray(v)[idx] for name, v in columns.items()})
+            frame["controller"] = sc.controllers[j].name
+            frame["kp_Nm_rad"] = first[:, P["kp"]]
+            frame["kd_Nms_rad"] = first[:, P["kd"]]
+            frame.update(_loop_columns(first, sc.time_step))
+            frame["settle_time_s"] = first[:, P["settle_time"]]
+            frame["settles_in_run"] = first[:, P["settle_time"]] < sc.duration
+            frame.update(_summarise(params[k], summary[:, k], len(idx), n_runs))
+            frames.append(pd.DataFrame(frame))
+    table = pd.concat(frames, ignore_index=True).sort_values(["point", "controller"], kind="stable")
+    table = table.reset_index(drop=True)
+    table["verdict"] = np.where(
+        ~table["upright_stable"], "unstable upright (linearised loop)",
+        np.where(~table["settles_in_run"], "does not settle within the run (automatic settle time >= duration)",
+                 np.where(table["fall_rate"] > 0, "falls", "stays up")))
+    return table, n_runs, time.perf_counter() - t0
+
+
+def recommend(table: pd.DataFrame, max_torque_nm: float | None, max_roll_deg: float | None) -> pd.DataFrame:
+    """Per controller: the stable, settling, fall-free point meeting both limits (on the 95 %
+    quantile over runs) with the least peak torque, or a row saying which limit binds."""
+    rows = []
+    for ctrl, g in table.groupby("controller", sort=False):
+        ok = g[g["upright_stable"] & g["settles_in_run"] & (g["fall_rate"] == 0)]
+        tq = ok["tau_peak_q95_Nm"]
+        th = ok["theta_max_q95_rad"] / DEG
+        meet_t = tq <= max_torque_nm if max_torque_nm is not None else pd.Series(True, index=ok.index)
+        meet_r = th <= max_roll_deg if max_roll_deg is not None else pd.Series(True, index=ok.index)
+        both = ok[meet_t & meet_r]
+        base = {"controller": ctrl, "max_torque_Nm": max_torque_nm, "max_roll_deg": max_roll_deg}
+        if not both.empty:
+            best = both.loc[both["tau_peak_q95_Nm"].idxmin()]
+            rows.append({**base, "found": True, "point": int(best["point"]), "kp_Nm_rad": best["kp_Nm_rad"],
+                         "kd_Nms_rad": best["kd_Nms_rad"], "tau_peak_q95_Nm": best["tau_peak_q95_Nm"],
+                         "theta_max_q95_deg": best["theta_max_q95_rad"] / DEG,
+                         "reason": "least peak torque among the gain pairs meeting both limits"})
+            continue
+        if ok.empty:
+            why = "no grid point keeps the upright stable, settles within the run and avoids falls"
+        elif not meet_t.any() and not meet_r.any():
+            why = (f"both limits bind: least q95 peak torque {tq.min():.4g} N m > {max_torque_nm:g}, least q95 "
+                   f"max roll {th.min():.4g} deg > {max_roll_deg:g}")
+        elif not meet_t.any():
+            why = f"the torque limit binds: the least q95 peak torque on the grid is {tq.min():.4g} N m"
+        elif not meet_r.any():
+            why = f"the roll limit binds: the least q95 max roll on the grid is {th.min():.4g} deg"
+        else:
+            why = (f"the limits conflict: gain pairs within {max_roll_deg:g} deg need at least "
+                   f"{tq[meet_r].min():.4g} N m, those within {max_torque_nm:g} N m roll at least "
+                   f"{th[meet_t].min():.4g} deg")
+        rows.append({**base, "found": False, "reason": why})
+    return pd.DataFrame(rows)
+
+
+def check_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers: list[str] | None) -> None:
+    """Raise ScenarioError for non-positive gains or unknown controllers (before any run)."""
+    for name, vals in (("--kp", np.asarray(kp, float)), ("--kd", np.asarray(kd, float))):
+        if np.any(vals <= 0):
+            raise ScenarioError([(name, f"gains must be > 0, got {vals[vals <= 0][0]:g}")])
+    _selected(scenario, controllers)
+
+
+def check_param(scenario: Scenario, key: str, values: np.ndarray, controllers: list[str] | None) -> None:
+    """Raise ScenarioError for an unknown key, a value the key does not allow, or unknown controllers."""
+    for v in np.asarray(values, float):
+        with_value(scenario, key, v)
+    _selected(scenario, controllers)
+
+
+def sweep_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers: list[str] | None = None,
+                runs: int | None = None, seed: int | None = None, executor=None, chunk_size: int | None = None,
+                progress=None, max_torque_nm: float | None = None, max_roll_deg: float | None = None) -> SweepResult:
+    """Evaluate every selected controller at every (K_p, K_d) of the grid kp x kd."""
+    kp = np.asarray(kp, float)
+    kd = np.asarray(kd, float)
+    check_gains(scenario, kp, kd, controllers)
+    base = scenario.resolved()
+    ctrl_idx = _selected(base, controllers)
+    kp_pts = np.tile(kp, kd.size)
+    kd_pts = np.repeat(kd, kp.size)
+
+    def group_of(n_points):
+        return [(base, prepare(base), np.arange(n_points))]
+
+    def point_rows(sc, prep, idx, j, design, n_runs):
+        rows = _point_rows(sc, [j], design, n_runs, prep.planner.path_mode)[0]
+        return _gain_rows(rows, sc, kp_pts[idx], kd_pts[idx])
+
+    table, n_runs, wall = _run_points(base, {"kp_grid": kp_pts}, ctrl_idx, point_rows, group_of, runs, seed,
+                                      executor, chunk_size, progress)
+    table = table.drop(columns=["kp_grid"])
+    res = SweepResult(base, "gains", table, {"kp_Nm_rad": kp, "kd_Nms_rad": kd}, runs=n_runs,
+                      recommendation=recommend(table, max_torque_nm, max_roll_deg), wall_time_s=wall,
+                      workers=getattr(executor, "workers", 1))
+    res.notes.append(_crn_note(base, n_runs))
+    return res
+
+
+def sweep_param(scenario: Scenario, key: str, values: np.ndarray, controllers: list[str] | None = None,
+                runs: int | None = None, seed: int | None = None, executor=None, chunk_size: int | None = None,
+                progress=None, max_torque_nm: float | None = None, max_roll_deg: float | None = None) -> SweepResult:
+    """Evaluate every selected controller for each value of one scalar scenario key."""
+    base = scenario.resolved()
+    if base.uncertainty is not None and any(d == key for d in base.uncertainty.parameters):
+        raise ScenarioError([("--key", f"{key} is also sampled in the uncertainty section; sweep another key or "
+                                        f"remove its distribution")])
+    values = np.asarray(values, float)
+    variants = [with_value(base, key, v) for v in values]  # validates every value first
+    ctrl_idx = _selected(base, controllers)
+    col = re.sub(r"[^A-Za-z0-9_.]", "_", key)
+
+    def group_of(n_points):
+        groups: dict[tuple, list] = {}
+        for i, sc in enumerate(variants):
+            groups.setdefault((repr(sc.inputs.model_dump()), sc.duration, sc.time_step), []).append(i)
+        out = []
+        for idx in groups.values():
+            out.append((variants[idx[0]], prepare(variants[idx[0]]), np.asarray(idx)))
+        return out
+
+    def point_rows(sc, prep, idx, j, design, n_runs):
+        return np.concatenate([_point_rows(variants[i], [j], design, n_runs, prep.planner.path_mode)[0]
+                               for i in idx])
+
+    table, n_runs, wall = _run_points(base, {col: values}, ctrl_idx, point_rows, group_of, runs, seed, executor,
+                                      chunk_size, progress)
+    res = SweepResult(base, "param", table, {col: values}, key=key, runs=n_runs,
+                      recommendation=recommend(table, max_torque_nm, max_roll_deg), wall_time_s=wall,
+                      workers=getattr(executor, "workers", 1))
+    res.notes.append(_crn_note(base, n_runs))
+    return res
+
+
+def _crn_note(sc: Scenario, n_runs: int) -> str:
+    if sc.uncertainty is None:
+        return "each grid point is one deterministic run of the nominal scenario"
+    return (f"every grid point uses the same {n_runs} sampled runs (common random numbers, seed "
+            f"{sc.uncertainty.seed}): differences between points come from the swept values alone")
