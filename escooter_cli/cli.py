@@ -453,6 +453,23 @@ def sweep_param_cmd(
 
 
 @app.command()
+def report(
+    dirs: Annotated[list[Path], typer.Argument(help="Output directories of escooter simulate and sweep.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write (a Markdown twin goes beside it).")],
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing report.")] = False,
+):
+    """Write one self-contained HTML report (and a Markdown twin) of one or more study outputs."""
+
+    def body():
+        from .report import build_report
+
+        written = build_report(dirs, out, force=force)
+        out_console.print(f"wrote {', '.join(str(p) for p in written)}", markup=False)
+
+    run_guarded(body)
+
+
+@app.command()
 def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")]):
     """Check SCENARIO (keys, types, ranges, inputs) without running it."""
 
