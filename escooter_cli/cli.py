@@ -73,6 +73,11 @@ def main_callback(
     """escooter command line."""
 
 
+class Executor(str, Enum):
+    local = "local"
+    dask = "dask"
+
+
 class ImageFormat(str, Enum):
     png = "png"
     svg = "svg"
@@ -208,6 +213,8 @@ def simulate(
     seed: Annotated[Optional[int], typer.Option("--seed", help="Monte Carlo: seed (overrides uncertainty.seed).")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", help="Monte Carlo: worker processes (default: all cores).")] = None,
     chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Monte Carlo: runs per chunk (default: automatic).")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Monte Carlo: Dask scheduler address (tcp://host:8786).")] = None,
+    executor_name: Annotated[Optional[Executor], typer.Option("--executor", help="Monte Carlo: local processes or dask (a local Dask cluster without --scheduler).")] = None,
 ):
     """Simulate every controller of SCENARIO; write CSV tables, figures and the resolved scenario.
 
@@ -242,7 +249,7 @@ def simulate(
         from .executor import make_executor
         from .montecarlo import run_montecarlo
 
-        executor = make_executor(workers)
+        executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
         total = runs if runs is not None else sc.uncertainty.runs
         done = [0]
         with _progress_bar() as bar:
@@ -298,7 +305,7 @@ def write_simulation(od, result, formats, timeseries=None, figures=True) -> None
 
 
 def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_size, controller, max_torque_nm,
-                  max_roll_deg, make_grid):
+                  max_roll_deg, make_grid, scheduler=None, executor_name=None):
     from . import outputs, plots
     from .executor import make_executor
     from .scenario import dump_scenario, load_scenario
@@ -314,7 +321,7 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     max_t = max_torque_nm if max_torque_nm is not None else (spec.max_torque_nm if spec else None)
     max_r = max_roll_deg if max_roll_deg is not None else (spec.max_roll_deg if spec else None)
     call = make_grid(sc)
-    executor = make_executor(workers)
+    executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
     formats = ["png"] + [f.value for f in fmt if f.value != "png"]
     with _progress_bar("grid points") as bar:
         task = bar.add_task("points", total=None)
@@ -394,6 +401,8 @@ def sweep_gains_cmd(
     chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")] = None,
     max_torque_nm: Annotated[Optional[float], typer.Option("--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")] = None,
     max_roll_deg: Annotated[Optional[float], typer.Option("--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")] = None,
+    executor_name: Annotated[Optional[Executor], typer.Option("--executor", help="local processes or dask.")] = None,
 ):
     """Map every controller over a K_p x K_d grid; recommend the least-torque pair within limits."""
 
@@ -415,7 +424,7 @@ def sweep_gains_cmd(
         return call
 
     run_guarded(lambda: _sweep_common("gains", scenario, out, force, fmt, runs, seed, workers, chunk_size,
-                                      controller, max_torque_nm, max_roll_deg, make_grid))
+                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name))
 
 
 @sweep_app.command("param")
@@ -433,6 +442,8 @@ def sweep_param_cmd(
     chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")] = None,
     max_torque_nm: Annotated[Optional[float], typer.Option("--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")] = None,
     max_roll_deg: Annotated[Optional[float], typer.Option("--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")] = None,
+    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")] = None,
+    executor_name: Annotated[Optional[Executor], typer.Option("--executor", help="local processes or dask.")] = None,
 ):
     """Sweep one scalar scenario key (controllers by name) and show its effect on balance."""
 
@@ -448,7 +459,7 @@ def sweep_param_cmd(
         return call
 
     run_guarded(lambda: _sweep_common("param", scenario, out, force, fmt, runs, seed, workers, chunk_size,
-                                      controller, max_torque_nm, max_roll_deg, make_grid))
+                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name))
 
 
 

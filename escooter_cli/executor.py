@@ -22,7 +22,11 @@ def default_workers() -> int:
 
 
 def _warm_worker() -> None:
-    """Import the engine in a fresh worker (loads the compiled kernels from numba's cache)."""
+    """Import the engine in a fresh worker (its kernels come from numba's cache) and leave
+    Ctrl-C to the main process, which stops the pool and reports what was done."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     from . import chunks  # noqa: F401
 
 
@@ -102,11 +106,12 @@ class ProcessExecutor:
 
 
 def make_executor(workers: int | None = None, scheduler: str | None = None, executor: str | None = None):
-    """Serial for one worker, local processes for several, Dask for a scheduler address."""
+    """Serial for one worker, local processes for several, Dask for a scheduler address
+    (``executor="dask"`` without an address starts a local Dask cluster)."""
     if scheduler is not None or executor == "dask":
         from .distributed import DaskExecutor
 
-        return DaskExecutor(scheduler)
+        return DaskExecutor(scheduler, n_workers=workers)
     if executor not in (None, "local"):
         raise SimulationError(f"--executor {executor!r}: use local or dask")
     n = default_workers() if workers is None else int(workers)
