@@ -232,6 +232,8 @@ class BoundInputs:
     t_start, t_end : analysis window [s]
     u_post, w_post, u_prior, w_prior : disturbance suprema [N m] (U and W, a posteriori/a priori)
     theta_meas [rad], theta_dot_meas [rad/s] : measured peaks over the window
+    lean : the run regulates e = theta - theta_ref (lean reference): a priori and tight
+        bounds are not available (nan suprema there are expected)
     """
 
     M: np.ndarray
@@ -248,6 +250,7 @@ class BoundInputs:
     w_prior: np.ndarray
     theta_meas: np.ndarray
     theta_dot_meas: np.ndarray
+    lean: np.ndarray | bool = False
 
 
 FAMILIES = ("paper", "l1", "tight")
@@ -257,6 +260,7 @@ QUANTITIES = ("theta", "theta_dot")
 STATUS_OK = "ok"
 STATUS_NO_FIXED_POINT = "no fixed point: the tight bound's iteration diverges"
 STATUS_UNSTABLE = "not available: K_p <= G~, the linear part is unstable"
+STATUS_LEAN = "not available for the lean reference (built around the upright)"
 
 
 def evaluate(bi: BoundInputs) -> dict[tuple[str, str, str], dict[str, np.ndarray]]:
@@ -269,9 +273,12 @@ def evaluate(bi: BoundInputs) -> dict[tuple[str, str, str], dict[str, np.ndarray
     ``disturbance`` (the supremum used [N m]).
     """
     b = {k: np.atleast_1d(np.asarray(getattr(bi, k), dtype=float)) for k in bi.__dataclass_fields__}
+    b["lean"] = b["lean"] > 0
     shape = np.broadcast(*b.values()).shape
     b = {k: np.broadcast_to(v, shape) for k, v in b.items()}
-    M, kp, kd, gt = b["M"], b["kp"], b["kd"], b["g_tilde"]
+    M, kp, kd = b["M"], b["kp"], b["kd"]
+    lean = b["lean"]
+    gt = np.where(lean, 0.0, b["g_tilde"])
     th0, om0, ts, te = b["theta0"], b["theta_dot0"], b["t_start"], b["t_end"]
     meas = {"theta": b["theta_meas"], "theta_dot": b["theta_dot_meas"]}
 
@@ -291,17 +298,21 @@ def evaluate(bi: BoundInputs) -> dict[tuple[str, str, str], dict[str, np.ndarray
         U = b["u_post"] if sup == "a_posteriori" else b["u_prior"]
         W = b["w_post"] if sup == "a_posteriori" else b["w_prior"]
         p_th, p_om = paper_bounds(U, M, kp, kd)
+        has_u = np.isfinite(U)
+        u_status = np.where(has_u, STATUS_OK, STATUS_LEAN)
         fams = {
-            ("theta", "paper"): (p_th, free_th, U, np.ones(shape, bool), STATUS_OK),
-            ("theta_dot", "paper"): (p_om, free_om, U, np.ones(shape, bool), STATUS_OK),
-            ("theta", "l1"): (U * l1_th, free_th, U, np.ones(shape, bool), STATUS_OK),
-            ("theta_dot", "l1"): (U * l1_om, free_om, U, np.ones(shape, bool), STATUS_OK),
+            ("theta", "paper"): (p_th, free_th, U, has_u, u_status),
+            ("theta_dot", "paper"): (p_om, free_om, U, has_u, u_status),
+            ("theta", "l1"): (U * l1_th, free_th, U, has_u, u_status),
+            ("theta_dot", "l1"): (U * l1_om, free_om, U, has_u, u_status),
         }
         # tight: b = f_all + L (W + |G~| b^3 / 6)
-        bfix = tight_fixed_point(tfree_all + t_l1_th * W, t_l1_th * np.abs(gt) / 6.0)
-        converged = lin_ok & np.isfinite(bfix)
-        forcing = W + np.abs(gt) * np.where(converged, bfix, 0.0) ** 3 / 6.0
-        status = np.where(~lin_ok, STATUS_UNSTABLE, np.where(converged, STATUS_OK, STATUS_NO_FIXED_POINT))
+        Wf = np.where(lean, 0.0, W)
+        bfix = tight_fixed_point(tfree_all + t_l1_th * Wf, t_l1_th * np.abs(gt) / 6.0)
+        converged = lin_ok & np.isfinite(bfix) & ~lean
+        forcing = Wf + np.abs(gt) * np.where(converged, bfix, 0.0) ** 3 / 6.0
+        status = np.where(lean, STATUS_LEAN, np.where(~lin_ok, STATUS_UNSTABLE,
+                                                      np.where(converged, STATUS_OK, STATUS_NO_FIXED_POINT)))
         fams[("theta", "tight")] = (t_l1_th * forcing, tfree_th, W, converged, status)
         fams[("theta_dot", "tight")] = (t_l1_om * forcing, tfree_om, W, converged, status)
         for (q, fam), (ult, free, dist, avail, stat) in fams.items():

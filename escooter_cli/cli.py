@@ -305,7 +305,7 @@ def write_simulation(od, result, formats, timeseries=None, figures=True) -> None
 
 
 def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_size, controller, max_torque_nm,
-                  max_roll_deg, make_grid, scheduler=None, executor_name=None):
+                  max_roll_deg, make_grid, scheduler=None, executor_name=None, max_fall_probability=None):
     from . import outputs, plots
     from .executor import make_executor
     from .scenario import dump_scenario, load_scenario
@@ -338,9 +338,16 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
             raise typer.Exit(130)
         finally:
             executor.close()
+    sizing = None
+    if max_fall_probability is not None:
+        from .sweep import smallest_sufficient
+
+        sizing = smallest_sufficient(result, max_fall_probability)
     with outputs.output_dir(target, force) as od:
         od.write_csv("sweep.csv", result.table)
         od.write_csv("recommended.csv", result.recommendation)
+        if sizing is not None:
+            od.write_csv("sizing.csv", sizing)
         od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
         od.write_text("sweep_notes.txt", "\n".join(result.notes) + "\n")
         plots.sweep_figures(result, od.tmp, formats, od.path)
@@ -351,11 +358,24 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
             workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
             controllers=sorted(set(result.table["controller"]))))
     print_recommendation(result)
+    if sizing is not None:
+        print_sizing(sizing)
     n_pts = result.table["point"].nunique()
     out_console.print(f"{n_pts} grid points x {result.table['controller'].nunique()} controller(s) x "
                       f"{result.runs} run(s) in {result.wall_time_s:.1f} s on {result.workers} worker(s); wrote "
                       f"{target}/ (sweep.csv, recommended.csv, sweep_*.png, pareto.png, manifest.json)",
                       markup=False)
+
+
+def print_sizing(sizing) -> None:
+    for _, r in sizing.iterrows():
+        head = f"smallest {r['key']} with P(fall) <= {r['max_fall_probability']:g} ({r['runs']} runs)"
+        if r["found"]:
+            out_console.print(f"{head}: {r['controller']}: {r['value']:.4g} (P(fall) = {r['fall_rate']:.3g}, 95 % "
+                              f"interval {r['fall_rate_low']:.3g}-{r['fall_rate_high']:.3g}; {r['reason']})",
+                              markup=False)
+        else:
+            out_console.print(f"{head}: {r['controller']}: none on the grid; {r['reason']}", markup=False)
 
 
 def print_recommendation(result) -> None:
@@ -444,6 +464,7 @@ def sweep_param_cmd(
     max_roll_deg: Annotated[Optional[float], typer.Option("--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")] = None,
     scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")] = None,
     executor_name: Annotated[Optional[Executor], typer.Option("--executor", help="local processes or dask.")] = None,
+    max_fall_probability: Annotated[Optional[float], typer.Option("--max-fall-probability", min=0.0, max=1.0, help="Report the smallest value (of a limit: more is better) keeping P(fall) at or below this.")] = None,
 ):
     """Sweep one scalar scenario key (controllers by name) and show its effect on balance."""
 
@@ -459,7 +480,8 @@ def sweep_param_cmd(
         return call
 
     run_guarded(lambda: _sweep_common("param", scenario, out, force, fmt, runs, seed, workers, chunk_size,
-                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name))
+                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name,
+                                      max_fall_probability))
 
 
 

@@ -64,8 +64,13 @@ PARAMS = (
     "steering_rate_bias",
     "noise_roll", "noise_roll_rate", "noise_speed", "noise_steering", "noise_steering_rate",
     "update_steps",
+    "actuator", "torque_max", "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0",
+    "lean", "reference_omega", "delay_steps",
 )
 P = {name: i for i, name in enumerate(PARAMS)}
+
+#: actuator codes of the parameter column "actuator"
+ACT_IDEAL, ACT_SATURATED, ACT_LAG, ACT_WHEEL = 0.0, 1.0, 2.0, 3.0
 N_PARAMS = len(PARAMS)
 
 #: Order of the standard-normal noise samples per update (the noise array's last axis).
@@ -80,12 +85,17 @@ SUMMARY = (
     "c_tilde_sq_sup", "c_hat_sq_sup", "c_tilde_prior_sup", "c_hat_prior_sup",
     # derived after the run from the suprema above (run_batch)
     "u_sup", "w_sup", "u_prior", "w_prior",
+    # the regulated error e = theta - theta_ref (e = theta for the upright reference)
+    "e_max", "e_max_time", "e_dot_max", "e_dot_max_time", "e_dist_sup",
+    # actuators
+    "wheel_speed_max", "torque_limit_time", "wheel_limit_time", "impulse", "wheel_momentum_change",
+    "lean_max", "theta_ref0",
 )
 S = {name: i for i, name in enumerate(SUMMARY)}
 N_SUMMARY = len(SUMMARY)
 
 #: Signals recorded for runs with a recording slot.
-RECORD = ("theta", "theta_dot", "tau", "c_true", "c_tilde", "u_eff")
+RECORD = ("theta", "theta_dot", "tau", "c_true", "c_tilde", "u_eff", "wheel_speed", "theta_ref")
 R = {name: i for i, name in enumerate(RECORD)}
 N_RECORD = len(RECORD)
 
@@ -99,14 +109,19 @@ CONSTANTS = (
     "speed_scale", "speed_bias", "steering_bias", "steering_rate_bias", "roll_bias", "roll_rate_bias",
     "noise_roll", "noise_roll_rate", "noise_speed", "noise_steering", "noise_steering_rate",
     "settle_step", "fall_angle", "theta0", "theta_dot0", "bias_angle", "bias_const",
+    "actuator", "torque_max", "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0",
+    "lean", "reference_omega", "g_ref", "M_hat",
 )
 K = {name: i for i, name in enumerate(CONSTANTS)}
 (K_M, K_G, K_GHAT, K_KP, K_KD, K_FL, K_MASS, K_H, K_R, K_QP, K_SIGN, K_EM, K_EH, K_ER, K_QC, K_ALPHA,
  K_VSCALE, K_VBIAS, K_SBIAS, K_SRBIAS, K_RBIAS, K_RRBIAS, K_NROLL, K_NRATE, K_NSPEED, K_NSTEER, K_NSRATE,
- K_SETTLE, K_FALL, K_TH0, K_OM0, K_BANGLE, K_BCONST) = range(len(CONSTANTS))
+ K_SETTLE, K_FALL, K_TH0, K_OM0, K_BANGLE, K_BCONST,
+ K_ACT, K_TMAX, K_LAG, K_WI, K_WMAX, K_W0, K_LEAN, K_REFW, K_GREF, K_MHAT) = range(len(CONSTANTS))
 
 (S_FALLEN, S_FALLT, S_NONFIN, S_ENDT, S_THMAX, S_THMAXT, S_OMMAX, S_OMMAXT, S_THALL,
- S_TAUPEAK, S_TAUSQ, S_C2SUP, S_CH2SUP, S_PCSUP, S_PESUP, S_USUP, S_WSUP, S_UPRI, S_WPRI) = range(N_SUMMARY)
+ S_TAUPEAK, S_TAUSQ, S_C2SUP, S_CH2SUP, S_PCSUP, S_PESUP, S_USUP, S_WSUP, S_UPRI, S_WPRI,
+ S_EMAX, S_EMAXT, S_EDMAX, S_EDMAXT, S_EDIST, S_WMAX, S_TSAT, S_TWLIM, S_IMP, S_DHW, S_LEAN,
+ S_TREF0) = range(N_SUMMARY)
 N_KERNEL_SUMMARY = S_USUP
 
 
@@ -137,6 +152,12 @@ def run_constants(params: np.ndarray, h: float) -> np.ndarray:
         # sensor-bias terms of the disturbance bound (see bounds.py)
         "bias_angle": 2.0 * np.abs(np.sin(0.5 * col("roll_bias"))),
         "bias_const": col("kp") * np.abs(col("roll_bias")) + col("kd") * np.abs(col("roll_rate_bias")),
+        "actuator": col("actuator"), "torque_max": col("torque_max"), "lag_time_constant": col("lag_time_constant"),
+        "wheel_inertia": col("wheel_inertia"), "wheel_speed_max": col("wheel_speed_max"),
+        "wheel_speed0": col("wheel_speed0"), "lean": col("lean"), "reference_omega": col("reference_omega"),
+        # the lean reference uses the estimates whatever the law; FL-PD's feedforward M^ theta_d''
+        "g_ref": col("est_mass") * col("gravity") * col("est_com_height"),
+        "M_hat": col("est_roll_inertia") + col("est_mass") * col("est_com_height") ** 2,
     }
     return np.ascontiguousarray(np.stack([rows[name] for name in CONSTANTS]))
 
@@ -452,25 +473,13 @@ def _specialise(fn, name: str, **constants):
 
 _step_continuous = _specialise(_step_impl, "_step_continuous", SAMPLED=False, OFFSETS=False)
 _step_continuous_offset = _specialise(_step_impl, "_step_continuous_offset", SAMPLED=False, OFFSETS=True)
-_step_sampled = _specialise(_step_impl, "_step_sampled", SAMPLED=True, OFFSETS=False)
-_step_sampled_offset = _specialise(_step_impl, "_step_sampled_offset", SAMPLED=True, OFFSETS=True)
+
 
 
 @numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")
 def _carry_coefficients(v, vd, x, y, KC, VB, TOFF, SRB, C1, C2, E1, E2):
     for i in range(KC.shape[1]):
         C1[i], C2[i], E1[i], E2[i] = _run_coefficients(i, v, vd, x, y, KC, VB, TOFF, SRB, True)
-
-
-@numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")
-def _hold_torque(KC, TH, OM, E1, E2, OFF, CO, SO, RRB, TAUH, CHH):
-    """Sampled-data control: the torque every run holds until its next update."""
-    for i in range(KC.shape[1]):
-        sn, cs = sincos(TH[i])
-        tau, c_hat = controller_torque(TH[i], OM[i], sn, cs, E1[i], E2[i], KC[K_KP, i], KC[K_KD, i],
-                                       OFF[i], CO[i], SO[i], RRB[i], KC[K_GHAT, i])
-        TAUH[i] = tau
-        CHH[i] = c_hat
 
 
 @numba.njit(nogil=True, fastmath=FASTMATH, error_model="numpy")
@@ -518,9 +527,355 @@ def _draw_noise(noise, u, KC, OFF, CO, SO, RRB, VB, TOFF, SRB):
         SO[i] = math.sin(OFF[i])
 
 
+
+# ----------------------------------------------------------------------------- the general kernel
+#
+# Sampled-data control with delay, actuator models and the lean reference: each run is
+# integrated on its own (runs in the outer loop, scalar code). The arithmetic of the theta
+# path is the fast kernel's, step for step, so an unlimited wheel, an unreachable torque
+# limit or a zero delay give exactly the ideal results.
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def lean_angle(r1, r2, g_ref, guess, iterations):
+    """theta_d with (r1 + r2 sin theta_d) cos theta_d + g_ref sin theta_d = 0 [rad].
+
+    The lean at which the estimated centrifugal torque C^ = r1 + r2 sin theta balances
+    estimated gravity, by Newton's method from ``guess``: the previous stage time's value
+    (theta_d moves little in half a step, so two steps reach machine precision), or
+    -atan(r1 / g_ref) (MODEL.md's approximation, exact for r2 = 0) with more steps.
+    """
+    th = guess
+    for _ in range(iterations):
+        s, c = sincos(th)
+        f = (r1 + r2 * s) * c + g_ref * s
+        df = r2 * c * c - (r1 + r2 * s) * s + g_ref * c
+        th = th - f / df
+    return th
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def lean_start(r1, r2, g_ref):
+    """theta_d without a previous value: from MODEL.md's approximation, four Newton steps."""
+    return lean_angle(r1, r2, g_ref, -math.atan(r1 / g_ref), 4)
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def reference_acceleration(theta_d, tf, tfd, w):
+    """theta_f'' of the critically damped reference filter (natural frequency w [rad/s])."""
+    return w * w * (theta_d - tf) - 2.0 * w * tfd
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def command(th, om, sn, cs, off, co, so, rrb, e1, e2, kp, kd, g_hat, tf, tfd, tfdd, m_hat, fl):
+    """Commanded torque [N m] and C^: PD / FL-PD on e = measured roll - theta_f, with
+    FL-PD's cancellation at the measured roll and its feedforward M^ theta_f''."""
+    snm = fma(sn, co, cs * so)
+    csm = fma(cs, co, -(sn * so))
+    tau, c_hat = measured_torque(th + off - tf, om + rrb - tfd, snm, csm, e1, e2, kp, kd, g_hat)
+    return fma(fl * m_hat, tfdd, tau), c_hat
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def actuate(tau_cmd, ta, ww, sn, cs, c_true, M, G, act, tmax, lag, w_inertia, wmax):
+    """Torque on the frame [N m] from the command, and the actuator's state rates.
+
+    Returns (tau, ta_dot, tau_motor, at_torque_limit, at_speed_limit).
+    """
+    tau_lim = min(max(tau_cmd, -tmax), tmax)
+    limited = abs(tau_cmd) > tmax
+    if act == ACT_SATURATED:
+        return tau_lim, 0.0, 0.0, limited, False
+    if act == ACT_LAG:
+        return ta, (tau_lim - ta) / lag, 0.0, limited, False
+    if act == ACT_WHEEL:
+        tm = -tau_lim  # the motor's torque on the wheel; the frame gets -tm
+        # at its speed limit the motor may only slow the wheel: tm such that d(ww)/dt <= 0,
+        # d(ww)/dt = tm / I_w - theta_dd and M theta_dd = -tm + D  =>  tm <= D I_w / (M + I_w)
+        d_ext = fma(c_true, cs, G * sn)
+        tstar = d_ext * w_inertia / (M + w_inertia)
+        at_speed = False
+        if ww >= wmax and tm > tstar:
+            tm = tstar
+            at_speed = True
+        elif ww <= -wmax and tm < tstar:
+            tm = tstar
+            at_speed = True
+        return -tm, 0.0, tm, limited, at_speed
+    return tau_cmd, 0.0, 0.0, False, False
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_steps, noise, rec_slot, rec_every, rec,
+                     rec_len, SM):
+    """Integrate every run with RK4, one run at a time: sampled-data control (zero-order hold,
+    update_steps > 0) with a sensing delay of delay_steps, actuators (saturation, lag,
+    momentum wheel), the lean reference, sensor noise. Arguments as for simulate_runs."""
+    n = KC.shape[1]
+    last = 2 * n_steps
+    have_noise = noise.shape[1] > 0
+    hh2 = 0.5 * h
+    h6 = h / 6.0
+    ku = update_steps
+    d = delay_steps
+    hist_th = np.zeros(d + 1)
+    hist_om = np.zeros(d + 1)
+    for i in range(n):
+        kp = KC[K_KP, i]; kd = KC[K_KD, i]; M = KC[K_M, i]; G = KC[K_G, i]; g_hat = KC[K_GHAT, i]
+        fl = KC[K_FL, i]; fall = KC[K_FALL, i]; settle = KC[K_SETTLE, i]
+        act = KC[K_ACT, i]; tmax = KC[K_TMAX, i]; lag = KC[K_LAG, i]; wi = KC[K_WI, i]; wmax = KC[K_WMAX, i]
+        lean = KC[K_LEAN, i] > 0.0; refw = KC[K_REFW, i]; g_ref = KC[K_GREF, i]; m_hat = KC[K_MHAT, i]
+        s_roll = KC[K_NROLL, i]; s_rate = KC[K_NRATE, i]; s_speed = KC[K_NSPEED, i]
+        s_steer = KC[K_NSTEER, i]; s_srate = KC[K_NSRATE, i]
+        noisy = have_noise and (s_roll > 0 or s_rate > 0 or s_speed > 0 or s_steer > 0 or s_srate > 0)
+        off = KC[K_RBIAS, i]; rrb = KC[K_RRBIAS, i]; vb = KC[K_VBIAS, i]
+        toff = math.tan(KC[K_SBIAS, i]); srb = KC[K_SRBIAS, i]
+        co = math.cos(off); so = math.sin(off)
+        th = KC[K_TH0, i]; om = KC[K_OM0, i]; ta = 0.0; ww = KC[K_W0, i]
+        slot = rec_slot[i]
+        # the reference starts where theta_d starts, at rest
+        _, _, r1a, r2a = input_coefficients(
+            v_a[0], vd_a[0], x_a[0], y_a[0], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i], KC[K_SIGN, i],
+            KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i], vb, toff, srb,
+            1.0, True)
+        tf = lean_start(r1a, r2a, g_ref) if lean else 0.0
+        td_a = tf  # theta_d at the step's start (continuous control), carried from the last step's end
+        tref0 = tf
+        tfd = 0.0
+        td_hold = tf
+        tau_hold = 0.0
+        chat_hold = 0.0
+        fall_t = np.nan; nonfin = 0.0
+        th_max = 0.0; th_max_t = np.nan; om_max = 0.0; om_max_t = np.nan
+        e_max = 0.0; e_max_t = np.nan; ed_max = 0.0; ed_max_t = np.nan
+        th_all = 0.0; tau_peak = 0.0; tau_sq = 0.0; c2sup = 0.0; ch2sup = 0.0; pcmax = 0.0; pemax = 0.0
+        e_dist = 0.0; w_max = abs(ww); t_sat = 0.0; t_wlim = 0.0; imp = 0.0; lean_max = abs(tf)
+        h_w0 = wi * (om + ww)
+        h_w = h_w0
+        nrec = 0
+        for step in range(n_steps + 1):
+            k = 2 * step
+            t = step * h
+            if d > 0:
+                hist_th[step % (d + 1)] = th
+                hist_om[step % (d + 1)] = om
+            is_update = ku == 0 or step % ku == 0
+            if noisy and is_update:
+                z = noise[i, step if ku == 0 else step // ku]
+                off = KC[K_RBIAS, i] + s_roll * z[0]
+                rrb = KC[K_RRBIAS, i] + s_rate * z[1]
+                vb = KC[K_VBIAS, i] + s_speed * z[2]
+                toff = math.tan(KC[K_SBIAS, i] + s_steer * z[3])
+                srb = KC[K_SRBIAS, i] + s_srate * z[4]
+                co = math.cos(off)
+                so = math.sin(off)
+            k1 = min(k + 1, last)
+            k2 = min(k + 2, last)
+            ca1, ca2, ra1, ra2 = input_coefficients(
+                v_a[k], vd_a[k], x_a[k], y_a[k], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i], KC[K_SIGN, i],
+                KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i], vb, toff, srb,
+                1.0, True)
+            cb1, cb2, rb1, rb2 = input_coefficients(
+                v_a[k1], vd_a[k1], x_a[k1], y_a[k1], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
+                KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i],
+                vb, toff, srb, 1.0, True)
+            cc1, cc2, rc1, rc2 = input_coefficients(
+                v_a[k2], vd_a[k2], x_a[k2], y_a[k2], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
+                KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i],
+                vb, toff, srb, 1.0, True)
+            if ku > 0 and is_update:
+                # the update at t uses the measurements of t - delay (the earliest ones at first)
+                j = max(step - d, 0)
+                if d > 0:
+                    thm = hist_th[j % (d + 1)]
+                    omm = hist_om[j % (d + 1)]
+                else:
+                    thm = th
+                    omm = om
+                kj = 2 * j
+                _, _, rj1, rj2 = input_coefficients(
+                    v_a[kj], vd_a[kj], x_a[kj], y_a[kj], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
+                    KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i],
+                    KC[K_VSCALE, i], vb, toff, srb, 1.0, True)
+                td_hold = lean_angle(rj1, rj2, g_ref, td_hold, 2) if lean else 0.0
+                sj, cj = sincos(thm)
+                tfdd_h = reference_acceleration(td_hold, tf, tfd, refw) if lean else 0.0
+                tau_hold, chat_hold = command(thm, omm, sj, cj, off, co, so, rrb, fl * rj1, fl * rj2, kp, kd, g_hat,
+                                              tf, tfd, tfdd_h, m_hat, fl)
+            # ---- stage 1, at the step point
+            sn, cs = sincos(th)
+            if lean:
+                if ku == 0 and noisy and is_update:
+                    td_a = lean_angle(ra1, ra2, g_ref, td_a, 2)  # the measured inputs changed with the noise
+                td1 = td_a if ku == 0 else td_hold
+                td_b = lean_angle(rb1, rb2, g_ref, td_a, 2) if ku == 0 else td_hold
+                td_c = lean_angle(rc1, rc2, g_ref, td_b, 2) if ku == 0 else td_hold
+                tfdd1 = reference_acceleration(td1, tf, tfd, refw)
+            else:
+                td_b = 0.0
+                td_c = 0.0
+                tfdd1 = 0.0
+            if ku == 0:
+                tau_c1, c_hat = command(th, om, sn, cs, off, co, so, rrb, fl * ra1, fl * ra2, kp, kd, g_hat, tf, tfd,
+                                        tfdd1, m_hat, fl)
+            else:
+                tau_c1 = tau_hold
+                c_hat = chat_hold
+            c_true = fma(ca2, sn, ca1)
+            tau1, tad1, tm1, lim1, wl1 = actuate(tau_c1, ta, ww, sn, cs, c_true, M, G, act, tmax, lag, wi, wmax)
+            a1 = plant_acceleration(sn, cs, tau1, ca1, ca2, M, G)[0]
+            wd1 = tm1 / wi - a1 if act == ACT_WHEEL else 0.0
+            # ---- the step point: falls, peaks, suprema
+            bad = not (math.isfinite(th) and math.isfinite(om) and math.isfinite(a1) and math.isfinite(ww))
+            if bad or abs(th) > fall:
+                fall_t = t
+                nonfin = 1.0 if bad else 0.0
+                break
+            ath = abs(th)
+            aom = abs(om)
+            e = th - tf
+            ed = om - tfd
+            c_til = c_true - c_hat
+            c2sup = max(c2sup, c_til * c_til)
+            ch2sup = max(ch2sup, c_hat * c_hat)
+            pc, pe = apriori_terms(ca1, ca2, fl * ra1, fl * ra2, KC[K_BANGLE, i])
+            pcmax = max(pcmax, pc)
+            pemax = max(pemax, pe)
+            # the comparison system of e: M e'' + K_d e' + K_p e = d_e (exact at the step point)
+            e_dist = max(e_dist, abs(fma(M, a1 - tfdd1, fma(kd, ed, kp * e))))
+            th_all = max(th_all, ath)
+            tau_peak = max(tau_peak, abs(tau1))
+            w_max = max(w_max, abs(ww))
+            lean_max = max(lean_max, abs(tf))
+            if step < n_steps:
+                tau_sq += tau1 * tau1 * h
+                if lim1:
+                    t_sat += h
+                if wl1:
+                    t_wlim += h
+            if step >= settle:
+                first = step == settle
+                if first or ath > th_max:
+                    th_max = ath
+                    th_max_t = t
+                if first or aom > om_max:
+                    om_max = aom
+                    om_max_t = t
+                if first or abs(e) > e_max:
+                    e_max = abs(e)
+                    e_max_t = t
+                if first or abs(ed) > ed_max:
+                    ed_max = abs(ed)
+                    ed_max_t = t
+            if slot >= 0 and step % rec_every == 0:
+                g_til = G - g_hat
+                beta = math.sqrt(c_hat * c_hat + g_hat * g_hat) * KC[K_BANGLE, i] + KC[K_BCONST, i]
+                row = rec[slot, nrec]
+                row[0] = th; row[1] = om; row[2] = tau1; row[3] = c_true; row[4] = c_til
+                row[5] = math.sqrt(c_til * c_til + g_til * g_til) + beta
+                row[6] = ww; row[7] = tf
+                nrec += 1
+                rec_len[slot] = nrec
+            if step == n_steps:
+                break
+            # ---- RK4 over (theta, theta_dot, lag torque, wheel speed, theta_f, theta_f')
+            dth2 = hh2 * om
+            th2 = th + dth2
+            om2 = fma(hh2, a1, om)
+            ta2 = fma(hh2, tad1, ta)
+            ww2 = fma(hh2, wd1, ww)
+            tf2 = fma(hh2, tfd, tf)
+            tfd2 = fma(hh2, tfdd1, tfd)
+            sd, cd = sincos_small(dth2)
+            s2 = fma(sn, cd, cs * sd)
+            k2 = fma(cs, cd, -(sn * sd))
+            tfdd2 = reference_acceleration(td_b, tf2, tfd2, refw) if lean else 0.0
+            tau_c = tau_hold
+            if ku == 0:
+                tau_c = command(th2, om2, s2, k2, off, co, so, rrb, fl * rb1, fl * rb2, kp, kd, g_hat, tf2, tfd2, tfdd2,
+                                m_hat, fl)[0]
+            ct2 = fma(cb2, s2, cb1)
+            tau2, tad2, tm2, _, _ = actuate(tau_c, ta2, ww2, s2, k2, ct2, M, G, act, tmax, lag, wi, wmax)
+            a2 = plant_acceleration(s2, k2, tau2, cb1, cb2, M, G)[0]
+            wd2 = tm2 / wi - a2 if act == ACT_WHEEL else 0.0
+            dth3 = hh2 * om2
+            th3 = th + dth3
+            om3 = fma(hh2, a2, om)
+            ta3 = fma(hh2, tad2, ta)
+            ww3 = fma(hh2, wd2, ww)
+            tf3 = fma(hh2, tfd2, tf)
+            tfd3 = fma(hh2, tfdd2, tfd)
+            sd, cd = sincos_small(dth3)
+            s3 = fma(sn, cd, cs * sd)
+            k3 = fma(cs, cd, -(sn * sd))
+            tfdd3 = reference_acceleration(td_b, tf3, tfd3, refw) if lean else 0.0
+            if ku == 0:
+                tau_c = command(th3, om3, s3, k3, off, co, so, rrb, fl * rb1, fl * rb2, kp, kd, g_hat, tf3, tfd3, tfdd3,
+                                m_hat, fl)[0]
+            ct3 = fma(cb2, s3, cb1)
+            tau3, tad3, tm3, _, _ = actuate(tau_c, ta3, ww3, s3, k3, ct3, M, G, act, tmax, lag, wi, wmax)
+            a3 = plant_acceleration(s3, k3, tau3, cb1, cb2, M, G)[0]
+            wd3 = tm3 / wi - a3 if act == ACT_WHEEL else 0.0
+            dth4 = h * om3
+            th4 = th + dth4
+            om4 = fma(h, a3, om)
+            ta4 = fma(h, tad3, ta)
+            ww4 = fma(h, wd3, ww)
+            tf4 = fma(h, tfd3, tf)
+            tfd4 = fma(h, tfdd3, tfd)
+            sd, cd = sincos_small(dth4)
+            s4 = fma(sn, cd, cs * sd)
+            k4 = fma(cs, cd, -(sn * sd))
+            tfdd4 = reference_acceleration(td_c, tf4, tfd4, refw) if lean else 0.0
+            if ku == 0:
+                tau_c = command(th4, om4, s4, k4, off, co, so, rrb, fl * rc1, fl * rc2, kp, kd, g_hat, tf4, tfd4, tfdd4,
+                                m_hat, fl)[0]
+            ct4 = fma(cc2, s4, cc1)
+            tau4, tad4, tm4, _, _ = actuate(tau_c, ta4, ww4, s4, k4, ct4, M, G, act, tmax, lag, wi, wmax)
+            a4 = plant_acceleration(s4, k4, tau4, cc1, cc2, M, G)[0]
+            wd4 = tm4 / wi - a4 if act == ACT_WHEEL else 0.0
+            if max(abs(dth2), max(abs(dth3), abs(dth4))) > _PI_4:
+                th = np.nan  # far too coarse a step: reported as non-finite at the next step point
+                continue
+            imp = imp + h6 * (tau1 + 2.0 * (tau2 + tau3) + tau4)
+            th = fma(h6, fma(2.0, om2 + om3, om + om4), th)
+            om = fma(h6, fma(2.0, a2 + a3, a1 + a4), om)
+            ta = fma(h6, fma(2.0, tad2 + tad3, tad1 + tad4), ta)
+            ww = fma(h6, fma(2.0, wd2 + wd3, wd1 + wd4), ww)
+            tf_new = fma(h6, fma(2.0, tfd2 + tfd3, tfd + tfd4), tf)
+            tfd = fma(h6, fma(2.0, tfdd2 + tfdd3, tfdd1 + tfdd4), tfd)
+            tf = tf_new
+            td_a = td_c
+            h_w = wi * (om + ww)
+        fallen = not math.isnan(fall_t)
+        SM[S_FALLEN, i] = 1.0 if fallen else 0.0
+        SM[S_FALLT, i] = fall_t
+        SM[S_NONFIN, i] = nonfin
+        SM[S_ENDT, i] = max(fall_t - h, 0.0) if fallen else n_steps * h
+        SM[S_THMAX, i] = th_max; SM[S_THMAXT, i] = th_max_t; SM[S_OMMAX, i] = om_max; SM[S_OMMAXT, i] = om_max_t
+        SM[S_THALL, i] = th_all; SM[S_TAUPEAK, i] = tau_peak; SM[S_TAUSQ, i] = tau_sq
+        SM[S_C2SUP, i] = c2sup; SM[S_CH2SUP, i] = ch2sup; SM[S_PCSUP, i] = pcmax; SM[S_PESUP, i] = pemax
+        SM[S_EMAX, i] = e_max; SM[S_EMAXT, i] = e_max_t; SM[S_EDMAX, i] = ed_max; SM[S_EDMAXT, i] = ed_max_t
+        SM[S_EDIST, i] = e_dist; SM[S_WMAX, i] = w_max; SM[S_TSAT, i] = t_sat; SM[S_TWLIM, i] = t_wlim
+        SM[S_IMP, i] = imp; SM[S_DHW, i] = h_w - h_w0; SM[S_LEAN, i] = lean_max; SM[S_TREF0, i] = tref0
+        if fallen:
+            # finish the a priori suprema over the whole run
+            for step in range(int(round(fall_t / h)), n_steps + 1):
+                k = 2 * step
+                ca1, ca2, ra1, ra2 = input_coefficients(
+                    v_a[k], vd_a[k], x_a[k], y_a[k], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
+                    KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i],
+                    KC[K_VSCALE, i], KC[K_VBIAS, i], math.tan(KC[K_SBIAS, i]), KC[K_SRBIAS, i], 1.0, True)
+                pc, pe = apriori_terms(ca1, ca2, fl * ra1, fl * ra2, KC[K_BANGLE, i])
+                SM[S_PCSUP, i] = max(SM[S_PCSUP, i], pc)
+                SM[S_PESUP, i] = max(SM[S_PESUP, i], pe)
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def simulate_runs(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, noise, rec_slot, rec_every, rec, rec_len, SM):
-    """Integrate every run (column of the constant table KC) with classical RK4.
+    """Integrate every run (column of the constant table KC) with classical RK4: the fast
+    kernel, for continuous control with an ideal actuator and the upright reference (the
+    others go to :func:`simulate_general`).
 
     Parameters
     ----------
@@ -572,8 +927,6 @@ def simulate_runs(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, noise, rec_
             _draw_noise(noise, step if update_steps == 0 else step // update_steps, KC, OFF, CO, SO, RRB, VB, TOFF,
                         SRB)
             _carry_coefficients(v_a[k], vd_a[k], x_a[k], y_a[k], KC, VB, TOFF, SRB, C1, C2, E1, E2)
-        if sampled and is_update:
-            _hold_torque(KC, TH, OM, E1, E2, OFF, CO, SO, RRB, TAUH, CHH)
         if slots.size and step % rec_every == 0:
             _record_point(slots, rec_slot, nrec, KC, TH, OM, FALLT, C1, C2, E1, E2, OFF, CO, SO, RRB, TAUH, CHH,
                           sampled, rec, rec_len)
@@ -585,16 +938,10 @@ def simulate_runs(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, noise, rec_
         args = (step, t, h, do_step, v_a[k1], vd_a[k1], x_a[k1], y_a[k1], v_a[k2], vd_a[k2], x_a[k2], y_a[k2],
                 KC, TH, OM, C1, C2, E1, E2, OFF, CO, SO, RRB, VB, TOFF, SRB, TAUH, CHH,
                 FALLT, NONFIN, THMAX, THMAXT, OMMAX, OMMAXT, THALL, TAUPEAK, TAUSQ, C2SUP, CH2SUP, PCMAX, PEMAX)
-        if sampled:
-            if offsets:
-                _step_sampled_offset(*args)
-            else:
-                _step_sampled(*args)
+        if offsets:
+            _step_continuous_offset(*args)
         else:
-            if offsets:
-                _step_continuous_offset(*args)
-            else:
-                _step_continuous(*args)
+            _step_continuous(*args)
         if step % 64 == 63 and not np.isnan(FALLT).any():
             # every run has fallen: finish the a priori suprema alone
             _apriori_accumulate(step + 1, n_steps, v_a, vd_a, x_a, y_a, KC, VB, TOFF, SRB, PCMAX, PEMAX)
@@ -706,27 +1053,26 @@ def run_batch(grid: InputGrid, params: np.ndarray, record_slot: np.ndarray | Non
     """
     params = np.atleast_2d(np.asarray(params, dtype=np.float64))
     n_runs = params.shape[0]
-    updates = np.unique(params[:, P["update_steps"]])
-    if updates.size > 1:
+    kinds = np.unique(params[:, [P["update_steps"], P["delay_steps"]]], axis=0)
+    if kinds.shape[0] > 1:
         out = np.empty((n_runs, N_SUMMARY))
-        parts = []
-        for u in updates:  # one kernel call per control rate
-            sel = np.where(params[:, P["update_steps"]] == u)[0]
-            slot = None if record_slot is None else np.asarray(record_slot)[sel]
-            parts.append((sel, run_batch(grid, params[sel], slot, record_every,
-                                         None if noise is None else noise[sel])))
         n_slots = int(np.max(record_slot)) + 1 if record_slot is not None and np.max(record_slot) >= 0 else 0
         n_rec = grid.n_steps // record_every + 1
         rec = np.zeros((n_slots, n_rec if n_slots else 0, N_RECORD))
         rec_len = np.zeros(n_slots, dtype=np.int64)
-        for sel, res in parts:
+        for u, dl in kinds:  # one kernel call per control rate and delay
+            sel = np.where((params[:, P["update_steps"]] == u) & (params[:, P["delay_steps"]] == dl))[0]
+            slot = None if record_slot is None else np.asarray(record_slot)[sel]
+            res = run_batch(grid, params[sel], slot, record_every, None if noise is None else noise[sel])
             out[sel] = res.summary
-            if record_slot is not None:
-                for s in np.asarray(record_slot)[sel]:
+            if slot is not None:
+                for s in slot:
                     if s >= 0:
                         rec[s] = res.records[s]
                         rec_len[s] = res.record_len[s]
         return BatchResult(out, rec, rec_len, int(record_every))
+    update_steps = int(kinds[0, 0]) if n_runs else 0
+    delay_steps = int(kinds[0, 1]) if n_runs else 0
     if record_slot is None:
         record_slot = np.full(n_runs, -1, dtype=np.int64)
     record_slot = np.ascontiguousarray(record_slot, dtype=np.int64)
@@ -743,8 +1089,16 @@ def run_batch(grid: InputGrid, params: np.ndarray, record_slot: np.ndarray | Non
         noise = np.zeros((n_runs, 0, N_NOISE))
     noise = _pad(np.ascontiguousarray(noise, dtype=np.float64), n_runs)
     sm = np.zeros((N_SUMMARY, kc.shape[1]))  # rows after S_PESUP are derived below
-    simulate_runs(grid.h, grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, kc, int(updates[0]) if n_runs else 0,
-                  noise, slots, int(record_every), rec, rec_len, sm)
+    fast = (update_steps == 0 and delay_steps == 0 and np.all(params[:, P["actuator"]] == ACT_IDEAL)
+            and np.all(params[:, P["lean"]] == 0))
+    if fast:
+        simulate_runs(grid.h, grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, kc, 0, noise, slots,
+                      int(record_every), rec, rec_len, sm)
+        # the upright reference regulates theta itself
+        sm[S_EMAX], sm[S_EMAXT], sm[S_EDMAX], sm[S_EDMAXT] = sm[S_THMAX], sm[S_THMAXT], sm[S_OMMAX], sm[S_OMMAXT]
+    else:
+        simulate_general(grid.h, grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, kc, update_steps, delay_steps,
+                         noise, slots, int(record_every), rec, rec_len, sm)
     sm[S_USUP], sm[S_WSUP] = disturbance_suprema(kc, sm[S_C2SUP], sm[S_CH2SUP])
     sm[S_UPRI], sm[S_WPRI] = prior_suprema(kc, sm[S_PCSUP], sm[S_PESUP])
     return BatchResult(np.ascontiguousarray(sm[:, :n_runs].T), rec, rec_len, int(record_every))

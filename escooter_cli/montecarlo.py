@@ -249,6 +249,13 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         cols["fallen"] = fallen
         cols["fall_time_s"] = np.where(fallen, s[:, S["fall_time"]], np.nan)
         cols["nonfinite"] = s[:, S["nonfinite"]] > 0
+        cols["torque_limit_time_s"] = s[:, S["torque_limit_time"]]
+        if ctrl.reference == "lean":
+            cols["e_max_rad"] = s[:, S["e_max"]]
+            cols["e_dot_max_rad_s"] = s[:, S["e_dot_max"]]
+        if ctrl.actuator.type == "momentum_wheel":
+            cols["wheel_speed_max_rpm"] = s[:, S["wheel_speed_max"]] * 60.0 / (2.0 * np.pi)
+            cols["wheel_limit_time_s"] = s[:, S["wheel_limit_time"]]
         res = bnd.evaluate(bound_inputs(p, s, prior[:, j]))
         for (q, fam, sup), r in res.items():
             b, ratio, viol = bound_columns(q, fam, sup)
@@ -264,12 +271,14 @@ def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFr
     """Per controller and metric: statistics with Monte Carlo standard errors and intervals."""
     rows = []
     rep_for_se = design.replicate if design.plan != "random" else None
-    cont = [m[0] for m in METRICS] + ["tau_rms_Nm"] + [bound_columns(q, f, "a_posteriori")[i]
-                                                       for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)]
+    cont = [m[0] for m in METRICS] + ["tau_rms_Nm", "e_max_rad", "wheel_speed_max_rpm", "torque_limit_time_s"] + \
+        [bound_columns(q, f, "a_posteriori")[i] for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)]
     for ctrl in sc.controllers:
         g = runs[runs["controller"] == ctrl.name]
         rep = g["replicate"].to_numpy() if rep_for_se is not None else None
         for col in cont:
+            if col not in g:
+                continue
             x = g[col].to_numpy(dtype=float)
             ok = np.isfinite(x)
             if not ok.any():
@@ -355,7 +364,9 @@ def _assemble(sc, design, params, summary, prior, results, reservoir, nominal, e
     for j, ctrl in enumerate(sc.controllers):
         unmet = assumption_problems(sc, ctrl, True, bool(np.any(
             params[j][:, [P[k] for k in ("noise_roll", "noise_roll_rate", "noise_speed", "noise_steering",
-                                         "noise_steering_rate")]] > 0)))["l1"]
+                                         "noise_steering_rate")]] > 0)),
+            limits={"torque": float(summary[:, j, S["torque_limit_time"]].max()),
+                    "wheel": float(summary[:, j, S["wheel_limit_time"]].max())})["l1"]
         if unmet:
             notes.append(f"{ctrl.name}: bounds are not guarantees here ({'; '.join(unmet)})")
     return MonteCarloResult(sc, nominal, runs, summ, sens, ts, design, reservoir, notes)

@@ -150,6 +150,47 @@ class Measurement(StrictModel):
         return any(getattr(self, k) > 0 for k in type(self).model_fields if "noise_std" in k)
 
 
+class Actuator(StrictModel):
+    """What turns the commanded torque into torque on the frame.
+
+    ideal: the paper's (any torque, instantly). saturated: |tau| <= torque_max.
+    lag: first-order lag of the (limited) command, time constant time_constant.
+    momentum_wheel: a rotor spinning about an axis parallel to the roll axis; the motor
+    applies tau_m to the wheel and -tau_m to the frame, |tau_m| <= torque_max, and at
+    |wheel speed relative to the frame| = speed_max_rpm the motor can only slow the wheel.
+    The scooter's mass, COM and roll_inertia include the wheel's mass and its inertia
+    about the roll axis as if it did not spin; its spin inertia about its own axis is
+    `inertia` here.
+    """
+
+    type: Literal["ideal", "saturated", "lag", "momentum_wheel"] = Field("ideal", description="actuator model")
+    torque_max: float | None = F(None, "N m", "torque limit (saturated: required; lag, momentum_wheel: optional)", gt=0)
+    time_constant: float | None = F(None, "s", "lag: first-order time constant", gt=0)
+    inertia: float | None = F(None, "kg m^2", "momentum_wheel: spin inertia of the wheel about its axis", gt=0)
+    speed_max_rpm: float | None = F(None, "rpm", "momentum_wheel: largest wheel speed relative to the frame "
+                                                 "(omitted: unlimited)", gt=0)
+    initial_speed_rpm: float = F(0.0, "rpm", "momentum_wheel: wheel speed relative to the frame at t = 0")
+
+    @model_validator(mode="after")
+    def _fields_fit_the_type(self) -> "Actuator":
+        allowed = {"ideal": set(), "saturated": {"torque_max"}, "lag": {"time_constant", "torque_max"},
+                   "momentum_wheel": {"inertia", "torque_max", "speed_max_rpm", "initial_speed_rpm"}}[self.type]
+        required = {"saturated": {"torque_max"}, "lag": {"time_constant"}, "momentum_wheel": {"inertia"}}.get(
+            self.type, set())
+        given = {k for k in ("torque_max", "time_constant", "inertia", "speed_max_rpm") if getattr(self, k) is not None}
+        if self.initial_speed_rpm != 0:
+            given.add("initial_speed_rpm")
+        extra = sorted(given - allowed)
+        if extra:
+            raise ValueError(f"{', '.join(extra)} do(es) not apply to an actuator of type {self.type}")
+        missing = sorted(required - given)
+        if missing:
+            raise ValueError(f"an actuator of type {self.type} needs {', '.join(missing)}")
+        if self.speed_max_rpm is not None and abs(self.initial_speed_rpm) > self.speed_max_rpm:
+            raise ValueError(f"initial_speed_rpm {self.initial_speed_rpm} exceeds speed_max_rpm {self.speed_max_rpm}")
+        return self
+
+
 class Controller(StrictModel):
     """One balancing controller. PD uses only roll and roll rate; FL-PD uses everything."""
 
@@ -164,6 +205,15 @@ class Controller(StrictModel):
     control_rate_hz: float | None = F(
         None, "Hz", "sampled-data control: update rate with zero-order hold (omitted: continuous-time control)", gt=0
     )
+    delay: float = F(0.0, "s", "sensing and computation delay: each update uses measurements this old "
+                               "(a multiple of time_step)", ge=0)
+    reference: Literal["upright", "lean"] = Field(
+        "upright", description="upright: regulate theta to 0 (the paper); lean: lean into turns, regulating "
+                               "e = theta - theta_d with theta_d from the estimates and measured inputs")
+    reference_bandwidth_hz: float = F(
+        4.0, "Hz", "lean: natural frequency of the critically damped filter that smooths theta_d and gives its "
+                   "rates", gt=0)
+    actuator: Actuator = Field(default_factory=Actuator, description="actuator model")
 
 
 # ----------------------------------------------------------------------------- inputs: speed
@@ -608,6 +658,13 @@ class Scenario(StrictModel):
                 f"analysis.settle_time {self.analysis.settle_time} s must be smaller than duration {self.duration} s"
             )
         for c in self.controllers:
+            if c.delay > 0 and self.time_step < self.duration:
+                k = c.delay / self.time_step
+                if abs(k - round(k)) > 1e-6 * max(1.0, k):
+                    problems.append(f"controllers.{c.name}.delay {c.delay} s must be a whole number of time steps "
+                                    f"of {self.time_step} s")
+                if c.delay >= self.duration:
+                    problems.append(f"controllers.{c.name}.delay {c.delay} s must be shorter than the duration")
             if c.control_rate_hz is not None and self.time_step < self.duration:
                 k = 1.0 / (c.control_rate_hz * self.time_step)
                 if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
@@ -671,8 +728,8 @@ class Scenario(StrictModel):
 # ----------------------------------------------------------------------------- scenario keys
 
 _SCALAR_SECTIONS = {"scooter": Scooter, "initial": Initial}
-_CONTROLLER_SECTIONS = {"estimates": Estimates, "measurement": Measurement}
-_CONTROLLER_SCALARS = ("kp", "kd")
+_CONTROLLER_SECTIONS = {"estimates": Estimates, "measurement": Measurement, "actuator": Actuator}
+_CONTROLLER_SCALARS = ("kp", "kd", "delay", "reference_bandwidth_hz")
 
 
 def key_field(key: str):

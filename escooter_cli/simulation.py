@@ -121,7 +121,23 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "alpha": est["wheelbase"] if path_mode else 1.0,
         "settle_time": settle, "fall_angle": scenario.analysis.fall_angle_deg * DEG,
         "update_steps": _update_steps(scenario, ctrl),
+        "delay_steps": int(round(ctrl.delay / scenario.time_step)),
+        "lean": 1.0 if ctrl.reference == "lean" else 0.0,
+        "reference_omega": 2.0 * np.pi * get("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
+    act = ctrl.actuator
+    code = {"ideal": engine.ACT_IDEAL, "saturated": engine.ACT_SATURATED, "lag": engine.ACT_LAG,
+            "momentum_wheel": engine.ACT_WHEEL}[act.type]
+    rpm = 2.0 * np.pi / 60.0
+    cols.update({
+        "actuator": code,
+        "torque_max": get("actuator.torque_max", act.torque_max if act.torque_max is not None else np.inf),
+        "lag_time_constant": get("actuator.time_constant", act.time_constant or 1.0),
+        "wheel_inertia": get("actuator.inertia", act.inertia or 1.0),
+        "wheel_speed_max": get("actuator.speed_max_rpm",
+                               act.speed_max_rpm if act.speed_max_rpm is not None else np.inf) * rpm,
+        "wheel_speed0": get("actuator.initial_speed_rpm", act.initial_speed_rpm) * rpm,
+    })
     for key, col in _MEASUREMENT_COLUMNS.items():
         v = get(f"measurement.{key}", getattr(meas, key))
         cols[col] = v * DEG if key in _RAD_KEYS else v
@@ -131,9 +147,10 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
 
 
 def _update_steps(scenario: Scenario, ctrl: Controller) -> int:
-    """Integration steps per control update (0: continuous-time control)."""
+    """Integration steps per control update (0: continuous-time control; a delayed
+    continuous controller updates every step)."""
     if ctrl.control_rate_hz is None:
-        return 0
+        return 1 if ctrl.delay > 0 else 0
     return int(round(1.0 / (ctrl.control_rate_hz * scenario.time_step)))
 
 
@@ -227,23 +244,49 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "damping_ratio": info.damping_ratio, "upright_stable": info.stable,
             "fallen": fallen, "fall_time_s": s[S["fall_time"]] if fallen else np.nan,
             "nonfinite": bool(s[S["nonfinite"]]),
+            **hardware_columns(c, s),
         })
     return pd.DataFrame(rows)
 
 
+def hardware_columns(c: Controller, s: np.ndarray) -> dict:
+    """Reference, actuator and delay columns of one controller's run (summary row s)."""
+    out = {"reference": c.reference, "actuator": c.actuator.type, "delay_s": c.delay,
+           "torque_limit_time_s": s[S["torque_limit_time"]]}
+    if c.reference == "lean":
+        out.update({"e_max_rad": s[S["e_max"]], "e_max_time_s": s[S["e_max_time"]],
+                    "e_dot_max_rad_s": s[S["e_dot_max"]], "lean_ref_max_deg": s[S["lean_max"]] / DEG})
+    if c.actuator.type == "momentum_wheel":
+        out.update({"wheel_speed_max_rpm": s[S["wheel_speed_max"]] * 60.0 / (2.0 * np.pi),
+                    "wheel_limit_time_s": s[S["wheel_limit_time"]]})
+    return out
+
+
 def assumption_problems(scenario: Scenario, ctrl: Controller, stable: bool = True,
-                        noisy: bool | None = None) -> dict[str, list[str]]:
+                        noisy: bool | None = None, limits: dict[str, float] | None = None) -> dict[str, list[str]]:
     """Unmet assumptions of each bound family for one controller (empty list: all met).
 
-    The bounds assume continuous-time control without sensor noise of unbounded size;
+    The bounds assume continuous-time control without delay, sensor noise of unbounded
+    size or actuator limits (an actuator whose limit is never reached behaves as ideal);
     the paper's and the tight bound assume a stable upright (the L1 bound does not:
-    |C cos theta + G sin theta| <= sqrt(C^2 + G^2) for every theta).
+    |C cos theta + G sin theta| <= sqrt(C^2 + G^2) for every theta). ``limits`` gives the
+    time [s] the torque and wheel-speed limits were active.
     """
     common: list[str] = []
     if noisy if noisy is not None else ctrl.measurement.has_noise():
         common.append("unbounded (Gaussian) sensor noise")
     if ctrl.control_rate_hz is not None:
         common.append(f"sampled-data control at {ctrl.control_rate_hz:g} Hz, not continuous-time")
+    if ctrl.delay > 0:
+        common.append(f"sensing delay {ctrl.delay:g} s")
+    act = ctrl.actuator
+    if act.type == "lag":
+        common.append(f"actuator lag (time constant {act.time_constant:g} s)")
+    limits = limits or {}
+    if limits.get("torque", 0.0) > 0:
+        common.append(f"torque limit reached for {limits['torque']:.3g} s")
+    if limits.get("wheel", 0.0) > 0:
+        common.append(f"wheel at its speed limit for {limits['wheel']:.3g} s")
     out = {"paper": list(common), "l1": list(common), "tight": list(common)}
     if not stable:
         out["paper"].append("upright unstable in the linearised loop")
@@ -252,21 +295,31 @@ def assumption_problems(scenario: Scenario, ctrl: Controller, stable: bool = Tru
 
 
 def bound_inputs(params: np.ndarray, summary: np.ndarray, prior: np.ndarray) -> bnd.BoundInputs:
-    """Per-run inputs of :func:`escooter_cli.bounds.evaluate` from parameter rows and summaries."""
+    """Per-run inputs of :func:`escooter_cli.bounds.evaluate` from parameter rows and summaries.
+
+    For the lean reference the bounds are on e = theta - theta_ref, with the disturbance
+    of its comparison system measured exactly along the run; the a priori and the tight
+    bounds are not available there (both are built around the upright).
+    """
     p, s = params, summary
     M = p[:, P["roll_inertia"]] + p[:, P["mass"]] * p[:, P["com_height"]] ** 2
     G = p[:, P["mass"]] * p[:, P["gravity"]] * p[:, P["com_height"]]
     g_hat = np.where(p[:, P["law"]] == engine.LAW_FL,
                      p[:, P["est_mass"]] * p[:, P["gravity"]] * p[:, P["est_com_height"]], 0.0)
     fallen = s[:, S["fallen"]] > 0
-    theta_meas = np.where(fallen, np.maximum(s[:, S["theta_max"]], p[:, P["fall_angle"]]), s[:, S["theta_max"]])
+    lean = p[:, P["lean"]] > 0
+    e_meas = np.where(fallen, np.maximum(s[:, S["e_max"]], p[:, P["fall_angle"]]), s[:, S["e_max"]])
     t_end = s[:, S["end_time"]]
+    e_dist = s[:, S["e_dist_sup"]]
+    # e(0) = theta(0) - theta_ref(0); the reference starts at rest where theta_d starts
+    th0 = p[:, P["theta0"]] - np.where(lean, s[:, S["theta_ref0"]], 0.0)
     return bnd.BoundInputs(
-        M=M, kp=p[:, P["kp"]], kd=p[:, P["kd"]], g_tilde=G - g_hat,
-        theta0=p[:, P["theta0"]], theta_dot0=p[:, P["theta_dot0"]],
+        M=M, kp=p[:, P["kp"]], kd=p[:, P["kd"]], g_tilde=np.where(lean, np.nan, G - g_hat),
+        theta0=th0, theta_dot0=p[:, P["theta_dot0"]],
         t_start=np.minimum(p[:, P["settle_time"]], t_end), t_end=t_end,
-        u_post=s[:, S["u_sup"]], w_post=s[:, S["w_sup"]], u_prior=prior[:, 0], w_prior=prior[:, 1],
-        theta_meas=theta_meas, theta_dot_meas=s[:, S["theta_dot_max"]],
+        u_post=np.where(lean, e_dist, s[:, S["u_sup"]]), w_post=np.where(lean, np.nan, s[:, S["w_sup"]]),
+        u_prior=np.where(lean, np.nan, prior[:, 0]), w_prior=np.where(lean, np.nan, prior[:, 1]),
+        theta_meas=e_meas, theta_dot_meas=s[:, S["e_dot_max"]], lean=lean,
     )
 
 
@@ -278,7 +331,9 @@ def _bounds_frame(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) 
     rows = []
     sc = prep.scenario
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
-        unmet = assumption_problems(sc, c, info.stable)
+        srow = batch.summary[j]
+        unmet = assumption_problems(sc, c, info.stable, limits={"torque": srow[S["torque_limit_time"]],
+                                                                 "wheel": srow[S["wheel_limit_time"]]})
         for q in bnd.QUANTITIES:
             for fam in bnd.FAMILIES:
                 for sup in bnd.SUPREMA:
@@ -293,6 +348,8 @@ def _bounds_frame(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) 
                             verdict += " (assumptions not met)"
                     rows.append({
                         "controller": c.name, "quantity": q, "unit": "rad" if q == "theta" else "rad/s",
+                        "signal": ("theta" if q == "theta" else "theta_dot") if c.reference == "upright"
+                        else ("theta - theta_ref" if q == "theta" else "theta_dot - theta_ref_dot"),
                         "family": fam, "supremum": sup,
                         "disturbance_sup_Nm": r["disturbance"][j],
                         "ultimate_bound": r["ultimate"][j] if avail else np.nan,
@@ -336,6 +393,8 @@ def timeseries_frame(sc: Scenario, grid: engine.InputGrid, row: np.ndarray, name
         "psi_dot_rad_s": psid, "psi_ddot_rad_s2": psidd,
         "C_Nm": c_true, "U_Nm": np.sqrt(c_true**2 + G**2),
         "C_tilde_Nm": rec[:, engine.R["c_tilde"]], "U_tilde_Nm": rec[:, engine.R["u_eff"]],
+        "theta_ref_rad": rec[:, engine.R["theta_ref"]],
+        "wheel_speed_rpm": rec[:, engine.R["wheel_speed"]] * 60.0 / (2.0 * np.pi),
     })
 
 
@@ -426,19 +485,27 @@ def _warnings(prep: Prepared, batch: engine.BatchResult, summary: pd.DataFrame) 
     return pd.DataFrame(rows, columns=["kind", "controller", "time_s", "value", "limit", "message"])
 
 
-def _identical_notes(prep: Prepared) -> list[str]:
-    """Say when two controllers must behave identically (PD ignores model estimates)."""
+def _identical_notes(prep: Prepared, batch: engine.BatchResult) -> list[str]:
+    """Say when two controllers produced the same trajectory, and why when PD ignored a
+    difference in model estimates."""
     notes = []
     sc = prep.scenario
-    relevant_pd = [P[k] for k in ("law", "kp", "kd", "roll_bias", "roll_rate_bias", "alpha")]
+    estimate_cols = {P[k] for k in ("est_mass", "est_com_height", "est_com_distance", "est_roll_inertia",
+                                    "speed_scale", "speed_bias", "steering_bias", "steering_rate_bias",
+                                    "noise_speed", "noise_steering", "noise_steering_rate")}
     for i, a in enumerate(sc.controllers):
         for j in range(i):
             b = sc.controllers[j]
-            if a.law == b.law == "pd" and np.array_equal(prep.params[i, relevant_pd], prep.params[j, relevant_pd]):
-                notes.append(
-                    f"{a.name} and {b.name} have identical trajectories: PD uses no model parameter, so "
-                    f"errors in the estimated mass, heights or speed do not change its response"
-                )
+            n_a, n_b = int(batch.record_len[i]), int(batch.record_len[j])
+            if n_a != n_b or not np.array_equal(batch.records[i, :n_a, :3], batch.records[j, :n_b, :3]):
+                continue
+            differ = set(np.nonzero(prep.params[i] != prep.params[j])[0])
+            if a.law == b.law == "pd" and differ and differ <= estimate_cols | {P["alpha"]}:
+                why = ("PD uses no model parameter, so errors in the estimated mass, heights or speed do not "
+                       "change its response")
+            else:
+                why = "their differences did not change the run"
+            notes.append(f"{a.name} and {b.name} have identical trajectories: {why}")
     return notes
 
 
@@ -489,4 +556,4 @@ def simulate(scenario: Scenario) -> SimulationResult:
     bounds = _bounds_frame(prep, batch, prior)
     trajectories, path_xy = _geometry(prep)
     return SimulationResult(sc, summary, timeseries, warnings, bounds, trajectories, path_xy,
-                            _identical_notes(prep), prep, batch)
+                            _identical_notes(prep, batch), prep, batch)

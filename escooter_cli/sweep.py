@@ -218,6 +218,14 @@ def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -
     out["ratio_measured_paper_max"] = ratio.max(axis=1)
     kf = fallen.sum(axis=1)
     lo, hi = st.wilson_interval(kf, np.full(n_pts, n_runs))
+    wheel = s[:, S["wheel_speed_max"]].reshape(shape) * 60.0 / (2.0 * np.pi)
+    if np.any(p[:, P["actuator"]] == engine.ACT_WHEEL):
+        w_lim = p[::n_runs, P["wheel_speed_max"]] * 60.0 / (2.0 * np.pi)
+        out["wheel_speed_max_q95_rpm"] = np.quantile(wheel, 0.95, axis=1)
+        out["wheel_speed_limit_rpm"] = w_lim
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["wheel_speed_use_q95"] = np.where(np.isfinite(w_lim), out["wheel_speed_max_q95_rpm"] / w_lim, 0.0)
+    out["torque_limit_time_q95_s"] = np.quantile(s[:, S["torque_limit_time"]].reshape(shape), 0.95, axis=1)
     out.update({"fall_rate": kf / n_runs, "fall_rate_low": np.atleast_1d(lo), "fall_rate_high": np.atleast_1d(hi),
                 "tau_peak_q95_Nm": np.quantile(tau, 0.95, axis=1), "tau_peak_max_Nm": tau.max(axis=1),
                 "tau_rms_q95_Nm": np.quantile(rms, 0.95, axis=1)})
@@ -429,6 +437,37 @@ def sweep_param(scenario: Scenario, key: str, values: np.ndarray, controllers: l
                       workers=getattr(executor, "workers", 1))
     res.notes.append(_crn_note(base, n_runs))
     return res
+
+
+def smallest_sufficient(result: SweepResult, level: float) -> pd.DataFrame:
+    """Per controller, the smallest swept value from which on every larger value keeps the
+    fall probability at or below ``level`` (for keys where more is better: a torque or
+    speed limit, a wheel inertia), with the 95 % Wilson interval of that point's fall rate."""
+    if result.kind != "param":
+        raise ScenarioError([("--max-fall-probability", "applies to `escooter sweep param`")])
+    col = list(result.axes)[0]
+    rows = []
+    for ctrl, g in result.table.groupby("controller", sort=False):
+        g = g.sort_values(col)
+        ok = (g["fall_rate"] <= level).to_numpy()
+        # the smallest value whose fall rate stays within the level for it and every larger value
+        tail = np.flip(np.cumprod(np.flip(ok))).astype(bool)
+        base = {"controller": ctrl, "key": result.key, "max_fall_probability": level, "runs": int(g["runs"].iloc[0])}
+        if not tail.any():
+            worst = g.iloc[-1]
+            rows.append({**base, "found": False,
+                         "reason": f"even {col} = {worst[col]:.4g} falls in {worst['fall_rate']:.3g} of the runs "
+                                   f"(95 % interval {worst['fall_rate_low']:.3g}-{worst['fall_rate_high']:.3g})"})
+            continue
+        r = g.iloc[int(np.argmax(tail))]
+        demonstrated = bool(r["fall_rate_high"] <= level)
+        rows.append({**base, "found": True, "value": r[col], "fall_rate": r["fall_rate"],
+                     "fall_rate_low": r["fall_rate_low"], "fall_rate_high": r["fall_rate_high"],
+                     "demonstrated_95": demonstrated,
+                     "reason": ("the 95 % interval lies below the level" if demonstrated else
+                                f"the point estimate meets the level but the 95 % interval reaches "
+                                f"{r['fall_rate_high']:.3g}: more runs would be needed to demonstrate it")})
+    return pd.DataFrame(rows)
 
 
 def _crn_note(sc: Scenario, n_runs: int) -> str:
