@@ -166,12 +166,20 @@ def pd_isna(x) -> bool:
     return bool(pd.isna(x))
 
 
+def _pct(p: float) -> str:
+    """A probability as per cent with up to three significant figures (100, 0.95, 0)."""
+    v = 100.0 * float(p)
+    if v == 0.0 or v == 100.0:
+        return f"{v:.0f}"
+    return f"{v:.3g}" if v >= 0.01 else f"{v:.1e}"
+
+
 def print_montecarlo(mc) -> None:
     s = mc.summary.set_index(["controller", "metric"])
     table = Table(title=f"{mc.scenario.title or 'Monte Carlo'}: {mc.design.runs} runs "
-                        f"(probabilities with 95 % Wilson intervals)")
-    heads = ("controller", "P(fall)", "P(|θ| > paper)", "P(|θ| > L1)", "P(|θ| > tight)", "P(|θ'| > Lemma 1)",
-             "max |θ| q95\n[deg]", "peak |τ| q95\n[N m]")
+                        f"(probabilities in per cent, with 95 % Wilson intervals)")
+    heads = ("controller", "P(fall)\n[%]", "P(|θ| > paper)\n[%]", "P(|θ| > L1)\n[%]", "P(|θ| > tight)\n[%]",
+             "P(|θ'| > Lemma 1)\n[%]", "max |θ| q95\n[deg]", "peak |τ| q95\n[N m]")
     for h in heads:
         table.add_column(escape(h), justify="left" if h == "controller" else "right")
 
@@ -182,7 +190,7 @@ def print_montecarlo(mc) -> None:
             return "-"
         if not r["n"]:
             return "n/a"
-        return f"{r['mean']:.3g} [{r['ci_low']:.2g}, {r['ci_high']:.2g}]"
+        return _pct(r['mean']) + f" [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]"
 
     for ctrl in [c.name for c in mc.scenario.controllers]:
         q_th = s.loc[(ctrl, "theta_max_rad"), "q95"] * 57.29577951308232

@@ -93,11 +93,13 @@ def inputs_figure(result):
 
 
 def _bound_lines(ax, bounds: pd.DataFrame | None, controller: str, quantity: str, color: str, scale: float,
-                 t0: float, t1: float):
+                 t0: float, t1: float, center: tuple[np.ndarray, np.ndarray] | None = None):
     """Horizontal +-bound lines from the settle time, as the paper's |theta|max in its Fig. 3(a).
 
     The paper's bound is dashed, the tight bound dotted; both with the a posteriori
-    disturbance supremum. Zero-width bounds (exact FL-PD) are not drawn.
+    disturbance supremum. Zero-width bounds (exact FL-PD) are not drawn. For the lean
+    reference the bounds are on the tracking error, so they are drawn around ``center``
+    (time, reference) instead of around zero.
     """
     if bounds is None or bounds.empty:
         return
@@ -109,8 +111,15 @@ def _bound_lines(ax, bounds: pd.DataFrame | None, controller: str, quantity: str
         if row.empty or pd.isna(row["ultimate_bound"].iloc[0]) or row["ultimate_bound"].iloc[0] <= 0:
             continue
         b = row["ultimate_bound"].iloc[0] / scale
-        ax.hlines([b, -b], t0, t1, colors=color, linestyles=ls, lw=1.1,
-                  label=f"{controller} {label} bound ±{b:.3g} {unit}")
+        if center is None:
+            ax.hlines([b, -b], t0, t1, colors=color, linestyles=ls, lw=1.1,
+                      label=f"{controller} {label} bound ±{b:.3g} {unit}")
+        else:
+            t, c = center
+            keep = t >= t0
+            ax.plot(t[keep], c[keep] / scale + b, color=color, ls=ls, lw=1.1,
+                    label=f"{controller} {label} bound: reference ±{b:.3g} {unit}")
+            ax.plot(t[keep], c[keep] / scale - b, color=color, ls=ls, lw=1.1)
 
 
 def response_figure(result, column: str, ylabel: str, scale: float, title: str, quantity: str | None = None):
@@ -133,8 +142,19 @@ def response_figure(result, column: str, ylabel: str, scale: float, title: str, 
                 continue
             drawn[y.tobytes()] = n
             ax.plot(d["time_s"], y / scale, lw=1.2, color=colors[n], label=n)
+            center = None
+            if (column in ("theta_rad", "theta_dot_rad_s") and "theta_ref_rad" in d
+                    and np.any(d["theta_ref_rad"].to_numpy() != 0)):
+                t = d["time_s"].to_numpy()
+                ref = d["theta_ref_rad"].to_numpy()
+                if column == "theta_dot_rad_s":
+                    ref = np.gradient(ref, t)  # the reference's rate, for drawing only
+                center = (t, ref)
+                ax.plot(t, ref / scale, lw=0.8, ls="-.", color="0.25", zorder=3,
+                        label=f"{n} lean reference" + (" rate" if column == "theta_dot_rad_s" else " theta_ref"))
             if quantity is not None:
-                _bound_lines(ax, bounds, n, quantity, colors[n], scale, summary.loc[n, "settle_time_s"], T)
+                _bound_lines(ax, bounds, n, quantity, colors[n], scale, summary.loc[n, "settle_time_s"], T,
+                             center)
         ax.set_xlabel("time t [s]")
         ax.set_ylabel(ylabel)
         ax.set_title(title)
@@ -144,9 +164,37 @@ def response_figure(result, column: str, ylabel: str, scale: float, title: str, 
     return fig
 
 
+def wheel_figure(result):
+    """Momentum-wheel speed relative to the frame, with each wheel's speed limit."""
+    ts = result.timeseries
+    wheels = [c for c in result.scenario.controllers if c.actuator.type == "momentum_wheel"]
+    if not wheels or "wheel_speed_rpm" not in ts:
+        return None
+    colors = controller_colors([c.name for c in result.scenario.controllers])
+    with plt.rc_context(STYLE):
+        fig, ax = plt.subplots(figsize=(10.5, 4.6))
+        for c in wheels:
+            d = ts[ts["controller"] == c.name]
+            ax.plot(d["time_s"], d["wheel_speed_rpm"], lw=1.2, color=colors[c.name], label=c.name)
+            if c.actuator.speed_max_rpm is not None:
+                ax.axhline(c.actuator.speed_max_rpm, color=colors[c.name], ls="--", lw=0.9,
+                           label=f"{c.name} limit +-{c.actuator.speed_max_rpm:g} rpm")
+                ax.axhline(-c.actuator.speed_max_rpm, color=colors[c.name], ls="--", lw=0.9)
+        ax.set_xlabel("time t [s]")
+        ax.set_ylabel("wheel speed relative to the frame [rpm]")
+        ax.set_title("Momentum wheel speed (the wheel stores the impulse the frame receives)")
+        ax.set_xlim(0, result.scenario.duration)
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
+        fig.tight_layout()
+    return fig
+
+
 def simulation_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
     """All figures of a deterministic simulation; returns the file names written."""
     files = []
+    wf = wheel_figure(result)
+    if wf is not None:
+        files += save(wf, stem_dir / "wheel_speed", formats, register)
     files += save(inputs_figure(result), stem_dir / "inputs", formats, register)
     files += save(response_figure(result, "theta_rad", "roll angle theta [deg]", DEG,
                                   "Roll angle (dashed: paper's Theorem 1 bound, dotted: tight bound)", "theta"),
@@ -498,8 +546,15 @@ def sweep_param_figure(result, controller: str):
         b.plot(x, t["tau_peak_q95_Nm"], "-o", ms=3, label="peak |tau|, 95 % quantile")
         b.plot(x, t["tau_rms_q95_Nm"], "-s", ms=3, label="RMS tau, 95 % quantile")
         b.set_ylabel("torque [N m]")
-        b.set_title("Balancing torque")
-        b.legend(fontsize=7)
+        b.set_title("Balancing torque" + (" and wheel speed use" if "wheel_speed_use_q95" in t else ""))
+        b.legend(fontsize=7, loc="upper left")
+        if "wheel_speed_use_q95" in t:
+            b2 = b.twinx()
+            b2.plot(x, t["wheel_speed_use_q95"], "-^", ms=3, color="tab:green",
+                    label="wheel speed / limit, 95 % quantile")
+            b2.axhline(1.0, color="tab:green", ls=":", lw=0.9)
+            b2.set_ylabel("wheel speed use [-]")
+            b2.legend(fontsize=7, loc="upper right")
         c = axes[1, 0]
         c.plot(x, t["fall_rate"], "-o", ms=3, color="tab:red", label="fall rate")
         c.fill_between(x, t["fall_rate_low"], t["fall_rate_high"], color="tab:red", alpha=0.2, lw=0,
