@@ -209,6 +209,7 @@ def main():
         print(f"[memory] {runs:,} runs: peak resident memory of all processes {mem.peak_pss / 2**20:,.0f} MiB "
               f"(sum of PSS; sum of RSS, counting shared pages once per process: {mem.peak / 2**20:,.0f} MiB)")
     executor = make_executor(None)
+    study(sc, 2 * 16 * workers, executor)  # warm-up of the new pool, so x1 is not charged for it
 
     print("[scaling] wall time of the study call")
     for factor in (1, 2, 4):

@@ -21,12 +21,55 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def _warm_worker() -> None:
-    """Import the engine in a fresh worker (its kernels come from numba's cache) and leave
-    Ctrl-C to the main process, which stops the pool and reports what was done."""
+def _process_state(pid: int) -> tuple[str, str] | None:
+    """(state, start time) of a process from /proc, or None if it does not exist."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (FileNotFoundError, ProcessLookupError):
+        return None
+    return fields[0], fields[19]
+
+
+def _parent_gone(pid: int, started: str | None) -> bool:
+    if os.path.isdir("/proc"):
+        st = _process_state(pid)
+        # gone, a zombie its own parent has not reaped yet, or the pid reused by another process
+        return st is None or st[0] in "ZX" or (started is not None and st[1] != started)
+    try:  # pragma: no cover - not Linux
+        os.kill(pid, 0)
+    except ProcessLookupError:  # pragma: no cover
+        return True
+    except PermissionError:  # pragma: no cover
+        return True
+    return False  # pragma: no cover
+
+
+def _watch_parent(pid: int, interval: float = 1.0) -> None:
+    """Exit this worker once the process that started the pool is gone.
+
+    A pool's workers wait on a queue whose write end they hold themselves, so a main process
+    killed outright (SIGKILL, SIGTERM, a closed terminal) would leave them waiting forever.
+    """
+    import time
+
+    st = _process_state(pid) if os.path.isdir("/proc") else None
+    started = st[1] if st else None
+    while not _parent_gone(pid, started):
+        time.sleep(interval)
+    os._exit(1)
+
+
+def _warm_worker(parent_pid: int | None = None) -> None:
+    """Import the engine in a fresh worker (its kernels come from numba's cache), leave
+    Ctrl-C to the main process, which stops the pool and reports what was done, and exit
+    if that process dies without stopping the pool."""
     import signal
+    import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent_pid is not None:
+        threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="escooter-parent-watch").start()
     from . import chunks  # noqa: F401
 
 
@@ -71,7 +114,8 @@ class ProcessExecutor:
                 ctx.set_forkserver_preload(["escooter_cli._warm"])
             else:  # pragma: no cover - not Linux
                 ctx = mp.get_context("spawn")
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_warm_worker)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_warm_worker,
+                                             initargs=(os.getpid(),))
         return self._pool
 
     def map(self, fn: Callable, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:

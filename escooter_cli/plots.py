@@ -92,6 +92,9 @@ def inputs_figure(result):
     return fig
 
 
+ZERO_BOUND = 1e-12  # [rad or rad/s]: an ultimate bound below this is zero up to round-off
+
+
 def _bound_lines(ax, bounds: pd.DataFrame | None, controller: str, quantity: str, color: str, scale: float,
                  t0: float, t1: float, center: tuple[np.ndarray, np.ndarray] | None = None):
     """Horizontal +-bound lines from the settle time, as the paper's |theta|max in its Fig. 3(a).
@@ -108,7 +111,8 @@ def _bound_lines(ax, bounds: pd.DataFrame | None, controller: str, quantity: str
     unit = "deg" if quantity == "theta" else "deg/s"
     for family, ls, label in (("paper", "--", "paper"), ("tight", ":", "tight")):
         row = sel[sel["family"] == family]
-        if row.empty or pd.isna(row["ultimate_bound"].iloc[0]) or row["ultimate_bound"].iloc[0] <= 0:
+        # zero bounds (exact FL-PD) come out as round-off, ~1e-15: not drawn
+        if row.empty or pd.isna(row["ultimate_bound"].iloc[0]) or row["ultimate_bound"].iloc[0] <= ZERO_BOUND:
             continue
         b = row["ultimate_bound"].iloc[0] / scale
         if center is None:
@@ -152,7 +156,7 @@ def response_figure(result, column: str, ylabel: str, scale: float, title: str, 
                 center = (t, ref)
                 ax.plot(t, ref / scale, lw=0.8, ls="-.", color="0.25", zorder=3,
                         label=f"{n} lean reference" + (" rate" if column == "theta_dot_rad_s" else " theta_ref"))
-            if quantity is not None:
+            if quantity is not None and bool(summary.loc[n, "upright_stable"]):  # no bound for an unstable loop
                 _bound_lines(ax, bounds, n, quantity, colors[n], scale, summary.loc[n, "settle_time_s"], T,
                              center)
         ax.set_xlabel("time t [s]")

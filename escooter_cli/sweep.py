@@ -337,11 +337,12 @@ def recommend(table: pd.DataFrame, max_torque_nm: float | None, max_roll_deg: fl
         both = ok[meet_t & meet_r]
         base = {"controller": ctrl, "max_torque_Nm": max_torque_nm, "max_roll_deg": max_roll_deg}
         if not both.empty:
-            best = both.loc[both["tau_peak_q95_Nm"].idxmin()]
+            # least torque; among equal torques (often the initial K_p theta_0 kick) the least roll
+            best = both.sort_values(["tau_peak_q95_Nm", "theta_max_q95_rad"], kind="stable").iloc[0]
             rows.append({**base, "found": True, "point": int(best["point"]), "kp_Nm_rad": best["kp_Nm_rad"],
                          "kd_Nms_rad": best["kd_Nms_rad"], "tau_peak_q95_Nm": best["tau_peak_q95_Nm"],
                          "theta_max_q95_deg": best["theta_max_q95_rad"] / DEG,
-                         "reason": "least peak torque among the gain pairs meeting both limits"})
+                         "reason": "least peak torque (then least roll) among the gain pairs meeting both limits"})
             continue
         if ok.empty:
             why = "no grid point keeps the upright stable, settles within the run and avoids falls"

@@ -34,3 +34,43 @@ def test_ctrl_c_stops_cleanly(tmp_path):
     assert "interrupted after" in stderr and "nothing was written" in stderr
     assert not out.exists()
     assert not list(tmp_path.glob(".o*"))
+
+
+KILLED_MAIN = """
+import os, signal, sys
+from escooter_cli.executor import ProcessExecutor
+
+def pid(_):
+    return os.getpid()
+
+if __name__ == "__main__":
+    ex = ProcessExecutor(2)
+    print(" ".join(str(p) for p in set(ex.map(pid, range(8)))), flush=True)
+    os.kill(os.getpid(), signal.SIGKILL)  # no cleanup at all: the pool is never shut down
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie waiting for its parent to reap it counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads process states from /proc")
+def test_workers_exit_when_the_main_process_is_killed(tmp_path):
+    script = tmp_path / "killed.py"
+    script.write_text(KILLED_MAIN)
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert res.returncode == -signal.SIGKILL, res.stderr
+    workers = [int(p) for p in res.stdout.split()]
+    assert workers and os.getpid() not in workers
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and any(_alive(p) for p in workers):
+        time.sleep(0.2)
+    assert not [p for p in workers if _alive(p)], "worker processes outlived the killed main process"

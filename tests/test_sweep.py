@@ -115,6 +115,10 @@ def test_recommendation_says_which_limit_binds():
     assert not r["found"] and "conflict" in r["reason"]
     r = recommend(t, None, None).iloc[0]
     assert r["found"] and r["kp_Nm_rad"] == 1.0
+    # equal torques (the initial K_p theta_0 kick is common to many K_d): the least roll wins
+    tie = t.assign(tau_peak_q95_Nm=[10.0, 10.0, 30.0])
+    r = recommend(tie, None, None).iloc[0]
+    assert r["found"] and r["kp_Nm_rad"] == 2.0
 
 
 @pytest.mark.parametrize("spec,values", [("1:3:3", [1, 2, 3]), ("log:1:100:3", [1, 10, 100]), ("5, 7,9", [5, 7, 9])])
