@@ -167,14 +167,26 @@ def prep_index(name):
     return P[name]
 
 
+def cpu_model() -> str:
+    """The processor's model name (Linux), else what platform knows."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown processor"
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller run counts (a smoke test of the script)")
     args = ap.parse_args()
     base_runs = 2000 if args.quick else 10000
     workers = default_workers()
-    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({workers} usable), "
-          f"{platform.processor() or platform.platform()}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({workers} usable), {cpu_model()}, "
+          f"{platform.system()}")
     print(f"python {platform.python_version()}, numpy {np.__version__}")
     sc = case()
     executor = make_executor(None)

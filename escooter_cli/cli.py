@@ -84,6 +84,23 @@ class ImageFormat(str, Enum):
     pdf = "pdf"
 
 
+# Options shared by simulate and the sweeps: one declaration each, so their names and help agree.
+ScenarioArg = Annotated[Path, typer.Argument(help="Scenario YAML file.")]
+ForceOpt = Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")]
+SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed (overrides uncertainty.seed).")]
+WorkersOpt = Annotated[Optional[int], typer.Option("--workers", help="Worker processes (default: all cores).")]
+ChunkOpt = Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")]
+SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")]
+ExecutorOpt = Annotated[Optional[Executor], typer.Option(
+    "--executor", help="local processes, or dask (a local Dask cluster without --scheduler).")]
+MaxTorqueOpt = Annotated[Optional[float], typer.Option(
+    "--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")]
+MaxRollOpt = Annotated[Optional[float], typer.Option(
+    "--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")]
+SweepOutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")]
+ExtraFormatOpt = Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")]
+SweepRunsOpt = Annotated[Optional[int], typer.Option("--runs", help="Runs per grid point (uncertainty section).")]
+
 def _fmt(x, digits=4):
     import math
 
@@ -213,16 +230,16 @@ def _progress_bar(what: str = "runs"):
 
 @app.command()
 def simulate(
-    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    scenario: ScenarioArg,
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>).")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")] = False,
+    force: ForceOpt = False,
     fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Figure formats (repeatable); png is always written.")] = [],  # noqa: B006
     runs: Annotated[Optional[int], typer.Option("--runs", help="Monte Carlo: number of runs (overrides uncertainty.runs).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Monte Carlo: seed (overrides uncertainty.seed).")] = None,
-    workers: Annotated[Optional[int], typer.Option("--workers", help="Monte Carlo: worker processes (default: all cores).")] = None,
-    chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Monte Carlo: runs per chunk (default: automatic).")] = None,
-    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Monte Carlo: Dask scheduler address (tcp://host:8786).")] = None,
-    executor_name: Annotated[Optional[Executor], typer.Option("--executor", help="Monte Carlo: local processes or dask (a local Dask cluster without --scheduler).")] = None,
+    seed: SeedOpt = None,
+    workers: WorkersOpt = None,
+    chunk_size: ChunkOpt = None,
+    scheduler: SchedulerOpt = None,
+    executor_name: ExecutorOpt = None,
 ):
     """Simulate every controller of SCENARIO; write CSV tables, figures and the resolved scenario.
 
@@ -416,21 +433,21 @@ def print_recommendation(result) -> None:
 
 @sweep_app.command("gains")
 def sweep_gains_cmd(
-    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    scenario: ScenarioArg,
     kp: Annotated[Optional[str], typer.Option("--kp", help="K_p grid: start:stop:count, log:start:stop:count or a,b,c [N m/rad].")] = None,
     kd: Annotated[Optional[str], typer.Option("--kd", help="K_d grid, same forms [N m s/rad].")] = None,
     controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) to sweep (default: all).")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")] = False,
-    fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")] = [],  # noqa: B006
-    runs: Annotated[Optional[int], typer.Option("--runs", help="Runs per grid point (uncertainty section).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed (uncertainty section).")] = None,
-    workers: Annotated[Optional[int], typer.Option("--workers", help="Worker processes (default: all cores).")] = None,
-    chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")] = None,
-    max_torque_nm: Annotated[Optional[float], typer.Option("--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")] = None,
-    max_roll_deg: Annotated[Optional[float], typer.Option("--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")] = None,
-    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")] = None,
-    executor_name: Annotated[Optional[Executor], typer.Option("--executor", help="local processes or dask.")] = None,
+    out: SweepOutOpt = None,
+    force: ForceOpt = False,
+    fmt: ExtraFormatOpt = [],  # noqa: B006
+    runs: SweepRunsOpt = None,
+    seed: SeedOpt = None,
+    workers: WorkersOpt = None,
+    chunk_size: ChunkOpt = None,
+    max_torque_nm: MaxTorqueOpt = None,
+    max_roll_deg: MaxRollOpt = None,
+    scheduler: SchedulerOpt = None,
+    executor_name: ExecutorOpt = None,
 ):
     """Map every controller over a K_p x K_d grid; recommend the least-torque pair within limits."""
 
@@ -457,21 +474,21 @@ def sweep_gains_cmd(
 
 @sweep_app.command("param")
 def sweep_param_cmd(
-    scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
+    scenario: ScenarioArg,
     key: Annotated[str, typer.Option("--key", help="Scalar scenario key, e.g. scooter.com_height or controllers.PD.kd.")],
     values: Annotated[str, typer.Option("--values", help="Values: start:stop:count, log:start:stop:count or a,b,c (the key's units).")],
     controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) to evaluate (default: all).")] = None,
-    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")] = False,
-    fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")] = [],  # noqa: B006
+    out: SweepOutOpt = None,
+    force: ForceOpt = False,
+    fmt: ExtraFormatOpt = [],  # noqa: B006
     runs: Annotated[Optional[int], typer.Option("--runs", help="Runs per value (uncertainty section).")] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed (uncertainty section).")] = None,
-    workers: Annotated[Optional[int], typer.Option("--workers", help="Worker processes (default: all cores).")] = None,
-    chunk_size: Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")] = None,
-    max_torque_nm: Annotated[Optional[float], typer.Option("--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")] = None,
-    max_roll_deg: Annotated[Optional[float], typer.Option("--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")] = None,
-    scheduler: Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")] = None,
-    executor_name: Annotated[Optional[Executor], typer.Option("--executor", help="local processes or dask.")] = None,
+    seed: SeedOpt = None,
+    workers: WorkersOpt = None,
+    chunk_size: ChunkOpt = None,
+    max_torque_nm: MaxTorqueOpt = None,
+    max_roll_deg: MaxRollOpt = None,
+    scheduler: SchedulerOpt = None,
+    executor_name: ExecutorOpt = None,
     max_fall_probability: Annotated[Optional[float], typer.Option("--max-fall-probability", min=0.0, max=1.0, help="Report the smallest value (of a limit: more is better) keeping P(fall) at or below this.")] = None,
 ):
     """Sweep one scalar scenario key (controllers by name) and show its effect on balance."""

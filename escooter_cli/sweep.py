@@ -462,12 +462,21 @@ def smallest_sufficient(result: SweepResult, level: float) -> pd.DataFrame:
             continue
         r = g.iloc[int(np.argmax(tail))]
         demonstrated = bool(r["fall_rate_high"] <= level)
+        # the smallest value whose interval's upper end stays below the level for it and every larger one
+        ok95 = (g["fall_rate_high"] <= level).to_numpy()
+        tail95 = np.flip(np.cumprod(np.flip(ok95))).astype(bool)
+        demo_value = g[col].iloc[int(np.argmax(tail95))] if tail95.any() else np.nan
+        if demonstrated:
+            reason = "the 95 % interval lies below the level"
+        else:
+            reason = (f"the point estimate meets the level but the 95 % interval reaches {r['fall_rate_high']:.3g}: "
+                      f"more runs would be needed to demonstrate it; ")
+            reason += (f"the smallest value demonstrated with these runs is {demo_value:.4g}" if tail95.any() else
+                       "no value on the grid is demonstrated with these runs")
         rows.append({**base, "found": True, "value": r[col], "fall_rate": r["fall_rate"],
                      "fall_rate_low": r["fall_rate_low"], "fall_rate_high": r["fall_rate_high"],
-                     "demonstrated_95": demonstrated,
-                     "reason": ("the 95 % interval lies below the level" if demonstrated else
-                                f"the point estimate meets the level but the 95 % interval reaches "
-                                f"{r['fall_rate_high']:.3g}: more runs would be needed to demonstrate it")})
+                     "demonstrated_95": demonstrated, "smallest_demonstrated_value": demo_value,
+                     "reason": reason})
     return pd.DataFrame(rows)
 
 

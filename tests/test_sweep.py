@@ -166,3 +166,55 @@ def test_sweep_section_of_the_scenario(cli, tmp_path):
     assert res.exit_code == 0, res.output
     t = pd.read_csv(tmp_path / "s" / "sweep.csv")
     assert sorted(t.kp_Nm_rad) == [250.0, 350.0] and set(t.controller) == {"PDFLU"}
+
+
+def _sizing_table(rates, runs):
+    """A param-sweep table with the given fall counts; Wilson bounds from their closed form."""
+    z = 1.959963984540054
+    rows = []
+    for i, (p, n) in enumerate(zip(rates, runs)):
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+        rows.append({"point": i, "controllers.A.actuator.torque_max": float(i + 1), "controller": "A", "runs": n,
+                     "fall_rate": p, "fall_rate_low": max(0.0, centre - half), "fall_rate_high": centre + half})
+    return pd.DataFrame(rows)
+
+
+def _sizing(table):
+    from escooter_cli.sweep import SweepResult, smallest_sufficient
+
+    res = SweepResult(scenario=None, kind="param", table=table,
+                      axes={"controllers.A.actuator.torque_max": table.iloc[:, 1].to_numpy()},
+                      key="controllers.A.actuator.torque_max")
+    return smallest_sufficient(res, 0.01).iloc[0]
+
+
+def test_smallest_sufficient_limit_and_what_the_runs_demonstrate():
+    # 0 falls in n runs: the Wilson upper end z^2 / (n + z^2) is 0.071 at n = 50, 0.0095 at n = 400
+    r = _sizing(_sizing_table([0.5, 0.1, 0.0, 0.0, 0.0], [400, 400, 50, 400, 400]))
+    assert r["found"] and r["value"] == 3.0 and not r["demonstrated_95"]
+    assert r["fall_rate_high"] == pytest.approx(1.959963984540054 ** 2 / (50 + 1.959963984540054 ** 2))
+    assert r["smallest_demonstrated_value"] == 4.0 and "demonstrated with these runs is 4" in r["reason"]
+    # a value that happens to pass below one that fails does not count: every larger value must pass too
+    r = _sizing(_sizing_table([0.0, 0.2, 0.0, 0.0], [400] * 4))
+    assert r["value"] == 3.0 and r["demonstrated_95"] and r["smallest_demonstrated_value"] == 3.0
+    r = _sizing(_sizing_table([0.5, 0.3], [400, 400]))
+    assert not r["found"] and "even controllers.A.actuator.torque_max = 2" in r["reason"]
+
+
+def test_cli_actuator_sizing(cli, tmp_path):
+    d = copy.deepcopy(study_dict("momentum_wheel"))
+    d["duration"] = 8.0
+    d["uncertainty"].update({"runs": 8, "reservoir": 0})
+    scen = write_yaml(tmp_path / "w.yaml", d)
+    out = tmp_path / "s"
+    res = cli("sweep", "param", scen, "--key", "controllers.LEAN.actuator.torque_max", "--values", "1,20",
+              "--controller", "LEAN", "--max-fall-probability", "0.05", "--out", out, "--workers", "1")
+    assert res.exit_code == 0, res.output
+    t = pd.read_csv(out / "sweep.csv").set_index("controllers.LEAN.actuator.torque_max")
+    sizing = pd.read_csv(out / "sizing.csv").iloc[0]
+    assert t.loc[1.0, "fall_rate"] > 0.05 and t.loc[20.0, "fall_rate"] == 0.0  # 1 N m cannot hold a 5 deg start
+    assert sizing["found"] and sizing["value"] == 20.0
+    assert "smallest controllers.LEAN.actuator.torque_max with P(fall) <= 0.05 (8 runs): LEAN: 20" in \
+        res.stdout.replace("\n", " ")
+    assert "wheel_speed_use_q95" in t.columns

@@ -14,8 +14,12 @@
 # angles of 25 deg on the lobes are what a rider would take at 5 m/s on a 5 m radius.
 # Units: SI, angles in degrees, wheel speeds in rpm. Reference: `escooter schema`.
 #
-# Sizing (see the README): `escooter sweep param studies/momentum_wheel.yaml
-#   --key controllers.LEAN.actuator.torque_max --values 2:20:10 --max-fall-probability 0.01`
+# Sizing (see the README): sweep one limit with the other generous and ask for P(fall) <= 1 %,
+#   escooter sweep param studies/momentum_wheel.yaml --runs 400 --max-fall-probability 0.01 \
+#     --key controllers.LEAN.actuator.torque_max --values 2:20:10
+#   (and controllers.LEAN.actuator.speed_max_rpm --values log:300:6000:9; the same for UPRIGHT).
+# With 400 runs: leaning needs 10 N m and a 1,951 rpm limit (the wheel peaks at 1,400 rpm);
+# upright needs 60 N m and a 56,700 rpm limit (peaks 53 N m, 48,000 rpm: 200 N m s).
 title: Momentum wheel, upright against leaning into turns
 description: >
   FL-PD on the paper's path and speed with a momentum wheel (0.04 kg m^2, 6,000 rpm,
