@@ -4,7 +4,7 @@ The case: FL-PD with uncertain estimates (the PDFLU controller of
 studies/paper_montecarlo.yaml), no sensor noise, 30 s at a 1 ms step. Prints
 
 * runs per second of the engine with default settings (all cores), from the executor's
-  wall time, and of the whole study call;
+  wall time (median and range of three repeats), and of the whole study call;
 * the same runs through a straightforward per-run ``scipy.integrate.solve_ivp`` loop
   (RK45, rtol 1e-8, atol 1e-10, the planner's input functions) and the ratio;
 * the largest difference in measured max |theta| between the engine and a solve_ivp
@@ -35,6 +35,7 @@ from escooter_cli.reference import solve_reference
 from escooter_cli.simulation import build_params, prepare
 
 DEG = np.pi / 180
+REPEATS = 3  # throughput measurements
 
 
 def case(duration: float = 30.0, reservoir: int = 0):
@@ -194,9 +195,12 @@ def main():
           f"{sc.time_step * 1e3:g} ms, executor {executor.name} with {executor.workers} worker(s)")
 
     study(sc, 2 * 16 * workers, executor)  # warm-up: compile caches, worker start
-    rate_map, rate_all = engine_rate(sc, base_runs, executor)
-    print(f"\n[throughput] {base_runs} runs: {rate_map:,.0f} runs/s in the engine (executor wall time), "
-          f"{rate_all:,.0f} runs/s for the whole study call (design, nominal run, tables)")
+    # a shared virtual machine's speed drifts by several per cent: repeat, report median and range
+    rates = np.array([engine_rate(sc, base_runs, executor) for _ in range(REPEATS)])
+    rate_map, rate_all = np.median(rates, axis=0)
+    print(f"\n[throughput] {base_runs} runs, median of {REPEATS}: {rate_map:,.0f} runs/s in the engine (executor wall "
+          f"time; range {rates[:, 0].min():,.0f}-{rates[:, 0].max():,.0f}), {rate_all:,.0f} runs/s for the whole "
+          f"study call (design, nominal run, tables)")
 
     n_ref = 2 if args.quick else 3
     _, wall_fast = reference_runs(sc, n_ref, rtol=1e-8, atol=1e-10)
