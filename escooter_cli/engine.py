@@ -185,6 +185,33 @@ def _model_fma(a, b, c):
     return None
 
 
+@intrinsic
+def select(typingctx, c, a, b):
+    """c ? a : b as one LLVM select (no branch), in compiled code only."""
+    sig = nbtypes.float64(nbtypes.boolean, nbtypes.float64, nbtypes.float64)
+
+    def codegen(context, builder, signature, args):
+        a, b = (context.cast(builder, v, t, nbtypes.float64) for v, t in zip(args[1:], signature.args[1:]))
+        return builder.select(args[0], a, b)
+
+    return sig, codegen
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def vmax(a, b):
+    """max(a, b) as Python computes it for floats (b if b > a else a), branch-free."""
+    return select(b > a, b, a)
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def keep(x):
+    """x + 0.0: the value x (-0.0 becomes +0.0), in a form LLVM cannot prove to be the value
+    just loaded. Storing select(c, x, old) back where old came from is otherwise turned into
+    a masked store (vmaskmovpd), slow on AMD Zen; with a dozen such updates the step loop
+    ran at 810 instead of 928 runs/s on one core of the benchmark machine."""
+    return x + 0.0
+
+
 _TWO_OVER_PI = 2.0 / np.pi
 _PIO2_HI = 1.57079632673412561417e+00   # Cody-Waite split of pi/2 (fdlibm)
 _PIO2_LO = 6.07710050650619224932e-11
@@ -426,37 +453,45 @@ def _step_impl(step, t, h, do_step, v1, vd1, x1, y1, v2, vd2, x2, y2, KC, TH, OM
         alive = np.isnan(FALLT[i])
         newly = alive & fell
         live = alive & (not fell)
-        FALLT[i] = t if newly else FALLT[i]
-        NONFIN[i] = 1.0 if (newly & bad) else NONFIN[i]
+        # Each update stores select(c, x, keep(old)): both sides computed, no branch, and
+        # never the loaded value itself, which LLVM would turn into a masked store; see keep().
+        FALLT[i] = select(newly, t, keep(FALLT[i]))
+        NONFIN[i] = select(newly & bad, 1.0, keep(NONFIN[i]))
         c_til = c_true - c_hat
         # suprema of squares: U~ and W follow after the run, without a root per step
-        C2SUP[i] = max(C2SUP[i], c_til * c_til) if live else C2SUP[i]
+        old = keep(C2SUP[i])
+        C2SUP[i] = select(live, vmax(old, c_til * c_til), old)
         if OFFSETS:
-            CH2SUP[i] = max(CH2SUP[i], c_hat * c_hat) if live else CH2SUP[i]
-        THALL[i] = max(THALL[i], ath) if live else THALL[i]
-        TAUPEAK[i] = max(TAUPEAK[i], abs(tau1)) if live else TAUPEAK[i]
-        TAUSQ[i] = TAUSQ[i] + (tau1 * tau1 * h if (live & do_step) else 0.0)
+            old = keep(CH2SUP[i])
+            CH2SUP[i] = select(live, vmax(old, c_hat * c_hat), old)
+        old = keep(THALL[i])
+        THALL[i] = select(live, vmax(old, ath), old)
+        old = keep(TAUPEAK[i])
+        TAUPEAK[i] = select(live, vmax(old, abs(tau1)), old)
+        TAUSQ[i] = TAUSQ[i] + select(live & do_step, tau1 * tau1 * h, 0.0)
         settle = KC[K_SETTLE, i]
         in_win = live & (step >= settle)
         first = step == settle
-        up_th = in_win & (first | (ath > THMAX[i]))
-        THMAX[i] = ath if up_th else THMAX[i]
-        THMAXT[i] = t if up_th else THMAXT[i]
-        up_om = in_win & (first | (aom > OMMAX[i]))
-        OMMAX[i] = aom if up_om else OMMAX[i]
-        OMMAXT[i] = t if up_om else OMMAXT[i]
+        old = keep(THMAX[i])
+        up_th = in_win & (first | (ath > old))
+        THMAX[i] = select(up_th, ath, old)
+        THMAXT[i] = select(up_th, t, keep(THMAXT[i]))
+        old = keep(OMMAX[i])
+        up_om = in_win & (first | (aom > old))
+        OMMAX[i] = select(up_om, aom, old)
+        OMMAXT[i] = select(up_om, t, keep(OMMAXT[i]))
         # a priori suprema (no dependence on the state: accumulated for the whole run);
         # the C^ terms only matter with a roll offset (bias_angle = 0 otherwise)
         pc, pe = apriori_terms(c1a, c2a, e1a, e2a, KC[K_BANGLE, i])
-        PCMAX[i] = max(PCMAX[i], pc)
+        PCMAX[i] = vmax(keep(PCMAX[i]), pc)
         if OFFSETS:
-            PEMAX[i] = max(PEMAX[i], pe)
-        coarse = max(abs(d2), max(abs(d3), abs(d4))) > _PI_4
+            PEMAX[i] = vmax(keep(PEMAX[i]), pe)
+        coarse = vmax(abs(d2), vmax(abs(d3), abs(d4))) > _PI_4
         th_new = fma(h6, fma(2.0, om2 + om3, om + om4), th)
         om_new = fma(h6, fma(2.0, a2 + a3, a1 + a4), om)
-        th_new = np.nan if coarse else th_new
-        TH[i] = th_new if live else th   # a fallen run stays where it fell
-        OM[i] = om_new if live else om
+        th_new = select(coarse, np.nan, th_new)
+        TH[i] = select(live, th_new, keep(th))   # a fallen run stays where it fell
+        OM[i] = select(live, om_new, keep(om))
         C1[i] = c1c
         C2[i] = c2c
         E1[i] = e1c

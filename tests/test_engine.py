@@ -157,3 +157,22 @@ def test_planner_uses_the_estimated_wheelbase_and_plant_the_true_one(paper_dict)
     assert np.tan(b["delta_rad"].to_numpy()) == pytest.approx(np.tan(a["delta_rad"].to_numpy()) / 0.84, rel=1e-9,
                                                                abs=1e-15)
     assert b["psi_dot_rad_s"].to_numpy() == pytest.approx(a["psi_dot_rad_s"].to_numpy() / 0.84, rel=1e-9, abs=1e-15)
+
+
+def test_branch_free_helpers_match_python_semantics():
+    """The kernel's select / vmax / keep (written to avoid masked stores) must be exactly
+    Python's ternary, max(a, b) and the value itself, NaN and infinities included."""
+    import numba
+
+    @numba.njit
+    def helpers(c, a, b):
+        return engine.select(c, a, b), engine.vmax(a, b), engine.keep(a)
+
+    values = [0.0, -0.0, 1.5, -2.0, np.inf, -np.inf, np.nan, 5e-324]
+    for a in values:
+        for b in values:
+            for c in (True, False):
+                sel, mx, kp = helpers(c, a, b)
+                for got, want in ((sel, a if c else b), (mx, max(a, b))):
+                    assert (np.isnan(got) and np.isnan(want)) or (got == want and np.signbit(got) == np.signbit(want))
+                assert (np.isnan(kp) and np.isnan(a)) or kp == a
