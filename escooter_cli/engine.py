@@ -358,6 +358,30 @@ def apriori_terms(c1, c2, e1, e2, bias_angle):
     return abs(c1 - e1) + abs(c2 - e2) + abs(e2) * bias_angle, abs(e1) + abs(e2)
 
 
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def stage_torque(th, om, sn, cs, e1, e2, kp, kd, off, co, so, rrb, g_hat, offsets):
+    """Torque and C^ at a state: :func:`controller_torque` with a roll offset, else
+    :func:`measured_torque` (offsets False skips the arithmetic of a zero offset)."""
+    if offsets:
+        return controller_torque(th, om, sn, cs, e1, e2, kp, kd, off, co, so, rrb, g_hat)
+    return measured_torque(th, om + rrb, sn, cs, e1, e2, kp, kd, g_hat)
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def stage_acceleration(th, sn, cs, d, om, tau_held, c1, c2, e1, e2, kp, kd, off, co, so, rrb, g_hat, M, G,
+                       sampled, offsets):
+    """Roll acceleration at an RK4 stage th + d with rate om: the stage's sine and cosine by
+    the angle-sum identities from the step point's (sn, cs), the torque held (sampled) or
+    evaluated at the stage, and the coefficients (c1, c2, e1, e2) at the stage time."""
+    sd, cd = sincos_small(d)
+    s = fma(sn, cd, cs * sd)
+    k = fma(cs, cd, -(sn * sd))
+    tau = tau_held
+    if not sampled:
+        tau = stage_torque(th + d, om, s, k, e1, e2, kp, kd, off, co, so, rrb, g_hat, offsets)[0]
+    return plant_acceleration(s, k, tau, c1, c2, M, G)[0]
+
+
 SAMPLED = False      # compile-time constants of each specialisation of _step_impl
 OFFSETS = False
 _PI_4 = 0.25 * np.pi
@@ -390,61 +414,31 @@ def _step_impl(step, t, h, do_step, v1, vd1, x1, y1, v2, vd2, x2, y2, KC, TH, OM
         G = KC[K_G, i]
         g_hat = KC[K_GHAT, i]
         rrb = RRB[i]
-        if OFFSETS:
-            off = OFF[i]
-            co = CO[i]
-            so = SO[i]
+        off, co, so = (OFF[i], CO[i], SO[i]) if OFFSETS else (0.0, 1.0, 0.0)  # unused without offsets
         c1a, c2a, e1a, e2a = C1[i], C2[i], E1[i], E2[i]
         sn, cs = sincos(th)
         if SAMPLED:
-            tau = TAUH[i]
+            tau1 = TAUH[i]
             c_hat = CHH[i]
-        elif OFFSETS:
-            tau, c_hat = controller_torque(th, om, sn, cs, e1a, e2a, kp, kd, off, co, so, rrb, g_hat)
         else:
-            tau, c_hat = measured_torque(th, om + rrb, sn, cs, e1a, e2a, kp, kd, g_hat)
-        a1, c_true = plant_acceleration(sn, cs, tau, c1a, c2a, M, G)
-        tau1 = tau  # the step point's torque (tau is reused by the later stages)
+            tau1, c_hat = stage_torque(th, om, sn, cs, e1a, e2a, kp, kd, off, co, so, rrb, g_hat, OFFSETS)
+        a1, c_true = plant_acceleration(sn, cs, tau1, c1a, c2a, M, G)
         # ---- RK4 (the last step only evaluates its step point); statements are ordered so
         # that few values are live at once (fewer register spills in the vectorised loop)
         c1b, c2b, e1b, e2b = _run_coefficients(i, v1, vd1, x1, y1, KC, VB, TOFF, SRB, OFFSETS)
         d2 = hh2 * om
-        th2 = th + d2
         om2 = fma(hh2, a1, om)
-        sd, cd = sincos_small(d2)
-        s2 = fma(sn, cd, cs * sd)
-        k2 = fma(cs, cd, -(sn * sd))
-        if not SAMPLED:
-            if OFFSETS:
-                tau, _ = controller_torque(th2, om2, s2, k2, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
-            else:
-                tau, _ = measured_torque(th2, om2 + rrb, s2, k2, e1b, e2b, kp, kd, g_hat)
-        a2 = plant_acceleration(s2, k2, tau, c1b, c2b, M, G)[0]
+        a2 = stage_acceleration(th, sn, cs, d2, om2, tau1, c1b, c2b, e1b, e2b, kp, kd, off, co, so, rrb, g_hat, M, G,
+                                SAMPLED, OFFSETS)
         d3 = hh2 * om2
-        th3 = th + d3
         om3 = fma(hh2, a2, om)
-        sd, cd = sincos_small(d3)
-        s3 = fma(sn, cd, cs * sd)
-        k3 = fma(cs, cd, -(sn * sd))
-        if not SAMPLED:
-            if OFFSETS:
-                tau, _ = controller_torque(th3, om3, s3, k3, e1b, e2b, kp, kd, off, co, so, rrb, g_hat)
-            else:
-                tau, _ = measured_torque(th3, om3 + rrb, s3, k3, e1b, e2b, kp, kd, g_hat)
-        a3 = plant_acceleration(s3, k3, tau, c1b, c2b, M, G)[0]
+        a3 = stage_acceleration(th, sn, cs, d3, om3, tau1, c1b, c2b, e1b, e2b, kp, kd, off, co, so, rrb, g_hat, M, G,
+                                SAMPLED, OFFSETS)
         c1c, c2c, e1c, e2c = _run_coefficients(i, v2, vd2, x2, y2, KC, VB, TOFF, SRB, OFFSETS)
         d4 = h * om3
-        th4 = th + d4
         om4 = fma(h, a3, om)
-        sd, cd = sincos_small(d4)
-        s4 = fma(sn, cd, cs * sd)
-        k4 = fma(cs, cd, -(sn * sd))
-        if not SAMPLED:
-            if OFFSETS:
-                tau, _ = controller_torque(th4, om4, s4, k4, e1c, e2c, kp, kd, off, co, so, rrb, g_hat)
-            else:
-                tau, _ = measured_torque(th4, om4 + rrb, s4, k4, e1c, e2c, kp, kd, g_hat)
-        a4 = plant_acceleration(s4, k4, tau, c1c, c2c, M, G)[0]
+        a4 = stage_acceleration(th, sn, cs, d4, om4, tau1, c1c, c2c, e1c, e2c, kp, kd, off, co, so, rrb, g_hat, M, G,
+                                SAMPLED, OFFSETS)
         # ---- the step point
         bad = not (np.isfinite(th) & np.isfinite(om) & np.isfinite(a1))
         ath = abs(th)
