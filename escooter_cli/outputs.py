@@ -79,13 +79,18 @@ def library_versions() -> dict[str, str]:
     return out
 
 
+def temp_sibling(path: Path, tag: str) -> Path:
+    """A hidden, unique sibling of path (".NAME.TAG-PID-NS") for writing before a rename."""
+    return path.with_name(f".{path.name}.{tag}-{os.getpid()}-{time.monotonic_ns()}")
+
+
 class OutputDir:
     """A directory being written; files go to a temporary sibling until :meth:`commit`."""
 
     def __init__(self, final: Path):
         self.final = final
         self.final.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = final.parent / f".{final.name}.tmp-{os.getpid()}-{time.monotonic_ns()}"
+        self.tmp = temp_sibling(final, "tmp")
         self.tmp.mkdir()
         self.files: list[str] = []
 
@@ -105,7 +110,7 @@ class OutputDir:
         (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str) + "\n", encoding="utf-8")
         old = None
         if self.final.exists():
-            old = self.final.parent / f".{self.final.name}.old-{os.getpid()}-{time.monotonic_ns()}"
+            old = temp_sibling(self.final, "old")
             os.replace(self.final, old)
         os.replace(self.tmp, self.final)
         if old is not None:

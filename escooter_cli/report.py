@@ -32,7 +32,6 @@ import os
 import re
 import shutil
 import struct
-import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -44,7 +43,7 @@ import yaml
 
 from . import __version__
 from .errors import OutputError
-from .outputs import FORMAT_VERSION, MANIFEST, TOOL
+from .outputs import FORMAT_VERSION, MANIFEST, TOOL, temp_sibling
 
 DEG = math.pi / 180.0
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -2299,10 +2298,6 @@ def _check_out(out: Path, force: bool) -> tuple[Path, Path, Path]:
     return html_p, md_p, files_p
 
 
-def _tmp_name(p: Path, tag: str) -> Path:
-    return p.with_name(f".{p.name}.{tag}-{os.getpid()}-{time.monotonic_ns()}")
-
-
 def _remove(p: Path) -> None:
     if p.is_dir() and not p.is_symlink():
         shutil.rmtree(p, ignore_errors=True)
@@ -2318,7 +2313,7 @@ def _commit(html_text: str, md_text: str, figures: list[Figure], html_p: Path, m
     """
     html_p.parent.mkdir(parents=True, exist_ok=True)
     finals = (files_p, md_p, html_p)
-    tmps = {f: _tmp_name(f, "tmp") for f in finals}
+    tmps = {f: temp_sibling(f, "tmp") for f in finals}
     olds: dict[Path, Path] = {}
     placed: list[Path] = []
     try:
@@ -2329,7 +2324,7 @@ def _commit(html_text: str, md_text: str, figures: list[Figure], html_p: Path, m
         tmps[html_p].write_text(html_text, encoding="utf-8")
         for f in finals:
             if f.exists():
-                olds[f] = _tmp_name(f, "old")
+                olds[f] = temp_sibling(f, "old")
                 os.replace(f, olds[f])
             os.replace(tmps[f], f)
             placed.append(f)
