@@ -78,22 +78,12 @@ class MemorySampler:
         return out
 
     @staticmethod
-    def _rss(pid: int) -> int:
+    def _proc_bytes(pid: int, file: str, field: str) -> int:
+        """A "Field:  N kB" line of /proc/PID/FILE in bytes (0 if the process is gone)."""
         try:
-            with open(f"/proc/{pid}/status") as fh:
+            with open(f"/proc/{pid}/{file}") as fh:
                 for line in fh:
-                    if line.startswith("VmRSS:"):
-                        return int(line.split()[1]) * 1024
-        except OSError:
-            pass
-        return 0
-
-    @staticmethod
-    def _pss(pid: int) -> int:
-        try:
-            with open(f"/proc/{pid}/smaps_rollup") as fh:
-                for line in fh:
-                    if line.startswith("Pss:"):
+                    if line.startswith(field):
                         return int(line.split()[1]) * 1024
         except OSError:
             pass
@@ -102,8 +92,8 @@ class MemorySampler:
     def _run(self):
         while not self._stop.is_set():
             tree = self._tree(os.getpid())
-            self.peak = max(self.peak, sum(self._rss(p) for p in tree))
-            self.peak_pss = max(self.peak_pss, sum(self._pss(p) for p in tree))
+            self.peak = max(self.peak, sum(self._proc_bytes(p, "status", "VmRSS:") for p in tree))
+            self.peak_pss = max(self.peak_pss, sum(self._proc_bytes(p, "smaps_rollup", "Pss:") for p in tree))
             time.sleep(self.interval)
 
     def __enter__(self):
