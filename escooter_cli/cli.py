@@ -228,6 +228,29 @@ def _progress_bar(what: str = "runs"):
                     TextColumn("left"), TimeRemainingColumn(), console=err_console, transient=False)
 
 
+def _run_with_progress(executor, what: str, total: int | None, call):
+    """call(progress) under a progress bar of ``what``; always closes the executor. Ctrl-C
+    stops the workers, says how far the study got, and exits 130 with nothing written."""
+    done = [0, total]
+    with _progress_bar(what) as bar:
+        task = bar.add_task(what, total=total)
+
+        def progress(n, total_):
+            done[0], done[1] = n, total_
+            bar.update(task, completed=n, total=total_)
+
+        try:
+            return call(progress)
+        except KeyboardInterrupt:
+            bar.stop()
+            executor.close(wait=False)
+            got = f" after {done[0]} of {done[1]} {what}" if done[1] else ""
+            err_console.print(f"interrupted{got}; nothing was written", markup=False)
+            raise typer.Exit(130) from None
+        finally:
+            executor.close()
+
+
 @app.command()
 def simulate(
     scenario: ScenarioArg,
@@ -276,24 +299,8 @@ def simulate(
 
         executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
         total = runs if runs is not None else sc.uncertainty.runs
-        done = [0]
-        with _progress_bar() as bar:
-            task = bar.add_task("runs", total=total)
-
-            def progress(n, total_):
-                done[0] = n
-                bar.update(task, completed=n, total=total_)
-
-            try:
-                mc = run_montecarlo(sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size,
-                                    progress=progress)
-            except KeyboardInterrupt:
-                bar.stop()
-                executor.close(wait=False)
-                err_console.print(f"interrupted after {done[0]} of {total} runs; nothing was written", markup=False)
-                raise typer.Exit(130)
-            finally:
-                executor.close()
+        mc = _run_with_progress(executor, "runs", total, lambda progress: run_montecarlo(
+            sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
         with outputs.output_dir(target, force) as od:
             write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
             od.write_csv("runs.csv", mc.runs)
@@ -348,21 +355,8 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     call = make_grid(sc)
     executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
     formats = ["png"] + [f.value for f in fmt if f.value != "png"]
-    with _progress_bar("grid points") as bar:
-        task = bar.add_task("points", total=None)
-
-        def progress(n, total):
-            bar.update(task, completed=n, total=total)
-
-        try:
-            result = call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
-        except KeyboardInterrupt:
-            bar.stop()
-            executor.close(wait=False)
-            err_console.print("interrupted; nothing was written", markup=False)
-            raise typer.Exit(130)
-        finally:
-            executor.close()
+    result = _run_with_progress(executor, "grid points", None, lambda progress: call(
+        sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r))
     sizing = None
     if max_fall_probability is not None:
         from .sweep import smallest_sufficient
