@@ -341,7 +341,18 @@ def closed_loop_acceleration(v, vd, x, y, th, om, kc):
 
 
 @numba.njit(nogil=True, inline="always", error_model="numpy")
+def run_coefficients(i, v, vd, x, y, KC, vb, toff, srb, fl, offsets):
+    """:func:`input_coefficients` of run i (its constants from KC) with the measurement
+    offsets vb, toff, srb of the moment; fl scales the controller's (0 for PD)."""
+    return input_coefficients(v, vd, x, y, KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i], KC[K_SIGN, i],
+                              KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i],
+                              KC[K_VSCALE, i], vb, toff, srb, fl, offsets)
+
+
+@numba.njit(nogil=True, inline="always", error_model="numpy")
 def _run_coefficients(i, v, vd, x, y, KC, VB, TOFF, SRB, offsets):
+    """run_coefficients for the batched kernel, written out rather than calling it: through
+    the extra inlining level the step loop measured 0-5 % slower (same numbers)."""
     return input_coefficients(v, vd, x, y, KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i], KC[K_SIGN, i],
                               KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i],
                               KC[K_VSCALE, i], VB[i], TOFF[i], SRB[i], KC[K_FL, i], offsets)
@@ -634,6 +645,34 @@ def actuate(tau_cmd, ta, ww, sn, cs, c_true, M, G, act, tmax, lag, w_inertia, wm
     return tau_cmd, 0.0, 0.0, False, False
 
 
+@numba.njit(nogil=True, inline="always", error_model="numpy")
+def general_stage(th, sn, cs, d, om, ta, ww, tf, tfd, td, tau_c, c1, c2, r1, r2, ctl, plant, lean, refw, continuous):
+    """One RK4 stage of :func:`simulate_general` at the roll angle th + d, with its rate om,
+    lag torque ta, wheel speed ww and reference filter state (tf, tfd) towards the lean
+    angle td. The stage's sine and cosine come from the step point's (sn, cs) by the
+    angle-sum identities. The command is tau_c (held), or, with continuous control,
+    evaluated at the stage. (c1, c2) and (r1, r2) are the plant's and the controller's
+    coefficients at the stage time. ctl = (off, co, so, rrb, kp, kd, g_hat, m_hat, fl) and
+    plant = (M, G, act, tmax, lag, wi, wmax).
+
+    Returns the derivatives (theta'', lag torque rate, wheel acceleration, theta_f'') and
+    the torque on the frame.
+    """
+    off, co, so, rrb, kp, kd, g_hat, m_hat, fl = ctl
+    M, G, act, tmax, lag, wi, wmax = plant
+    sd, cd = sincos_small(d)
+    s = fma(sn, cd, cs * sd)
+    k = fma(cs, cd, -(sn * sd))
+    tfdd = reference_acceleration(td, tf, tfd, refw) if lean else 0.0
+    if continuous:
+        tau_c = command(th + d, om, s, k, off, co, so, rrb, fl * r1, fl * r2, kp, kd, g_hat, tf, tfd, tfdd, m_hat,
+                        fl)[0]
+    tau, tad, tm, _, _ = actuate(tau_c, ta, ww, s, k, fma(c2, s, c1), M, G, act, tmax, lag, wi, wmax)
+    a = plant_acceleration(s, k, tau, c1, c2, M, G)[0]
+    wd = tm / wi - a if act == ACT_WHEEL else 0.0
+    return a, tad, wd, tfdd, tau
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_steps, noise, rec_slot, rec_every, rec,
                      rec_len, SM):
@@ -653,6 +692,7 @@ def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_st
         kp = KC[K_KP, i]; kd = KC[K_KD, i]; M = KC[K_M, i]; G = KC[K_G, i]; g_hat = KC[K_GHAT, i]
         fl = KC[K_FL, i]; fall = KC[K_FALL, i]; settle = KC[K_SETTLE, i]
         act = KC[K_ACT, i]; tmax = KC[K_TMAX, i]; lag = KC[K_LAG, i]; wi = KC[K_WI, i]; wmax = KC[K_WMAX, i]
+        plant = (M, G, act, tmax, lag, wi, wmax)
         lean = KC[K_LEAN, i] > 0.0; refw = KC[K_REFW, i]; g_ref = KC[K_GREF, i]; m_hat = KC[K_MHAT, i]
         s_roll = KC[K_NROLL, i]; s_rate = KC[K_NRATE, i]; s_speed = KC[K_NSPEED, i]
         s_steer = KC[K_NSTEER, i]; s_srate = KC[K_NSRATE, i]
@@ -663,10 +703,7 @@ def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_st
         th = KC[K_TH0, i]; om = KC[K_OM0, i]; ta = 0.0; ww = KC[K_W0, i]
         slot = rec_slot[i]
         # the reference starts where theta_d starts, at rest
-        _, _, r1a, r2a = input_coefficients(
-            v_a[0], vd_a[0], x_a[0], y_a[0], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i], KC[K_SIGN, i],
-            KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i], vb, toff, srb,
-            1.0, True)
+        _, _, r1a, r2a = run_coefficients(i, v_a[0], vd_a[0], x_a[0], y_a[0], KC, vb, toff, srb, 1.0, True)
         tf = lean_start(r1a, r2a, g_ref) if lean else 0.0
         td_a = tf  # theta_d at the step's start (continuous control), carried from the last step's end
         tref0 = tf
@@ -700,18 +737,9 @@ def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_st
                 so = math.sin(off)
             k1 = min(k + 1, last)
             k2 = min(k + 2, last)
-            ca1, ca2, ra1, ra2 = input_coefficients(
-                v_a[k], vd_a[k], x_a[k], y_a[k], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i], KC[K_SIGN, i],
-                KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i], vb, toff, srb,
-                1.0, True)
-            cb1, cb2, rb1, rb2 = input_coefficients(
-                v_a[k1], vd_a[k1], x_a[k1], y_a[k1], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
-                KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i],
-                vb, toff, srb, 1.0, True)
-            cc1, cc2, rc1, rc2 = input_coefficients(
-                v_a[k2], vd_a[k2], x_a[k2], y_a[k2], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
-                KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i], KC[K_VSCALE, i],
-                vb, toff, srb, 1.0, True)
+            ca1, ca2, ra1, ra2 = run_coefficients(i, v_a[k], vd_a[k], x_a[k], y_a[k], KC, vb, toff, srb, 1.0, True)
+            cb1, cb2, rb1, rb2 = run_coefficients(i, v_a[k1], vd_a[k1], x_a[k1], y_a[k1], KC, vb, toff, srb, 1.0, True)
+            cc1, cc2, rc1, rc2 = run_coefficients(i, v_a[k2], vd_a[k2], x_a[k2], y_a[k2], KC, vb, toff, srb, 1.0, True)
             if ku > 0 and is_update:
                 # the update at t uses the measurements of t - delay (the earliest ones at first)
                 j = max(step - d, 0)
@@ -722,10 +750,7 @@ def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_st
                     thm = th
                     omm = om
                 kj = 2 * j
-                _, _, rj1, rj2 = input_coefficients(
-                    v_a[kj], vd_a[kj], x_a[kj], y_a[kj], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
-                    KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i],
-                    KC[K_VSCALE, i], vb, toff, srb, 1.0, True)
+                _, _, rj1, rj2 = run_coefficients(i, v_a[kj], vd_a[kj], x_a[kj], y_a[kj], KC, vb, toff, srb, 1.0, True)
                 td_hold = lean_angle(rj1, rj2, g_ref, td_hold, 2) if lean else 0.0
                 sj, cj = sincos(thm)
                 tfdd_h = reference_acceleration(td_hold, tf, tfd, refw) if lean else 0.0
@@ -808,61 +833,32 @@ def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_st
             if step == n_steps:
                 break
             # ---- RK4 over (theta, theta_dot, lag torque, wheel speed, theta_f, theta_f')
+            ctl = (off, co, so, rrb, kp, kd, g_hat, m_hat, fl)
+            cont = ku == 0
             dth2 = hh2 * om
-            th2 = th + dth2
             om2 = fma(hh2, a1, om)
             ta2 = fma(hh2, tad1, ta)
             ww2 = fma(hh2, wd1, ww)
             tf2 = fma(hh2, tfd, tf)
             tfd2 = fma(hh2, tfdd1, tfd)
-            sd, cd = sincos_small(dth2)
-            s2 = fma(sn, cd, cs * sd)
-            k2 = fma(cs, cd, -(sn * sd))
-            tfdd2 = reference_acceleration(td_b, tf2, tfd2, refw) if lean else 0.0
-            tau_c = tau_hold
-            if ku == 0:
-                tau_c = command(th2, om2, s2, k2, off, co, so, rrb, fl * rb1, fl * rb2, kp, kd, g_hat, tf2, tfd2, tfdd2,
-                                m_hat, fl)[0]
-            ct2 = fma(cb2, s2, cb1)
-            tau2, tad2, tm2, _, _ = actuate(tau_c, ta2, ww2, s2, k2, ct2, M, G, act, tmax, lag, wi, wmax)
-            a2 = plant_acceleration(s2, k2, tau2, cb1, cb2, M, G)[0]
-            wd2 = tm2 / wi - a2 if act == ACT_WHEEL else 0.0
+            a2, tad2, wd2, tfdd2, tau2 = general_stage(th, sn, cs, dth2, om2, ta2, ww2, tf2, tfd2, td_b, tau_hold,
+                                                       cb1, cb2, rb1, rb2, ctl, plant, lean, refw, cont)
             dth3 = hh2 * om2
-            th3 = th + dth3
             om3 = fma(hh2, a2, om)
             ta3 = fma(hh2, tad2, ta)
             ww3 = fma(hh2, wd2, ww)
             tf3 = fma(hh2, tfd2, tf)
             tfd3 = fma(hh2, tfdd2, tfd)
-            sd, cd = sincos_small(dth3)
-            s3 = fma(sn, cd, cs * sd)
-            k3 = fma(cs, cd, -(sn * sd))
-            tfdd3 = reference_acceleration(td_b, tf3, tfd3, refw) if lean else 0.0
-            if ku == 0:
-                tau_c = command(th3, om3, s3, k3, off, co, so, rrb, fl * rb1, fl * rb2, kp, kd, g_hat, tf3, tfd3, tfdd3,
-                                m_hat, fl)[0]
-            ct3 = fma(cb2, s3, cb1)
-            tau3, tad3, tm3, _, _ = actuate(tau_c, ta3, ww3, s3, k3, ct3, M, G, act, tmax, lag, wi, wmax)
-            a3 = plant_acceleration(s3, k3, tau3, cb1, cb2, M, G)[0]
-            wd3 = tm3 / wi - a3 if act == ACT_WHEEL else 0.0
+            a3, tad3, wd3, tfdd3, tau3 = general_stage(th, sn, cs, dth3, om3, ta3, ww3, tf3, tfd3, td_b, tau_hold,
+                                                       cb1, cb2, rb1, rb2, ctl, plant, lean, refw, cont)
             dth4 = h * om3
-            th4 = th + dth4
             om4 = fma(h, a3, om)
             ta4 = fma(h, tad3, ta)
             ww4 = fma(h, wd3, ww)
             tf4 = fma(h, tfd3, tf)
             tfd4 = fma(h, tfdd3, tfd)
-            sd, cd = sincos_small(dth4)
-            s4 = fma(sn, cd, cs * sd)
-            k4 = fma(cs, cd, -(sn * sd))
-            tfdd4 = reference_acceleration(td_c, tf4, tfd4, refw) if lean else 0.0
-            if ku == 0:
-                tau_c = command(th4, om4, s4, k4, off, co, so, rrb, fl * rc1, fl * rc2, kp, kd, g_hat, tf4, tfd4, tfdd4,
-                                m_hat, fl)[0]
-            ct4 = fma(cc2, s4, cc1)
-            tau4, tad4, tm4, _, _ = actuate(tau_c, ta4, ww4, s4, k4, ct4, M, G, act, tmax, lag, wi, wmax)
-            a4 = plant_acceleration(s4, k4, tau4, cc1, cc2, M, G)[0]
-            wd4 = tm4 / wi - a4 if act == ACT_WHEEL else 0.0
+            a4, tad4, wd4, tfdd4, tau4 = general_stage(th, sn, cs, dth4, om4, ta4, ww4, tf4, tfd4, td_c, tau_hold,
+                                                       cc1, cc2, rc1, rc2, ctl, plant, lean, refw, cont)
             if max(abs(dth2), max(abs(dth3), abs(dth4))) > _PI_4:
                 th = np.nan  # far too coarse a step: reported as non-finite at the next step point
                 continue
@@ -891,10 +887,8 @@ def simulate_general(h, n_steps, v_a, vd_a, x_a, y_a, KC, update_steps, delay_st
             # finish the a priori suprema over the whole run
             for step in range(int(round(fall_t / h)), n_steps + 1):
                 k = 2 * step
-                ca1, ca2, ra1, ra2 = input_coefficients(
-                    v_a[k], vd_a[k], x_a[k], y_a[k], KC[K_MASS, i], KC[K_H, i], KC[K_R, i], KC[K_QP, i],
-                    KC[K_SIGN, i], KC[K_EM, i], KC[K_EH, i], KC[K_ER, i], KC[K_QC, i], KC[K_ALPHA, i],
-                    KC[K_VSCALE, i], KC[K_VBIAS, i], math.tan(KC[K_SBIAS, i]), KC[K_SRBIAS, i], 1.0, True)
+                ca1, ca2, ra1, ra2 = run_coefficients(i, v_a[k], vd_a[k], x_a[k], y_a[k], KC, KC[K_VBIAS, i],
+                                                      math.tan(KC[K_SBIAS, i]), KC[K_SRBIAS, i], 1.0, True)
                 pc, pe = apriori_terms(ca1, ca2, fl * ra1, fl * ra2, KC[K_BANGLE, i])
                 SM[S_PCSUP, i] = max(SM[S_PCSUP, i], pc)
                 SM[S_PESUP, i] = max(SM[S_PESUP, i], pe)
