@@ -292,10 +292,11 @@ def simulate(
                               f"{', '.join(f'*.{f}' for f in formats)}, scenario.resolved.yaml, manifest.json)",
                               markup=False)
             return
-        if runs is not None and runs < 1:
-            fail(f"--runs {runs}: must be at least 1")
         from .executor import make_executor
         from .montecarlo import run_montecarlo
+        from .uncertainty import with_runs_and_seed
+
+        sc = with_runs_and_seed(sc, runs, seed)  # checked before any worker starts
 
         executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
         total = runs if runs is not None else sc.uncertainty.runs
@@ -341,6 +342,7 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     from . import outputs, plots
     from .executor import make_executor
     from .scenario import dump_scenario, load_scenario
+    from .uncertainty import with_runs_and_seed
 
     started = time.perf_counter()
     sc = load_scenario(scenario)
@@ -348,6 +350,7 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     outputs.check_output_dir(target, force)
     if sc.uncertainty is None and (runs is not None or seed is not None):
         fail("--runs and --seed need an uncertainty section in the scenario (see `escooter schema`)")
+    sc = with_runs_and_seed(sc, runs, seed)  # checked before any worker starts
     spec = sc.sweep
     ctrl = controller or (spec.controllers if spec is not None else None)
     max_t = max_torque_nm if max_torque_nm is not None else (spec.max_torque_nm if spec else None)

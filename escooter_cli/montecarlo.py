@@ -21,12 +21,11 @@ from . import stats as st
 from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
-from .inputs import DEG
 from .scenario import Scenario
-from .simulation import (SimulationResult, assumption_problems, bound_inputs, build_params, noise_updates,
-                         prepare, simulate, timeseries_frame)
+from .simulation import (assumption_problems, bound_inputs, build_params, final_values, noise_updates, prepare,
+                         simulate, SimulationResult, timeseries_frame)
 from .chunks import Plan, Task, run_chunk
-from .uncertainty import Design, check_sampled_ranges, make_design, reservoir_runs
+from .uncertainty import Design, check_sampled_ranges, make_design, reservoir_runs, with_runs_and_seed
 
 #: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
 NOISE_BUDGET = 64 * 2**20
@@ -70,30 +69,6 @@ class MonteCarloResult:
 # ----------------------------------------------------------------------------- building
 
 
-def _final_values(scenario: Scenario, params: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-run values in scenario units, by relative key, for range checks and runs.csv."""
-    deg = 1.0 / DEG
-    cols = {
-        "scooter.mass": ("mass", 1), "scooter.com_height": ("com_height", 1),
-        "scooter.com_distance": ("com_distance", 1), "scooter.roll_inertia": ("roll_inertia", 1),
-        "scooter.wheelbase": ("wheelbase", 1), "initial.roll_deg": ("theta0", deg),
-        "initial.roll_rate_deg_s": ("theta_dot0", deg), "kp": ("kp", 1), "kd": ("kd", 1),
-        "estimates.mass": ("est_mass", 1), "estimates.com_height": ("est_com_height", 1),
-        "estimates.com_distance": ("est_com_distance", 1), "estimates.roll_inertia": ("est_roll_inertia", 1),
-        "estimates.wheelbase": ("est_wheelbase", 1),
-        "measurement.speed_scale": ("speed_scale", 1), "measurement.speed_bias": ("speed_bias", 1),
-        "measurement.speed_noise_std": ("noise_speed", 1),
-        "measurement.steering_bias_deg": ("steering_bias", deg),
-        "measurement.steering_noise_std_deg": ("noise_steering", deg),
-        "measurement.steering_rate_bias_deg_s": ("steering_rate_bias", deg),
-        "measurement.steering_rate_noise_std_deg_s": ("noise_steering_rate", deg),
-        "measurement.roll_bias_deg": ("roll_bias", deg), "measurement.roll_noise_std_deg": ("noise_roll", deg),
-        "measurement.roll_rate_bias_deg_s": ("roll_rate_bias", deg),
-        "measurement.roll_rate_noise_std_deg_s": ("noise_roll_rate", deg),
-    }
-    return {k: params[:, P[c]] * f for k, (c, f) in cols.items()}
-
-
 def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndarray:
     """(n_ctrl, runs, N_PARAMS) parameter rows of every sampled run; checks the sampled ranges."""
     unc = scenario.uncertainty
@@ -103,7 +78,7 @@ def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndar
         values, factors = design.per_controller(ctrl.name)
         rows = build_params(scenario, ctrl, path_mode, design.runs, values, factors, unc.estimates)
         out.append(rows)
-        finals[ctrl.name] = _final_values(scenario, rows)
+        finals[ctrl.name] = final_values(scenario, rows)
     check_sampled_ranges(scenario, design, finals)
     params = np.stack(out)
     long = params[:, :, P["settle_time"]] >= scenario.duration
@@ -155,17 +130,8 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     t0 = time.perf_counter()
     if scenario.uncertainty is None:
         raise SimulationError("the scenario has no uncertainty section: nothing to sample")
+    scenario = with_runs_and_seed(scenario, runs, seed)
     unc = scenario.uncertainty
-    if runs is not None or seed is not None:
-        upd = {}
-        if runs is not None:
-            upd["runs"] = int(runs)
-        if seed is not None:
-            upd["seed"] = int(seed)
-        scenario = scenario.model_copy(update={"uncertainty": unc.model_copy(update=upd)})
-        unc = scenario.uncertainty
-    if unc.runs < 1:
-        raise ScenarioError([("uncertainty.runs", f"must be at least 1, got {unc.runs}")])
     nominal = simulate(scenario)
     prep = nominal.prepared
     sc = prep.scenario
@@ -232,7 +198,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
             rms = np.where(t_run > 0, np.sqrt(s[:, S["tau_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
                            s[:, S["tau_peak"]])
         cols = {"run": np.arange(design.runs), "controller": ctrl.name, "replicate": design.replicate}
-        finals = _final_values(sc, p)
+        finals = final_values(sc, p)
         for d in design.dims:
             if d.controller is None or d.applies_to(ctrl.name):
                 cols[d.column] = finals[d.rel_key] if d.rel_key in finals else design.values[:, design.dims.index(d)]

@@ -732,11 +732,18 @@ _CONTROLLER_SECTIONS = {"estimates": Estimates, "measurement": Measurement, "act
 _CONTROLLER_SCALARS = ("kp", "kd", "delay", "reference_bandwidth_hz")
 
 
+def _numeric(model, name: str) -> bool:
+    """A field that holds a number (float or int, optionally None), so it can be sampled."""
+    ann = model.model_fields[name].annotation
+    return ann in (float, int) or set(typing.get_args(ann)) in ({float, type(None)}, {int, type(None)})
+
+
 def key_field(key: str):
     """The pydantic field a sampleable key refers to, and whether it is per controller.
 
     Returns (FieldInfo, controller_name or None, relative_key) or raises KeyError with a
     message; relative_key is ``kp``/``estimates.mass`` for controller keys, else the key.
+    Only numeric fields can be sampled (not ``actuator.type``).
     """
     parts = key.split(".")
     if len(parts) == 2 and parts[0] in _SCALAR_SECTIONS:
@@ -749,7 +756,7 @@ def key_field(key: str):
             return Controller.model_fields[parts[2]], name, parts[2]
         if len(parts) == 4 and parts[2] in _CONTROLLER_SECTIONS:
             model = _CONTROLLER_SECTIONS[parts[2]]
-            if parts[3] in model.model_fields:
+            if parts[3] in model.model_fields and _numeric(model, parts[3]):
                 return model.model_fields[parts[3]], name, f"{parts[2]}.{parts[3]}"
     raise KeyError(key)
 
@@ -757,7 +764,8 @@ def key_field(key: str):
 def sampleable_keys() -> list[str]:
     keys = [f"{s}.{f}" for s, m in _SCALAR_SECTIONS.items() for f in m.model_fields]
     keys += [f"controllers.NAME.{f}" for f in _CONTROLLER_SCALARS]
-    keys += [f"controllers.NAME.{s}.{f}" for s, m in _CONTROLLER_SECTIONS.items() for f in m.model_fields]
+    keys += [f"controllers.NAME.{s}.{f}" for s, m in _CONTROLLER_SECTIONS.items() for f in m.model_fields
+             if _numeric(m, f)]
     return keys
 
 

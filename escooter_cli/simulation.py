@@ -98,6 +98,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         f = factors.get(f"estimates.{k}")
         est[k] = e if f is None else e * np.asarray(f, float)
     kp, kd = get("kp", ctrl.kp), get("kd", ctrl.kd)
+    delay = get("delay", ctrl.delay)
     g = scenario.gravity
     M = model.total_roll_inertia(truth["roll_inertia"], truth["mass"], truth["com_height"])
     G = model.gravity_torque(truth["mass"], truth["com_height"], g)
@@ -120,8 +121,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "est_roll_inertia": est["roll_inertia"], "est_wheelbase": est["wheelbase"],
         "alpha": est["wheelbase"] if path_mode else 1.0,
         "settle_time": settle, "fall_angle": scenario.analysis.fall_angle_deg * DEG,
-        "update_steps": _update_steps(scenario, ctrl),
-        "delay_steps": int(round(ctrl.delay / scenario.time_step)),
+        "update_steps": _update_steps(scenario, ctrl, delay),
+        "delay_steps": np.round(delay / scenario.time_step),
         "lean": 1.0 if ctrl.reference == "lean" else 0.0,
         "reference_omega": 2.0 * np.pi * get("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
@@ -146,12 +147,37 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     return rows
 
 
-def _update_steps(scenario: Scenario, ctrl: Controller) -> int:
-    """Integration steps per control update (0: continuous-time control; a delayed
+def _update_steps(scenario: Scenario, ctrl: Controller, delay: np.ndarray) -> np.ndarray:
+    """Integration steps per control update, per run (0: continuous-time control; a delayed
     continuous controller updates every step)."""
     if ctrl.control_rate_hz is None:
-        return 1 if ctrl.delay > 0 else 0
-    return int(round(1.0 / (ctrl.control_rate_hz * scenario.time_step)))
+        return np.where(np.asarray(delay) > 0, 1.0, 0.0)
+    return np.full(np.shape(delay), float(round(1.0 / (ctrl.control_rate_hz * scenario.time_step))))
+
+
+#: Parameter columns of the per-controller scalar keys and sections: relative key ->
+#: (column, column units per scenario unit); the inverse of what build_params writes.
+_KEY_COLUMNS = {
+    **{f"scooter.{k}": (k, 1.0) for k in SCOOTER_KEYS},
+    "initial.roll_deg": ("theta0", DEG), "initial.roll_rate_deg_s": ("theta_dot0", DEG),
+    "kp": ("kp", 1.0), "kd": ("kd", 1.0),
+    "reference_bandwidth_hz": ("reference_omega", 2.0 * np.pi),
+    **{f"estimates.{k}": (f"est_{k}", 1.0) for k in SCOOTER_KEYS},
+    **{f"measurement.{k}": (c, DEG if k in _RAD_KEYS else 1.0) for k, c in _MEASUREMENT_COLUMNS.items()},
+    "actuator.torque_max": ("torque_max", 1.0), "actuator.time_constant": ("lag_time_constant", 1.0),
+    "actuator.inertia": ("wheel_inertia", 1.0), "actuator.speed_max_rpm": ("wheel_speed_max", 2.0 * np.pi / 60.0),
+    "actuator.initial_speed_rpm": ("wheel_speed0", 2.0 * np.pi / 60.0),
+}
+
+
+def final_values(scenario: Scenario, params: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-run values in scenario units, by relative key (``scooter.mass``, ``kp``,
+    ``actuator.inertia``, ...), read back from engine parameter rows: what each run was
+    simulated with, for range checks and runs.csv. The delay is the simulated one (whole
+    integration steps)."""
+    out = {k: params[:, engine.P[c]] / f for k, (c, f) in _KEY_COLUMNS.items()}
+    out["delay"] = params[:, engine.P["delay_steps"]] * scenario.time_step
+    return out
 
 
 def controller_params(scenario: Scenario, ctrl: Controller, planner: Planner) -> np.ndarray:

@@ -25,10 +25,10 @@ from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .inputs import DEG
-from .montecarlo import _final_values, default_chunk_size
+from .montecarlo import default_chunk_size
 from .scenario import Scenario, scenario_from_dict, scenario_to_dict
-from .simulation import bound_inputs, build_params, noise_updates, prepare
-from .uncertainty import check_sampled_ranges, make_design
+from .simulation import bound_inputs, build_params, final_values, noise_updates, prepare
+from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
 
 # ----------------------------------------------------------------------------- specs and keys
 
@@ -163,7 +163,7 @@ def _point_rows(sc: Scenario, ctrl_idx: list[int], design, runs: int, path_mode:
             values[k] = np.asarray(v, float)
         rows = build_params(sc, ctrl, path_mode, runs, values, factors, mode)
         out.append(rows)
-        finals[ctrl.name] = _final_values(sc, rows)
+        finals[ctrl.name] = final_values(sc, rows)
     if design is not None:
         check_sampled_ranges(sc, design, finals)
     return np.stack(out)
@@ -254,11 +254,8 @@ def _run_points(base: Scenario, columns: dict[str, np.ndarray], ctrl_idx: list[i
 
     t0 = time.perf_counter()
     executor = executor or SerialExecutor()
+    base = with_runs_and_seed(base, runs, seed)
     unc = base.uncertainty
-    if unc is not None and (runs is not None or seed is not None):
-        upd = {k: v for k, v in (("runs", runs), ("seed", seed)) if v is not None}
-        base = base.model_copy(update={"uncertainty": unc.model_copy(update=upd)})
-        unc = base.uncertainty
     n_runs = unc.runs if unc is not None else 1
     design = make_design(base) if unc is not None else None
     seed_ = unc.seed if unc is not None else 0

@@ -20,6 +20,7 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ValidationError
 from scipy import stats
 from scipy.stats import qmc
 
@@ -165,6 +166,24 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
         values[:, j] = inverse_cdf(dim.dist, u[:, j])
     replicate = np.repeat(np.arange(R), sizes)
     return Design(runs, seed, unc.plan, dims, fixed, u, values, replicate, R, notes)
+
+
+def with_runs_and_seed(scenario: Scenario, runs: int | None, seed: int | None) -> Scenario:
+    """The scenario with ``uncertainty.runs`` / ``uncertainty.seed`` replaced (the --runs and
+    --seed options), validated by the scenario's own rules; ScenarioError names the option."""
+    unc = scenario.uncertainty
+    if unc is None or (runs is None and seed is None):
+        return scenario
+    upd = {k: v for k, v in (("runs", runs), ("seed", seed)) if v is not None}
+    problems = []
+    for key, value in upd.items():
+        try:
+            type(unc).__pydantic_validator__.validate_assignment(unc.model_copy(), key, value)
+        except ValidationError as exc:
+            problems.append((f"--{key}", f"{value}: {exc.errors()[0]['msg']}"))
+    if problems:
+        raise ScenarioError(problems)
+    return scenario.model_copy(update={"uncertainty": unc.model_copy(update=upd)})
 
 
 def reservoir_runs(seed: int, runs: int, size: int) -> np.ndarray:

@@ -236,6 +236,64 @@ def test_sampled_values_outside_the_allowed_range_are_refused():
         run_montecarlo(scenario_from_dict(d))
 
 
+def test_every_sampleable_controller_key_reaches_the_runs():
+    """A sampled delay, reference bandwidth or actuator limit is what the run is simulated
+    with: each run equals the deterministic simulation with its values, and runs.csv shows
+    them in scenario units."""
+    d = copy.deepcopy(study_dict("paper"))
+    d["duration"] = 4.0
+    d["controllers"] = [c for c in d["controllers"] if c["name"] == "PDFLU"]
+    c = d["controllers"][0]
+    c["actuator"] = {"type": "momentum_wheel", "inertia": 0.04, "torque_max": 40.0, "speed_max_rpm": 8000.0}
+    c["reference"] = "lean"
+    d["uncertainty"] = {"runs": 3, "reservoir": 0, "plan": "random", "parameters": {
+        "controllers.PDFLU.delay": {"distribution": "uniform", "low": 0.0, "high": 0.02},
+        "controllers.PDFLU.reference_bandwidth_hz": {"distribution": "uniform", "low": 1.0, "high": 6.0},
+        "controllers.PDFLU.actuator.torque_max": {"distribution": "uniform", "low": 20.0, "high": 60.0},
+        "controllers.PDFLU.actuator.speed_max_rpm": {"distribution": "uniform", "low": 0.9, "high": 1.1,
+                                                     "relative": True}}}
+    mc = run_montecarlo(scenario_from_dict(d))
+    cols = {"controllers.PDFLU.delay": "delay", "controllers.PDFLU.reference_bandwidth_hz": "reference_bandwidth_hz",
+            "controllers.PDFLU.actuator.torque_max": "torque_max",
+            "controllers.PDFLU.actuator.speed_max_rpm": "speed_max_rpm"}
+    runs = mc.runs
+    found = {k: [col for col in runs.columns if col.startswith(k)] for k in cols}
+    assert all(len(v) == 1 for v in found.values()), found
+    speeds = runs[found["controllers.PDFLU.actuator.speed_max_rpm"][0]]
+    assert ((speeds > 0.9 * 8000.0 - 1e-9) & (speeds < 1.1 * 8000.0 + 1e-9)).all()  # values, not factors
+    delays = runs[found["controllers.PDFLU.delay"][0]].to_numpy()
+    assert np.allclose(delays / d["time_step"], np.round(delays / d["time_step"]))  # the simulated (whole-step) delay
+    assert len(set(np.round(delays / d["time_step"]))) > 1
+    for _, r in runs.iterrows():
+        one = copy.deepcopy(d)
+        one.pop("uncertainty")
+        oc = one["controllers"][0]
+        oc["delay"] = float(r[found["controllers.PDFLU.delay"][0]])
+        oc["reference_bandwidth_hz"] = float(r[found["controllers.PDFLU.reference_bandwidth_hz"][0]])
+        oc["actuator"]["torque_max"] = float(r[found["controllers.PDFLU.actuator.torque_max"][0]])
+        oc["actuator"]["speed_max_rpm"] = float(r[found["controllers.PDFLU.actuator.speed_max_rpm"][0]])
+        det = simulate(scenario_from_dict(one)).summary.iloc[0]
+        assert r["theta_max_rad"] == pytest.approx(det["theta_max_rad"], rel=1e-12, abs=0)
+        assert r["tau_peak_Nm"] == pytest.approx(det["tau_peak_Nm"], rel=1e-12, abs=0)
+
+
+def test_sampled_actuator_values_outside_their_range_are_refused():
+    d = small()
+    for c in d["controllers"]:
+        c["actuator"] = {"type": "saturated", "torque_max": 60.0}
+    d["uncertainty"]["parameters"]["controllers.*.actuator.torque_max"] = {"distribution": "normal", "mean": 5.0,
+                                                                          "std": 20.0}
+    with pytest.raises(ScenarioError, match=r"actuator.torque_max: \d+ of 40 sampled values fall outside"):
+        run_montecarlo(scenario_from_dict(d))
+
+
+def test_actuator_type_is_not_sampleable():
+    d = small()
+    d["uncertainty"]["parameters"]["controllers.*.actuator.type"] = {"distribution": "fixed", "value": 1.0}
+    with pytest.raises(ScenarioError, match="actuator.type: not a sampleable key"):
+        scenario_from_dict(d)
+
+
 def test_unknown_uncertain_key_is_refused(cli, tmp_path):
     d = small()
     d["uncertainty"]["parameters"]["scooter.colour"] = {"distribution": "fixed", "value": 1.0}
@@ -274,3 +332,24 @@ def test_cli_monte_carlo_outputs(cli, tmp_path):
     assert (out / "runs.csv").read_bytes() == (tmp_path / "o2" / "runs.csv").read_bytes()
     res = cli("simulate", STUDIES / "paper.yaml", "--out", tmp_path / "x", "--runs", "5")
     assert res.exit_code == 2 and "need an uncertainty section" in res.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (("simulate", "--seed", "-1"), "error: --seed: -1: Input should be greater than or equal to 0"),
+    (("simulate", "--runs", "0"), "error: --runs: 0: Input should be greater than or equal to 1"),
+    (("sweep", "gains", "--kp", "100,200", "--kd", "50,80", "--runs", "0"),
+     "error: --runs: 0: Input should be greater than or equal to 1"),
+    (("sweep", "param", "--key", "scooter.com_height", "--values", "0.3,0.4", "--seed", "-5"),
+     "error: --seed: -5: Input should be greater than or equal to 0"),
+])
+def test_bad_runs_or_seed_is_one_line_and_exit_2(cli, tmp_path, args, message):
+    import yaml
+
+    p = tmp_path / "mc.yaml"
+    p.write_text(yaml.safe_dump(small(runs=8)))
+    out = tmp_path / "o"
+    cmd = args[:2] if args[0] == "sweep" else args[:1]
+    res = cli(*cmd, p, *args[len(cmd):], "--out", out)
+    assert res.exit_code == 2
+    assert res.stderr.strip() == message
+    assert not out.exists()
