@@ -70,7 +70,6 @@ def l1_norm_rate(M, D, K):
     crit = np.abs(disc) <= 1e-12 * D * D
     under = (disc < 0) & ~crit
     over = (disc > 0) & ~crit
-    out = np.empty(np.broadcast(M, D, K).shape)
     # underdamped
     w = np.sqrt(np.where(under, -disc, 1.0)) / (2.0 * M)
     beta = np.arctan2(w, sigma)
@@ -204,7 +203,6 @@ def tight_fixed_point(A, B):
     """
     A, B = _arr(A, B)
     A, B = np.broadcast_arrays(A, B)
-    out = A.copy()
     pos = B > 0
     with np.errstate(divide="ignore"):
         bstar = np.where(pos, 1.0 / np.sqrt(3.0 * np.where(pos, B, 1.0)), np.inf)

@@ -1000,19 +1000,6 @@ def _apriori_accumulate(first, last, v_a, vd_a, x_a, y_a, KC, VB, TOFF, SRB, PCM
             PEMAX[i] = max(PEMAX[i], pe)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def apriori_suprema(n_steps, v_a, vd_a, x_a, y_a, KC, PCMAX, PEMAX):
-    """A priori suprema over the whole run, with |sin theta| <= 1: no simulation needed.
-
-    The same numbers the kernel accumulates alongside the integration. Gaussian noise has
-    no supremum and is not included.
-    """
-    PCMAX[:] = 0.0
-    PEMAX[:] = 0.0
-    _apriori_accumulate(0, n_steps, v_a, vd_a, x_a, y_a, KC, KC[K_VBIAS].copy(), np.tan(KC[K_SBIAS]),
-                        KC[K_SRBIAS].copy(), PCMAX, PEMAX)
-
-
 # ----------------------------------------------------------------------------- python side
 
 
@@ -1149,13 +1136,3 @@ def prior_suprema(kc: np.ndarray, cmax_sup, ehat_sup):
     g_til = kc[K_G] - g_hat
     beta = np.sqrt(ehat_sup**2 + g_hat * g_hat) * kc[K_BANGLE] + kc[K_BCONST]
     return np.sqrt(cmax_sup**2 + g_til * g_til) + beta, cmax_sup + beta
-
-
-def apriori(grid: InputGrid, params: np.ndarray) -> np.ndarray:
-    """(n_runs, 2) a priori suprema of U~ and W for each parameter row (no simulation)."""
-    params = np.atleast_2d(np.asarray(params, dtype=np.float64))
-    n = params.shape[0]
-    kc = _pad(run_constants(params, grid.h), n, axis=1)
-    pc, pe = np.zeros(kc.shape[1]), np.zeros(kc.shape[1])
-    apriori_suprema(grid.n_steps, grid.v, grid.v_dot, grid.x, grid.y, kc, pc, pe)
-    return np.column_stack(prior_suprema(kc, pc, pe))[:n]

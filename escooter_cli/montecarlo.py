@@ -175,13 +175,12 @@ METRICS = (
     ("theta_max_rad", "theta_max", 1.0), ("theta_max_time_s", "theta_max_time", 1.0),
     ("theta_dot_max_rad_s", "theta_dot_max", 1.0), ("tau_peak_Nm", "tau_peak", 1.0),
 )
-FAM_LABEL = {"paper": "paper", "l1": "l1", "tight": "tight"}
 SUP_LABEL = {"a_posteriori": "post", "a_priori": "prior"}
 
 
 def bound_columns(q: str, fam: str, sup: str) -> tuple[str, str, str]:
     unit = "rad" if q == "theta" else "rad_s"
-    stem = f"{q}_{FAM_LABEL[fam]}_{SUP_LABEL[sup]}"
+    stem = f"{q}_{fam}_{SUP_LABEL[sup]}"
     return f"{stem}_bound_{unit}", f"{stem}_ratio", f"{stem}_violated"
 
 

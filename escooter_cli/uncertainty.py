@@ -24,21 +24,11 @@ from pydantic import ValidationError
 from scipy import stats
 from scipy.stats import qmc
 
-from .chunks import NOISE_KEY, NOMINAL_KEY, noise_stream  # noqa: F401  (re-exported: one definition)
 from .errors import ScenarioError
 from .scenario import (FixedDist, LogNormalDist, NormalDist, Scenario, TruncatedNormalDist, UniformDist,
                        field_limits, key_field)
 
 DESIGN_KEY, RESERVOIR_KEY = 0, 2
-
-
-def as_seed_sequence(seed) -> np.random.SeedSequence:
-    """int | SeedSequence | Generator -> SeedSequence (one helper for every entry point)."""
-    if isinstance(seed, np.random.SeedSequence):
-        return seed
-    if isinstance(seed, np.random.Generator):
-        return seed.bit_generator.seed_seq
-    return np.random.SeedSequence(int(seed))
 
 
 @dataclass(frozen=True)
@@ -113,7 +103,7 @@ class Design:
     n_replicates: int
     warnings: list[str]
 
-    def per_controller(self, name: str, rows: slice | np.ndarray = slice(None)):
+    def per_controller(self, name: str):
         """values and factors dicts for :func:`escooter_cli.simulation.build_params`."""
         values, factors = {}, {}
         for d in self.fixed:
@@ -121,7 +111,7 @@ class Design:
                 (factors if d.dist.relative else values)[d.rel_key] = np.asarray(d.dist.value, float)
         for j, d in enumerate(self.dims):
             if d.controller is None or d.applies_to(name):
-                (factors if d.dist.relative else values)[d.rel_key] = self.values[rows, j]
+                (factors if d.dist.relative else values)[d.rel_key] = self.values[:, j]
         return values, factors
 
 

@@ -13,12 +13,13 @@ from scipy.integrate import solve_ivp
 
 from escooter_cli import engine, model
 from escooter_cli import stats as est
+from escooter_cli.chunks import noise_stream
 from escooter_cli.errors import ScenarioError
 from escooter_cli.executor import ProcessExecutor
 from escooter_cli.montecarlo import run_montecarlo
 from escooter_cli.scenario import scenario_from_dict
 from escooter_cli.simulation import simulate
-from escooter_cli.uncertainty import make_design, noise_stream
+from escooter_cli.uncertainty import make_design
 
 from .conftest import STUDIES, study_dict
 
