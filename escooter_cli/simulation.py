@@ -80,8 +80,10 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     factors = factors or {}
 
     def get(key, default):
+        """Per-run values of a key: sampled (values), else default (a scalar or per-run
+        array), times its relative factors."""
         v = values.get(key)
-        out = np.full(n, float(default)) if v is None else np.broadcast_to(np.asarray(v, float), (n,)).copy()
+        out = np.broadcast_to(np.asarray(default if v is None else v, float), (n,)).copy()
         f = factors.get(key)
         return out if f is None else out * np.asarray(f, float)
 
@@ -89,14 +91,10 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     truth = {k: get(f"scooter.{k}", getattr(sc, k)) for k in SCOOTER_KEYS}
     est = {}
     for k in SCOOTER_KEYS:
-        nominal = getattr(nominal_est, k)
-        base = nominal
+        base = getattr(nominal_est, k)
         if estimates_mode == "relative_to_truth" and getattr(sc, k) != 0:
-            base = truth[k] * (nominal / getattr(sc, k))
-        v = values.get(f"estimates.{k}")
-        e = np.broadcast_to(np.asarray(base if v is None else v, float), (n,)).copy()
-        f = factors.get(f"estimates.{k}")
-        est[k] = e if f is None else e * np.asarray(f, float)
+            base = truth[k] * (base / getattr(sc, k))
+        est[k] = get(f"estimates.{k}", base)
     kp, kd = get("kp", ctrl.kp), get("kd", ctrl.kd)
     delay = get("delay", ctrl.delay)
     g = scenario.gravity
