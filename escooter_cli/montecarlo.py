@@ -162,8 +162,7 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     if got != design.runs or [r.start for r in results] != [t.start for t in tasks]:
         raise SimulationError(f"the executor returned {got} of {design.runs} runs; refusing to write a partial study")
     summary = np.concatenate([r.summary for r in results], axis=0)     # (runs, n_ctrl, N_SUMMARY)
-    prior = summary[:, :, [S["u_prior"], S["w_prior"]]]
-    mc = _assemble(sc, design, params, summary, prior, results, reservoir, nominal, every)
+    mc = _assemble(sc, design, params, summary, results, reservoir, nominal, every)
     mc.wall_time_s = time.perf_counter() - t0
     mc.workers = getattr(executor, "workers", 1)
     return mc
@@ -184,8 +183,7 @@ def bound_columns(q: str, fam: str, sup: str) -> tuple[str, str, str]:
     return f"{stem}_bound_{unit}", f"{stem}_ratio", f"{stem}_violated"
 
 
-def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.ndarray,
-               prior: np.ndarray) -> pd.DataFrame:
+def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.ndarray) -> pd.DataFrame:
     """One row per run and controller: sampled values, measured peaks, every bound, flags."""
     frames = []
     for j, ctrl in enumerate(sc.controllers):
@@ -221,7 +219,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         if ctrl.actuator.type == "momentum_wheel":
             cols["wheel_speed_max_rpm"] = s[:, S["wheel_speed_max"]] * 60.0 / (2.0 * np.pi)
             cols["wheel_limit_time_s"] = s[:, S["wheel_limit_time"]]
-        res = bnd.evaluate(bound_inputs(p, s, prior[:, j]))
+        res = bnd.evaluate(bound_inputs(p, s))
         for (q, fam, sup), r in res.items():
             b, ratio, viol = bound_columns(q, fam, sup)
             cols[b] = r["total"]
@@ -305,8 +303,8 @@ def sensitivity_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.Da
                                        "spearman_high", "prcc", "prcc_low", "prcc_high"])
 
 
-def _assemble(sc, design, params, summary, prior, results, reservoir, nominal, every) -> MonteCarloResult:
-    runs = runs_frame(sc, design, params, summary, prior)
+def _assemble(sc, design, params, summary, results, reservoir, nominal, every) -> MonteCarloResult:
+    runs = runs_frame(sc, design, params, summary)
     summ = summary_frame(sc, runs, design)
     sens = sensitivity_frame(sc, runs, design)
     # reservoir time series

@@ -318,7 +318,7 @@ def assumption_problems(scenario: Scenario, ctrl: Controller, stable: bool = Tru
     return out
 
 
-def bound_inputs(params: np.ndarray, summary: np.ndarray, prior: np.ndarray) -> bnd.BoundInputs:
+def bound_inputs(params: np.ndarray, summary: np.ndarray) -> bnd.BoundInputs:
     """Per-run inputs of :func:`escooter_cli.bounds.evaluate` from parameter rows and summaries.
 
     For the lean reference the bounds are on e = theta - theta_ref, with the disturbance
@@ -342,7 +342,7 @@ def bound_inputs(params: np.ndarray, summary: np.ndarray, prior: np.ndarray) -> 
         theta0=th0, theta_dot0=p[:, P["theta_dot0"]],
         t_start=np.minimum(p[:, P["settle_time"]], t_end), t_end=t_end,
         u_post=np.where(lean, e_dist, s[:, S["u_sup"]]), w_post=np.where(lean, np.nan, s[:, S["w_sup"]]),
-        u_prior=np.where(lean, np.nan, prior[:, 0]), w_prior=np.where(lean, np.nan, prior[:, 1]),
+        u_prior=np.where(lean, np.nan, s[:, S["u_prior"]]), w_prior=np.where(lean, np.nan, s[:, S["w_prior"]]),
         theta_meas=e_meas, theta_dot_meas=s[:, S["e_dot_max"]], lean=lean,
     )
 
@@ -350,8 +350,8 @@ def bound_inputs(params: np.ndarray, summary: np.ndarray, prior: np.ndarray) -> 
 RIGOROUS = {"paper": False, "l1": True, "tight": True}
 
 
-def _bounds_frame(prep: Prepared, batch: engine.BatchResult, prior: np.ndarray) -> pd.DataFrame:
-    res = bnd.evaluate(bound_inputs(prep.params, batch.summary, prior))
+def _bounds_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
+    res = bnd.evaluate(bound_inputs(prep.params, batch.summary))
     rows = []
     sc = prep.scenario
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
@@ -573,11 +573,10 @@ def simulate(scenario: Scenario) -> SimulationResult:
     every = int(round(sc.analysis.output_interval / sc.time_step))
     slots = np.arange(len(sc.controllers), dtype=np.int64)
     batch = engine.run_batch(prep.grid, prep.params, slots, every, nominal_noise(prep))
-    prior = batch.summary[:, [S["u_prior"], S["w_prior"]]]
     summary = _summary_frame(prep, batch)
     timeseries = _timeseries_frame(prep, batch)
     warnings = _warnings(prep, batch, summary)
-    bounds = _bounds_frame(prep, batch, prior)
+    bounds = _bounds_frame(prep, batch)
     trajectories, path_xy = _geometry(prep)
     return SimulationResult(sc, summary, timeseries, warnings, bounds, trajectories, path_xy,
                             _identical_notes(prep, batch), prep, batch)

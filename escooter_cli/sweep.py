@@ -185,7 +185,7 @@ def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -
     rows: (n_pts * n_runs, NP) parameter rows; summary: (n_pts * n_runs, N_SUMMARY).
     """
     s, p = summary, rows
-    res = bnd.evaluate(bound_inputs(p, s, s[:, [S["u_prior"], S["w_prior"]]]))
+    res = bnd.evaluate(bound_inputs(p, s))
     shape = (n_pts, n_runs)
     fallen = (s[:, S["fallen"]] > 0).reshape(shape)
     t_run = s[:, S["end_time"]]
