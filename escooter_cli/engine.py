@@ -125,14 +125,24 @@ K = {name: i for i, name in enumerate(CONSTANTS)}
 N_KERNEL_SUMMARY = S_USUP
 
 
-def run_constants(params: np.ndarray, h: float) -> np.ndarray:
-    """(len(CONSTANTS), n_runs) table of per-run constants derived from parameter rows."""
+def loop_constants(params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """M = I + m h^2 [kg m^2], G = m g h [N m] and the controller's G^ [N m] (0 for PD) of
+    parameter rows (n, N_PARAMS): the terms of the linearised upright loop, as the kernel uses them."""
     p = np.atleast_2d(np.asarray(params, dtype=np.float64))
     col = lambda name: p[:, P[name]]  # noqa: E731
     fl = (col("law") == LAW_FL).astype(np.float64)
     M = col("roll_inertia") + col("mass") * col("com_height") ** 2
     G = col("mass") * col("gravity") * col("com_height")
     g_hat = fl * col("est_mass") * col("gravity") * col("est_com_height")
+    return M, G, g_hat
+
+
+def run_constants(params: np.ndarray, h: float) -> np.ndarray:
+    """(len(CONSTANTS), n_runs) table of per-run constants derived from parameter rows."""
+    p = np.atleast_2d(np.asarray(params, dtype=np.float64))
+    col = lambda name: p[:, P[name]]  # noqa: E731
+    fl = (col("law") == LAW_FL).astype(np.float64)
+    M, G, g_hat = loop_constants(p)
     rows = {
         "M": M, "G": G, "g_hat": g_hat, "kp": col("kp"), "kd": col("kd"), "fl": fl,
         "mass": col("mass"), "com_height": col("com_height"), "com_distance": col("com_distance"),

@@ -127,8 +127,10 @@ def linear_poles(total_inertia, kd, k_eff):
 
 
 def damping_ratio(total_inertia, kd, k_eff):
-    """zeta = K_d / (2 sqrt(K_eff M)); nan when K_eff <= 0 (no oscillator)."""
-    return kd / (2.0 * np.sqrt(k_eff * total_inertia)) if k_eff > 0 else float("nan")
+    """zeta = K_d / (2 sqrt(K_eff M)); nan when K_eff <= 0 (no oscillator). Scalars or arrays."""
+    M, kd, k_eff = np.asarray(total_inertia, float), np.asarray(kd, float), np.asarray(k_eff, float)
+    out = np.where(k_eff > 0, kd / (2.0 * np.sqrt(np.where(k_eff > 0, k_eff, 1.0) * M)), np.nan)
+    return float(out) if out.ndim == 0 else out
 
 
 def default_settle_time(total_inertia, kd, k_eff):

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from . import bounds as bnd
-from . import engine
+from . import engine, model
 from . import stats as st
 from .engine import P, S
 from .errors import ScenarioError, SimulationError
@@ -203,11 +203,8 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
             cols[name] = s[:, S[key]]
         cols["tau_rms_Nm"] = rms
         cols["settle_time_s"] = p[:, P["settle_time"]]
-        M = p[:, P["roll_inertia"]] + p[:, P["mass"]] * p[:, P["com_height"]] ** 2
-        G = p[:, P["mass"]] * p[:, P["gravity"]] * p[:, P["com_height"]]
-        g_hat = np.where(p[:, P["law"]] == engine.LAW_FL,
-                         p[:, P["est_mass"]] * p[:, P["gravity"]] * p[:, P["est_com_height"]], 0.0)
-        cols["k_eff_Nm_rad"] = p[:, P["kp"]] - G + g_hat
+        M, G, g_hat = engine.loop_constants(p)
+        cols["k_eff_Nm_rad"] = model.upright_stiffness(p[:, P["kp"]], G, g_hat)
         cols["upright_stable"] = cols["k_eff_Nm_rad"] > 0
         cols["fallen"] = fallen
         cols["fall_time_s"] = np.where(fallen, s[:, S["fall_time"]], np.nan)

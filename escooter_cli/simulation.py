@@ -326,10 +326,7 @@ def bound_inputs(params: np.ndarray, summary: np.ndarray) -> bnd.BoundInputs:
     bounds are not available there (both are built around the upright).
     """
     p, s = params, summary
-    M = p[:, P["roll_inertia"]] + p[:, P["mass"]] * p[:, P["com_height"]] ** 2
-    G = p[:, P["mass"]] * p[:, P["gravity"]] * p[:, P["com_height"]]
-    g_hat = np.where(p[:, P["law"]] == engine.LAW_FL,
-                     p[:, P["est_mass"]] * p[:, P["gravity"]] * p[:, P["est_com_height"]], 0.0)
+    M, G, g_hat = engine.loop_constants(p)
     fallen = s[:, S["fallen"]] > 0
     lean = p[:, P["lean"]] > 0
     e_meas = np.where(fallen, np.maximum(s[:, S["e_max"]], p[:, P["fall_angle"]]), s[:, S["e_max"]])

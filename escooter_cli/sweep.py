@@ -169,13 +169,11 @@ def _point_rows(sc: Scenario, ctrl_idx: list[int], design, runs: int, path_mode:
     return np.stack(out)
 
 
-def _loop_columns(rows: np.ndarray, h: float) -> dict[str, np.ndarray]:
+def _loop_columns(rows: np.ndarray) -> dict[str, np.ndarray]:
     """Nominal linearised loop of each point (first run's parameters): rows (n_pts, NP)."""
-    kc = engine.run_constants(rows, h)
-    M, G, g_hat = kc[engine.K_M], kc[engine.K_G], kc[engine.K_GHAT]
-    k_eff = rows[:, P["kp"]] - G + g_hat
-    with np.errstate(invalid="ignore"):
-        zeta = np.where(k_eff > 0, rows[:, P["kd"]] / (2.0 * np.sqrt(np.where(k_eff > 0, k_eff, 1.0) * M)), np.nan)
+    M, G, g_hat = engine.loop_constants(rows)
+    k_eff = model.upright_stiffness(rows[:, P["kp"]], G, g_hat)
+    zeta = model.damping_ratio(M, rows[:, P["kd"]], k_eff)
     return {"damping_ratio": zeta, "k_eff_Nm_rad": k_eff, "upright_stable": k_eff > 0}
 
 
@@ -240,9 +238,9 @@ def _gain_rows(base_rows: np.ndarray, sc: Scenario, kp: np.ndarray, kd: np.ndarr
     rows[:, P["kp"]] = np.repeat(kp, n_runs)
     rows[:, P["kd"]] = np.repeat(kd, n_runs)
     if sc.analysis.settle_time == "auto":
-        kc = engine.run_constants(rows, sc.time_step)
-        k_eff = rows[:, P["kp"]] - kc[engine.K_G] + kc[engine.K_GHAT]
-        rows[:, P["settle_time"]] = np.asarray(model.default_settle_time(kc[engine.K_M], rows[:, P["kd"]], k_eff))
+        M, G, g_hat = engine.loop_constants(rows)
+        k_eff = model.upright_stiffness(rows[:, P["kp"]], G, g_hat)
+        rows[:, P["settle_time"]] = np.asarray(model.default_settle_time(M, rows[:, P["kd"]], k_eff))
     return rows
 
 
@@ -307,7 +305,7 @@ def _run_points(base: Scenario, columns: dict[str, np.ndarray], ctrl_idx: list[i
             frame["controller"] = sc.controllers[j].name
             frame["kp_Nm_rad"] = first[:, P["kp"]]
             frame["kd_Nms_rad"] = first[:, P["kd"]]
-            frame.update(_loop_columns(first, sc.time_step))
+            frame.update(_loop_columns(first))
             frame["settle_time_s"] = first[:, P["settle_time"]]
             frame["settles_in_run"] = first[:, P["settle_time"]] < sc.duration
             frame.update(_summarise(params[k], summary[:, k], len(idx), n_runs))
