@@ -104,13 +104,35 @@ def default_chunk_size(runs: int, workers: int, noise_bytes_per_run: int) -> int
     return size
 
 
-def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk: int, tag: int = 0) -> list[Task]:
+NOISE_COLUMNS = [P[f"noise_{k}"] for k in engine.NOISE]
+
+
+def noisy_controllers(params: np.ndarray) -> np.ndarray:
+    """(n_ctrl,) bool: the controller's runs (params (n_ctrl, runs, NP)) draw sensor noise."""
+    return np.array([bool(np.any(p[:, NOISE_COLUMNS] > 0)) for p in params])
+
+
+def batch_plan(grid, params: np.ndarray, seed: int, record_every: int, noise_ids=None, nominal: bool = False) -> Plan:
+    """The shared data of a batch of runs (params (n_ctrl, runs, NP)) on one input grid:
+    which controllers draw noise, and how many samples a run draws."""
+    n_upd = np.array([max(noise_updates(grid.n_steps, int(u)) for u in np.unique(p[:, P["update_steps"]]))
+                      for p in params])
+    return Plan(grid, seed, noisy_controllers(params), n_upd, record_every, noise_ids=noise_ids, nominal=nominal)
+
+
+def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk_size: int | None = None, executor=None,
+               tag: int = 0, run_ids: np.ndarray | None = None) -> list[Task]:
+    """The chunks of a batch: chunk_size runs each, or automatic (from the runs, the workers
+    and the noise memory); each with the reservoir runs it holds."""
     runs = params.shape[1]
+    bytes_per_run = int(sum(n * engine.N_NOISE * 8 for n, noisy in zip(plan.n_updates, plan.noisy) if noisy))
+    chunk = int(chunk_size or default_chunk_size(runs, getattr(executor, "workers", 1), bytes_per_run))
     tasks = []
     for start in range(0, runs, chunk):
         stop = min(runs, start + chunk)
         res = reservoir[(reservoir >= start) & (reservoir < stop)]
-        tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), res, tag))
+        tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), res, tag,
+                          None if run_ids is None else run_ids[start:stop]))
     return tasks
 
 
@@ -137,18 +159,10 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     sc = prep.scenario
     design = make_design(sc)
     params = study_params(sc, design, prep.planner.path_mode)
-    n_ctrl = len(sc.controllers)
-    noisy = np.array([bool(np.any(params[j][:, [P[k] for k in ("noise_roll", "noise_roll_rate", "noise_speed",
-                                                                    "noise_steering", "noise_steering_rate")]] > 0))
-                      for j in range(n_ctrl)])
-    n_upd = np.array([noise_updates(prep.grid.n_steps, int(params[j, 0, P["update_steps"]])) for j in range(n_ctrl)])
     every = int(round(unc.reservoir_interval / sc.time_step))
-    plan = Plan(prep.grid, design.seed, noisy, n_upd, every)
     reservoir = reservoir_runs(design.seed, design.runs, unc.reservoir)
     executor = executor or SerialExecutor()
-    bytes_per_run = int(sum(n_upd[j] * engine.N_NOISE * 8 for j in range(n_ctrl) if noisy[j]))
-    chunk = chunk_size or default_chunk_size(design.runs, getattr(executor, "workers", 1), bytes_per_run)
-    tasks = make_tasks(plan, params, reservoir, int(chunk))
+    tasks = make_tasks(batch_plan(prep.grid, params, design.seed, every), params, reservoir, chunk_size, executor)
     done = [0]
 
     def on_done(i, res):
@@ -321,12 +335,11 @@ def _assemble(sc, design, params, summary, results, reservoir, nominal, every) -
         + (f" ({', '.join(d.key for d in design.dims)})" if design.dims else ""),
         f"estimates: {sc.uncertainty.estimates}",
     ] + list(design.warnings) + list(nominal.notes)
+    noisy = noisy_controllers(params)
     for j, ctrl in enumerate(sc.controllers):
-        unmet = assumption_problems(sc, ctrl, True, bool(np.any(
-            params[j][:, [P[k] for k in ("noise_roll", "noise_roll_rate", "noise_speed", "noise_steering",
-                                         "noise_steering_rate")]] > 0)),
-            limits={"torque": float(summary[:, j, S["torque_limit_time"]].max()),
-                    "wheel": float(summary[:, j, S["wheel_limit_time"]].max())})["l1"]
+        limits = {"torque": float(summary[:, j, S["torque_limit_time"]].max()),
+                  "wheel": float(summary[:, j, S["wheel_limit_time"]].max())}
+        unmet = assumption_problems(sc, ctrl, True, bool(noisy[j]), limits=limits)["l1"]
         if unmet:
             notes.append(f"{ctrl.name}: bounds are not guarantees here ({'; '.join(unmet)})")
     return MonteCarloResult(sc, nominal, runs, summ, sens, ts, design, reservoir, notes)

@@ -20,14 +20,14 @@ import pandas as pd
 from . import bounds as bnd
 from . import engine, model
 from . import stats as st
-from .chunks import Plan, Task, run_chunk
+from .chunks import run_chunk
 from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .inputs import DEG
-from .montecarlo import default_chunk_size
+from .montecarlo import batch_plan, make_tasks
 from .scenario import Scenario, scenario_from_dict, scenario_to_dict
-from .simulation import bound_inputs, build_params, final_values, noise_updates, prepare
+from .simulation import bound_inputs, build_params, final_values, prepare
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
 
 # ----------------------------------------------------------------------------- specs and keys
@@ -264,20 +264,10 @@ def _run_points(base: Scenario, columns: dict[str, np.ndarray], ctrl_idx: list[i
         params = np.stack([point_rows(sc, prep, idx, j, design, n_runs) for j in ctrl_idx])
         # a loop too slow to settle within the run: judged on its last sample only, and said so
         params[:, :, P["settle_time"]] = np.minimum(params[:, :, P["settle_time"]], sc.duration)
-        run_ids = np.tile(np.arange(n_runs), len(idx))
-        noise_cols = [P[c] for c in ("noise_roll", "noise_roll_rate", "noise_speed", "noise_steering",
-                                     "noise_steering_rate")]
-        noisy = np.array([bool(np.any(params[k][:, noise_cols] > 0)) for k in range(len(ctrl_idx))])
-        n_upd = np.array([noise_updates(prep.grid.n_steps, int(params[k, 0, P["update_steps"]]))
-                          for k in range(len(ctrl_idx))])
-        plan = Plan(prep.grid, seed_, noisy, n_upd, prep.grid.n_steps, noise_ids=np.array(ctrl_idx),
-                    nominal=unc is None)
-        bytes_per_run = int(sum(n_upd[k] * engine.N_NOISE * 8 for k in range(len(ctrl_idx)) if noisy[k]))
-        chunk = chunk_size or default_chunk_size(params.shape[1], getattr(executor, "workers", 1), bytes_per_run)
-        for start in range(0, params.shape[1], chunk):
-            stop = min(params.shape[1], start + chunk)
-            tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), np.zeros(0, np.int64),
-                              gi, run_ids[start:stop]))
+        plan = batch_plan(prep.grid, params, seed_, prep.grid.n_steps, noise_ids=np.array(ctrl_idx),
+                          nominal=unc is None)
+        tasks += make_tasks(plan, params, np.zeros(0, np.int64), chunk_size, executor, tag=gi,
+                            run_ids=np.tile(np.arange(n_runs), len(idx)))
         layout.append((sc, idx, params))
     total_rows = sum(p.shape[1] for _, _, p in layout)
     done = [0]
