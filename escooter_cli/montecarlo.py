@@ -22,8 +22,8 @@ from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .scenario import Scenario
-from .simulation import (assumption_problems, bound_inputs, build_params, final_values, noise_updates, prepare,
-                         simulate, SimulationResult, timeseries_frame)
+from .simulation import (RPM, SimulationResult, assumption_problems, bound_inputs, build_params, final_values,
+                         noise_updates, prepare, simulate, tau_rms, timeseries_frame)
 from .chunks import Plan, Task, run_chunk
 from .uncertainty import Design, check_sampled_ranges, make_design, reservoir_runs, with_runs_and_seed
 
@@ -204,10 +204,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         s = summary[:, j]
         p = params[j]
         fallen = s[:, S["fallen"]] > 0
-        t_run = s[:, S["end_time"]]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            rms = np.where(t_run > 0, np.sqrt(s[:, S["tau_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
-                           s[:, S["tau_peak"]])
+        rms = tau_rms(s)
         cols = {"run": np.arange(design.runs), "controller": ctrl.name, "replicate": design.replicate}
         finals = final_values(sc, p)
         for d in design.dims:
@@ -228,7 +225,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
             cols["e_max_rad"] = s[:, S["e_max"]]
             cols["e_dot_max_rad_s"] = s[:, S["e_dot_max"]]
         if ctrl.actuator.type == "momentum_wheel":
-            cols["wheel_speed_max_rpm"] = s[:, S["wheel_speed_max"]] * 60.0 / (2.0 * np.pi)
+            cols["wheel_speed_max_rpm"] = s[:, S["wheel_speed_max"]] / RPM
             cols["wheel_limit_time_s"] = s[:, S["wheel_limit_time"]]
         res = bnd.evaluate(bound_inputs(p, s))
         for (q, fam, sup), r in res.items():

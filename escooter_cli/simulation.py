@@ -49,6 +49,17 @@ def loop_info(scenario: Scenario, ctrl: Controller) -> LoopInfo:
 
 
 SCOOTER_KEYS = ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase")
+RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
+
+
+def tau_rms(summary: np.ndarray) -> np.ndarray:
+    """RMS |tau| [N m] over each run's time, from summary rows (..., N_SUMMARY); the peak for
+    a run that ended at once."""
+    s = np.asarray(summary)
+    t_run = s[..., S["end_time"]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(t_run > 0, np.sqrt(s[..., S["tau_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
+                        np.abs(s[..., S["tau_peak"]]))
 _RAD_KEYS = {"steering_bias_deg", "steering_noise_std_deg", "roll_bias_deg", "roll_noise_std_deg",
              "steering_rate_bias_deg_s", "steering_rate_noise_std_deg_s", "roll_rate_bias_deg_s",
              "roll_rate_noise_std_deg_s", "roll_deg", "roll_rate_deg_s"}
@@ -127,15 +138,14 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     act = ctrl.actuator
     code = {"ideal": engine.ACT_IDEAL, "saturated": engine.ACT_SATURATED, "lag": engine.ACT_LAG,
             "momentum_wheel": engine.ACT_WHEEL}[act.type]
-    rpm = 2.0 * np.pi / 60.0
     cols.update({
         "actuator": code,
         "torque_max": get("actuator.torque_max", act.torque_max if act.torque_max is not None else np.inf),
         "lag_time_constant": get("actuator.time_constant", act.time_constant or 1.0),
         "wheel_inertia": get("actuator.inertia", act.inertia or 1.0),
         "wheel_speed_max": get("actuator.speed_max_rpm",
-                               act.speed_max_rpm if act.speed_max_rpm is not None else np.inf) * rpm,
-        "wheel_speed0": get("actuator.initial_speed_rpm", act.initial_speed_rpm) * rpm,
+                               act.speed_max_rpm if act.speed_max_rpm is not None else np.inf) * RPM,
+        "wheel_speed0": get("actuator.initial_speed_rpm", act.initial_speed_rpm) * RPM,
     })
     for key, col in _MEASUREMENT_COLUMNS.items():
         v = get(f"measurement.{key}", getattr(meas, key))
@@ -163,8 +173,8 @@ _KEY_COLUMNS = {
     **{f"estimates.{k}": (f"est_{k}", 1.0) for k in SCOOTER_KEYS},
     **{f"measurement.{k}": (c, DEG if k in _RAD_KEYS else 1.0) for k, c in _MEASUREMENT_COLUMNS.items()},
     "actuator.torque_max": ("torque_max", 1.0), "actuator.time_constant": ("lag_time_constant", 1.0),
-    "actuator.inertia": ("wheel_inertia", 1.0), "actuator.speed_max_rpm": ("wheel_speed_max", 2.0 * np.pi / 60.0),
-    "actuator.initial_speed_rpm": ("wheel_speed0", 2.0 * np.pi / 60.0),
+    "actuator.inertia": ("wheel_inertia", 1.0), "actuator.speed_max_rpm": ("wheel_speed_max", RPM),
+    "actuator.initial_speed_rpm": ("wheel_speed0", RPM),
 }
 
 
@@ -251,9 +261,8 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
     rows = []
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
         s = batch.summary[j]
-        t_run = s[S["end_time"]]
         fallen = bool(s[S["fallen"]])
-        rms = np.sqrt(s[S["tau_sq_integral"]] / t_run) if t_run > 0 else abs(s[S["tau_peak"]])
+        rms = float(tau_rms(s))
         p_slow, p_fast = info.poles
         rows.append({
             "controller": c.name, "law": c.law, "kp_Nm_rad": c.kp, "kd_Nms_rad": c.kd,
@@ -281,7 +290,7 @@ def hardware_columns(c: Controller, s: np.ndarray) -> dict:
         out.update({"e_max_rad": s[S["e_max"]], "e_max_time_s": s[S["e_max_time"]],
                     "e_dot_max_rad_s": s[S["e_dot_max"]], "lean_ref_max_deg": s[S["lean_max"]] / DEG})
     if c.actuator.type == "momentum_wheel":
-        out.update({"wheel_speed_max_rpm": s[S["wheel_speed_max"]] * 60.0 / (2.0 * np.pi),
+        out.update({"wheel_speed_max_rpm": s[S["wheel_speed_max"]] / RPM,
                     "wheel_limit_time_s": s[S["wheel_limit_time"]]})
     return out
 
@@ -415,7 +424,7 @@ def timeseries_frame(sc: Scenario, grid: engine.InputGrid, row: np.ndarray, name
         "C_Nm": c_true, "U_Nm": np.sqrt(c_true**2 + G**2),
         "C_tilde_Nm": rec[:, engine.R["c_tilde"]], "U_tilde_Nm": rec[:, engine.R["u_eff"]],
         "theta_ref_rad": rec[:, engine.R["theta_ref"]],
-        "wheel_speed_rpm": rec[:, engine.R["wheel_speed"]] * 60.0 / (2.0 * np.pi),
+        "wheel_speed_rpm": rec[:, engine.R["wheel_speed"]] / RPM,
     })
 
 

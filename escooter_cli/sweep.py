@@ -27,7 +27,7 @@ from .executor import SerialExecutor
 from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
 from .scenario import Scenario, scenario_from_dict, scenario_to_dict
-from .simulation import bound_inputs, build_params, final_values, prepare
+from .simulation import RPM, bound_inputs, build_params, final_values, prepare, tau_rms
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
 
 # ----------------------------------------------------------------------------- specs and keys
@@ -186,9 +186,7 @@ def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -
     res = bnd.evaluate(bound_inputs(p, s))
     shape = (n_pts, n_runs)
     fallen = (s[:, S["fallen"]] > 0).reshape(shape)
-    t_run = s[:, S["end_time"]]
-    rms = np.where(t_run > 0, np.sqrt(s[:, S["tau_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
-                   s[:, S["tau_peak"]]).reshape(shape)
+    rms = tau_rms(s).reshape(shape)
     th = np.where(s[:, S["fallen"]] > 0, np.maximum(s[:, S["theta_max"]], p[:, P["fall_angle"]]),
                   s[:, S["theta_max"]]).reshape(shape)
     om = s[:, S["theta_dot_max"]].reshape(shape)
@@ -216,9 +214,9 @@ def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -
     out["ratio_measured_paper_max"] = ratio.max(axis=1)
     kf = fallen.sum(axis=1)
     lo, hi = st.wilson_interval(kf, np.full(n_pts, n_runs))
-    wheel = s[:, S["wheel_speed_max"]].reshape(shape) * 60.0 / (2.0 * np.pi)
+    wheel = s[:, S["wheel_speed_max"]].reshape(shape) / RPM
     if np.any(p[:, P["actuator"]] == engine.ACT_WHEEL):
-        w_lim = p[::n_runs, P["wheel_speed_max"]] * 60.0 / (2.0 * np.pi)
+        w_lim = p[::n_runs, P["wheel_speed_max"]] / RPM
         out["wheel_speed_max_q95_rpm"] = np.quantile(wheel, 0.95, axis=1)
         out["wheel_speed_limit_rpm"] = w_lim
         with np.errstate(invalid="ignore", divide="ignore"):
