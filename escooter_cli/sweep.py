@@ -26,7 +26,7 @@ from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
-from .scenario import Scenario, scenario_from_dict, scenario_to_dict
+from .scenario import Scenario, key_field, scenario_from_dict, scenario_to_dict
 from .simulation import RPM, bound_inputs, build_params, final_values, prepare, tau_rms
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
 
@@ -388,14 +388,25 @@ def sweep_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers:
     return res
 
 
+def _same_key(a: str, b: str) -> bool:
+    """Two keys name the same quantity of some controller (``controllers.*.kp`` covers
+    ``controllers.PD.kp``)."""
+    try:
+        (_, na, ra), (_, nb, rb) = key_field(a), key_field(b)
+    except KeyError:
+        return a == b
+    return ra == rb and (na == nb or "*" in (na, nb))
+
+
 def sweep_param(scenario: Scenario, key: str, values: np.ndarray, controllers: list[str] | None = None,
                 runs: int | None = None, seed: int | None = None, executor=None, chunk_size: int | None = None,
                 progress=None, max_torque_nm: float | None = None, max_roll_deg: float | None = None) -> SweepResult:
     """Evaluate every selected controller for each value of one scalar scenario key."""
     base = scenario.resolved()
-    if base.uncertainty is not None and any(d == key for d in base.uncertainty.parameters):
-        raise ScenarioError([("--key", f"{key} is also sampled in the uncertainty section; sweep another key or "
-                                        f"remove its distribution")])
+    sampled = [d for d in (base.uncertainty.parameters if base.uncertainty is not None else ()) if _same_key(d, key)]
+    if sampled:
+        raise ScenarioError([("--key", f"{key} is also sampled in the uncertainty section (as {sampled[0]}); "
+                                        f"sweep another key or remove its distribution")])
     values = np.asarray(values, float)
     variants = [with_value(base, key, v) for v in values]  # validates every value first
     ctrl_idx = _selected(base, controllers)

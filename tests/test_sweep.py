@@ -218,3 +218,11 @@ def test_cli_actuator_sizing(cli, tmp_path):
     assert "smallest controllers.LEAN.actuator.torque_max with P(fall) <= 0.05 (8 runs): LEAN: 20" in \
         res.stdout.replace("\n", " ")
     assert "wheel_speed_use_q95" in t.columns
+
+
+@pytest.mark.parametrize("sampled", ["controllers.PD.kd", "controllers.*.kd"])
+def test_param_sweep_refuses_a_key_the_uncertainty_section_samples(sampled):
+    d = copy.deepcopy(study_dict("paper_montecarlo"))
+    d["uncertainty"]["parameters"][sampled] = {"distribution": "uniform", "low": 60.0, "high": 90.0}
+    with pytest.raises(ScenarioError, match=rf"--key: controllers.PD.kd is also sampled .*\(as {sampled.replace('*', '[*]')}\)"):
+        sweep_param(scenario_from_dict(d), "controllers.PD.kd", np.array([40.0, 80.0]), runs=4)
