@@ -437,17 +437,17 @@ def sweep_gain_figure(result, controller: str):
     logx, logy = _is_log(kp), _is_log(kd)
     ex, ey = _edges(kp, logx), _edges(kd, logy)
     own = result.scenario.controller(controller)
+    # the grid cell of every row, and the cells whose upright is unstable (the same for every panel)
+    ii = np.abs(kd[None, :] - t["kd_Nms_rad"].to_numpy()[:, None]).argmin(axis=1)
+    jj = np.abs(kp[None, :] - t["kp_Nm_rad"].to_numpy()[:, None]).argmin(axis=1)
+    stable = t["upright_stable"].to_numpy(bool)
+    unstable = np.zeros((kd.size, kp.size), bool)
+    unstable[ii, jj] = ~stable
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(2, 3, figsize=(15, 8.6), constrained_layout=True)
         for ax, (col, scale, label, cmap) in zip(axes.ravel(), GAIN_PANELS):
             grid = np.full((kd.size, kp.size), np.nan)
-            unstable = np.zeros((kd.size, kp.size), bool)
-            for _, r in t.iterrows():
-                i = int(np.argmin(np.abs(kd - r["kd_Nms_rad"])))
-                j = int(np.argmin(np.abs(kp - r["kp_Nm_rad"])))
-                unstable[i, j] = not r["upright_stable"]
-                if r["upright_stable"] and pd.notna(r[col]):
-                    grid[i, j] = r[col] / scale
+            grid[ii[stable], jj[stable]] = t[col].to_numpy(float)[stable] / scale
             norm = None
             if col == "ratio_measured_paper_q95":
                 from matplotlib.colors import TwoSlopeNorm
