@@ -461,12 +461,18 @@ def _geometry(prep: Prepared):
     else:
         start = (0.0, 0.0)
     for j, c in enumerate(sc.controllers):
-        alpha = prep.params[j, P["alpha"]]
-        psid, _ = model.yaw_rates(grid.v, grid.v_dot, model.kinematic_curvature(alpha * grid.x, sc.scooter.wheelbase),
-                                  model.kinematic_curvature(alpha * grid.y, sc.scooter.wheelbase))
+        psid = _plant_yaw_rate(prep, prep.params[j, P["alpha"]])
         x, y = _trajectory(t, grid.v, psid, heading)
         trajectories[c.name] = (x[::20] + start[0], y[::20] + start[1])
     return trajectories, path_xy
+
+
+def _plant_yaw_rate(prep: Prepared, alpha: float) -> np.ndarray:
+    """The plant's yaw rate [rad/s] on the half-step grid when the planner's steering factor
+    is alpha (tan(delta) = alpha x; the true wheelbase turns it into curvature)."""
+    sc, g = prep.scenario, prep.grid
+    return model.yaw_rates(g.v, g.v_dot, model.kinematic_curvature(alpha * g.x, sc.scooter.wheelbase),
+                           model.kinematic_curvature(alpha * g.y, sc.scooter.wheelbase))[0]
 
 
 def _warnings(prep: Prepared, batch: engine.BatchResult, summary: pd.DataFrame) -> pd.DataFrame:
@@ -481,8 +487,7 @@ def _warnings(prep: Prepared, batch: engine.BatchResult, summary: pd.DataFrame) 
             continue
         seen_alpha[alpha] = c.name
         tan_d = alpha * grid.x
-        psid, _ = model.yaw_rates(grid.v, grid.v_dot, model.kinematic_curvature(tan_d, sc.scooter.wheelbase),
-                                  model.kinematic_curvature(alpha * grid.y, sc.scooter.wheelbase))
+        psid = _plant_yaw_rate(prep, alpha)
         lat = np.abs(grid.v * psid)
         limit = lim.friction_coefficient * sc.gravity
         if lat.max() > limit:
