@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .model import damping_discriminant
+
 REL_TOL = 1e-6
 
 # ----------------------------------------------------------------------------- L1 norms
@@ -66,7 +68,7 @@ def l1_norm_rate(M, D, K):
     M, D, K = _arr(M, D, K)
     sigma = D / (2.0 * M)
     wn = np.sqrt(K / M)
-    disc = D * D - 4.0 * M * K
+    disc = damping_discriminant(M, D, K)
     crit = np.abs(disc) <= 1e-12 * D * D
     under = (disc < 0) & ~crit
     over = (disc > 0) & ~crit
@@ -103,7 +105,7 @@ def _free_terms(M, D, K, x0, v0):
     1 overdamped:  a e^{p1 t} + b e^{p2 t},           par = (p1, p2)
     2 critical:    (a + b t) e^{p t},                  par = (p, p)
     """
-    disc = D * D - 4.0 * M * K
+    disc = damping_discriminant(M, D, K)
     crit = np.abs(disc) <= 1e-12 * D * D
     under = (disc < 0) & ~crit
     over = (disc > 0) & ~crit

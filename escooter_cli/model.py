@@ -33,6 +33,13 @@ def fma(a, b, c):
     return a * b + c
 
 
+def sin_cos(x):
+    """sin x and cos x. The engine's compiled code evaluates them by a branch-free
+    polynomial (accurate to about one unit in the last place), so that loops over runs
+    vectorise."""
+    return np.sin(x), np.cos(x)
+
+
 def model_sign(variant: str) -> float:
     """sigma for a scenario's ``model`` key."""
     return CORRECTED if variant == "corrected" else PAPER_AS_PRINTED
@@ -87,7 +94,7 @@ def gravity_torque(mass, com_height, gravity):
 
 def total_roll_inertia(roll_inertia, mass, com_height):
     """M = I_theta + m h^2  [kg m^2], roll inertia about the ground contact line."""
-    return roll_inertia + mass * com_height * com_height
+    return roll_inertia + mass * (com_height * com_height)
 
 
 def roll_acceleration(cos_theta, sin_theta, tau, total_inertia, c_term, g_term):
@@ -113,6 +120,106 @@ def linearizing_torque(cos_m, sin_m, c_hat, g_hat):
     return -fma(c_hat, cos_m, g_hat * sin_m)
 
 
+def measurement_bias_terms(kp, kd, roll_bias, roll_rate_bias):
+    """The parts of the disturbance that roll-sensor biases add [1], [N m].
+
+    With a roll bias b the controller's sine is off by at most
+    |sin theta - sin(theta + b)| <= 2 |sin(b / 2)|, and its PD terms by K_p |b| + K_d |b_rate|.
+
+    Returns
+    -------
+    bias_angle = 2 |sin(b / 2)| [1], bias_const = K_p |b| + K_d |b_rate| [N m]
+    """
+    return 2.0 * np.abs(np.sin(0.5 * roll_bias)), kp * np.abs(roll_bias) + kd * np.abs(roll_rate_bias)
+
+
+def bias_margin(c_hat_sq, g_hat, bias_angle, bias_const):
+    """beta = U^ 2|sin(b/2)| + K_p |b| + K_d |b_rate| [N m], U^ = sqrt(C^^2 + G^^2).
+
+    What roll-sensor biases add to the disturbance of the bounds, from C^^2 [N^2 m^2],
+    G^ [N m] and the terms of :func:`measurement_bias_terms`.
+    """
+    return np.sqrt(c_hat_sq + g_hat * g_hat) * bias_angle + bias_const
+
+
+def effective_disturbance(c_tilde_sq, g_tilde, beta):
+    """U~ = sqrt(C~^2 + G~^2) + beta [N m], the disturbance of the paper's and the L1 bounds.
+
+    C~ = C - C^ and G~ = G - G^ are the parts of C cos theta + G sin theta that the
+    controller does not cancel (C^ = G^ = 0 for PD); c_tilde_sq = C~^2 [N^2 m^2]; beta from
+    :func:`bias_margin`. Given the supremum of C~^2 along a run (and of C^^2 in beta) it is
+    an upper bound of sup U~ (sup(a + b) <= sup a + sup b; exact without a roll bias).
+    The tight bound's W = |C~| + beta.
+    """
+    return np.sqrt(c_tilde_sq + g_tilde * g_tilde) + beta
+
+
+def apriori_terms(c1, c2, e1, e2, bias_angle):
+    """|C - C^| <= cmax for every roll angle, and |C^| <= ehat [N m]: the a priori parts.
+
+    With C = c1 + c2 sin(theta), C^ = e1 + e2 sin(theta^) and |sin theta - sin theta^| <=
+    bias_angle (:func:`measurement_bias_terms`), for :func:`effective_disturbance`:
+    |C - C^| <= |c1 - e1| + |c2 - e2| + |e2| bias_angle and |C^| <= |e1| + |e2|.
+
+    Returns
+    -------
+    cmax, ehat [N m]
+    """
+    return np.abs(c1 - e1) + np.abs(c2 - e2) + np.abs(e2) * bias_angle, np.abs(e1) + np.abs(e2)
+
+
+def lean_equilibrium_estimate(c1, gravity_term):
+    """theta_d ~ -atan(c1 / G) [rad]: the lean balancing C = c1 (exact when C does not
+    depend on the roll angle)."""
+    return -np.arctan(c1 / gravity_term)
+
+
+def lean_equilibrium_step(c1, c2, gravity_term, theta):
+    """One Newton step towards the root of (c1 + c2 sin t) cos t + G sin t from theta [rad]."""
+    s, c = sin_cos(theta)
+    f = (c1 + c2 * s) * c + gravity_term * s
+    df = c2 * c * c - (c1 + c2 * s) * s + gravity_term * c
+    return theta - f / df
+
+
+def lean_equilibrium(c1, c2, gravity_term, guess, iterations):
+    """theta_d with (c1 + c2 sin theta_d) cos theta_d + G sin theta_d = 0 [rad].
+
+    The lean at which the centrifugal torque C = c1 + c2 sin theta balances gravity
+    G = gravity_term [N m] (the controller's estimates for the lean reference), by
+    ``iterations`` steps of :func:`lean_equilibrium_step` from ``guess`` [rad]: the
+    previous value (theta_d moves little in half a step, so two steps reach machine
+    precision) or :func:`lean_equilibrium_estimate` with four.
+    """
+    th = guess
+    for _ in range(iterations):
+        th = lean_equilibrium_step(c1, c2, gravity_term, th)
+    return th
+
+
+def reference_acceleration(theta_d, theta_f, theta_f_dot, omega):
+    """theta_f'' [rad/s^2] of the lean reference's critically damped second-order filter,
+    theta_f'' = w^2 (theta_d - theta_f) - 2 w theta_f', natural frequency w = omega [rad/s]."""
+    return omega * omega * (theta_d - theta_f) - 2.0 * omega * theta_f_dot
+
+
+def wheel_torque_at_speed_limit(external_torque, total_inertia, wheel_inertia):
+    """The motor torque on a momentum wheel that keeps its speed constant [N m].
+
+    With the motor torque t_m on the wheel (the frame gets -t_m), M theta'' = -t_m + D and
+    I_w (omega_w + theta')' = t_m, the wheel's speed relative to the frame is constant
+    when t_m = D I_w / (M + I_w); D = C cos theta + G sin theta is the external torque.
+    At its speed limit the motor may only slow the wheel, so t_m is limited to this value.
+    """
+    return external_torque * wheel_inertia / (total_inertia + wheel_inertia)
+
+
+def damping_discriminant(total_inertia, kd, k_eff):
+    """K_d^2 - 4 M K_eff: its sign says whether M s^2 + K_d s + K_eff is under- (< 0),
+    critically (= 0) or overdamped (> 0)."""
+    return kd * kd - 4.0 * total_inertia * k_eff
+
+
 def upright_stiffness(kp, g_true, g_hat):
     """K_eff of the linearised upright loop M s^2 + K_d s + K_eff: K_p - G + G^ (G^ = 0 for PD)."""
     return kp - g_true + g_hat
@@ -120,7 +227,7 @@ def upright_stiffness(kp, g_true, g_hat):
 
 def linear_poles(total_inertia, kd, k_eff):
     """Roots of M s^2 + K_d s + K_eff (complex array of two), ordered slowest first."""
-    disc = complex(kd * kd - 4.0 * total_inertia * k_eff)
+    disc = complex(damping_discriminant(total_inertia, kd, k_eff))
     root = np.sqrt(disc)
     p = np.array([(-kd + root) / (2 * total_inertia), (-kd - root) / (2 * total_inertia)])
     return p[np.argsort(-p.real)]
@@ -139,7 +246,7 @@ def default_settle_time(total_inertia, kd, k_eff):
     Works on scalars and arrays alike.
     """
     M, kd, k_eff = np.asarray(total_inertia, float), np.asarray(kd, float), np.asarray(k_eff, float)
-    disc = kd * kd - 4.0 * M * k_eff
+    disc = damping_discriminant(M, kd, k_eff)
     slowest = np.where(disc >= 0, (-kd + np.sqrt(np.maximum(disc, 0.0))) / (2.0 * M), -kd / (2.0 * M))
     with np.errstate(divide="ignore"):
         out = np.where(k_eff > 0, 5.0 / -np.where(k_eff > 0, slowest, -1.0), 0.0)
