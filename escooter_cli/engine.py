@@ -66,6 +66,7 @@ PARAMS = (
     "update_steps",
     "actuator", "torque_max", "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0",
     "lean", "reference_omega", "delay_steps",
+    "plant",          # the plant's entry in plants.PLANTS (plants.code); these kernels read "sign"
 )
 P = {name: i for i, name in enumerate(PARAMS)}
 

@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from . import bounds as bnd
-from . import engine, model
+from . import engine, model, plants
 from .engine import P, S
 from .errors import ScenarioError
 from .inputs import DEG, Planner
@@ -122,7 +122,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     cols = {
         "mass": truth["mass"], "com_height": truth["com_height"], "com_distance": truth["com_distance"],
         "roll_inertia": truth["roll_inertia"], "wheelbase": truth["wheelbase"], "gravity": g,
-        "sign": model.model_sign(scenario.model),
+        "sign": model.model_sign(scenario.model), "plant": plants.code(scenario.model),
         "theta0": get("initial.roll_deg", scenario.initial.roll_deg) * DEG,
         "theta_dot0": get("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s) * DEG,
         "law": engine.LAW_FL if fl else engine.LAW_PD, "kp": kp, "kd": kd,

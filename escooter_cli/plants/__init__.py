@@ -1,0 +1,98 @@
+"""Plants: the equations of the vehicle that the controllers balance.
+
+The engine integrates every plant with the same kernel; it reaches a plant only through
+the functions below. A plant is a module of plain functions plus one entry in
+:data:`PLANTS` (``PLANTS.add(name, description, module=..., **options)``); nothing else
+changes when one is added. The scenario's ``model`` key names the entry.
+
+The module declares
+
+``PARAMETERS``
+    the parameter columns it reads beyond the engine's (they join
+    :data:`escooter_cli.engine.PARAMS`; ``column`` below also gives the engine's own, such
+    as ``alpha``, the planner's steering factor);
+``CONSTANTS``
+    a :class:`~escooter_cli.layout.Layout` of its per-run constant table ``P``;
+``COEFFICIENTS``
+    the names of what it evaluates once per stage time from the inputs (so stages sharing
+    a time share them);
+``STATES``
+    the names of its states beyond the roll angle theta and rate theta_dot (may be empty);
+
+and defines, on numpy arrays (``column(name)`` gives a parameter column of every run),
+
+``constants(column, **options) -> dict``
+    the rows of ``P`` by name (``options`` are the registry entry's);
+``linear_terms(column) -> (M, G)``
+    the linearised upright loop M theta'' = tau + G theta + ... [kg m^2], [N m], for the
+    bounds and the automatic settle time;
+
+and, compiled by the engine (run ``i``, its constants in column ``i`` of ``P``):
+
+``initial_states(P, i) -> tuple``
+    the further states at t = 0 (``len(STATES)`` floats);
+``coefficients(P, i, u) -> tuple``
+    ``len(COEFFICIENTS)`` floats at the inputs u = (v [m/s], v_dot [m/s^2], x, y) of a stage
+    time (see :class:`escooter_cli.engine.InputGrid`);
+``acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau) -> (theta_ddot, C, z_dot)``
+    theta'' [rad/s^2] under the actuator's roll torque tau [N m] on the frame, with the
+    coefficients c of the stage time and the further states z; C [N m] is the torque the
+    bounds call the centrifugal disturbance (C~ = C - C^ is tracked along the run);
+    z_dot the rates of z;
+``disturbance_coefficients(P, i, c) -> (c1, c2)``
+    C = c1 + c2 sin(theta) at every roll angle at the stage time, the form the a priori
+    bounds need [N m] (a plant whose C has no such form returns nan, nan: no a priori
+    bound);
+``external_torque(P, i, c, sin_theta, cos_theta) -> D``
+    the roll torque on the frame besides the actuator's [N m] (a momentum wheel at its
+    speed limit may only slow down, which depends on it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import model
+from ..registry import Entry, Registry
+from . import one_body
+
+PLANTS = Registry("plant")
+PLANTS.add("corrected", "the paper's one-body roll equation with the sign of the speed term re-derived from the "
+           "paper's centre-of-mass kinematics", module=one_body, sign=model.CORRECTED)
+PLANTS.add("paper-as-printed", "the paper's one-body roll equation as printed (the opposite sign of the speed "
+           "term)", module=one_body, sign=model.PAPER_AS_PRINTED)
+
+#: The compiled plant interface (the engine compiles these functions of each plant module).
+COMPILED = ("initial_states", "coefficients", "acceleration", "disturbance_coefficients", "external_torque")
+
+
+def code(name: str) -> float:
+    """The value of the parameter column ``plant`` for the plant ``name``."""
+    return float(PLANTS.names().index(PLANTS[name].name))
+
+
+def from_code(value: float) -> Entry:
+    """The registry entry of a ``plant`` column value."""
+    names = PLANTS.names()
+    k = int(value)
+    if k != value or not 0 <= k < len(names):
+        raise ValueError(f"plant code {value!r} is not one of 0..{len(names) - 1}")
+    return PLANTS[names[k]]
+
+
+def parameter_names() -> tuple[str, ...]:
+    """Every registered plant's parameter columns, each once, in registration order."""
+    out: list[str] = []
+    for entry in PLANTS:
+        out += [p for p in entry.module.PARAMETERS if p not in out]
+    return tuple(out)
+
+
+def options(entry: Entry) -> dict:
+    """The entry's options for its module's ``constants`` (all but ``module``)."""
+    return {k: v for k, v in entry.impl.items() if k != "module"}
+
+
+def constant_table(entry: Entry, column) -> np.ndarray:
+    """The plant's (len(CONSTANTS), n) per-run constant table."""
+    return entry.module.CONSTANTS.stack(entry.module.constants(column, **options(entry)))
