@@ -69,7 +69,11 @@ class ChunkResult:
 
 
 def run_chunk(task: Task) -> ChunkResult:
-    """Integrate one chunk of runs for every controller (a pure function of the task)."""
+    """Integrate one chunk of runs for every controller (a pure function of the task).
+
+    A noisy controller's runs get their own noise generators; the engine draws from them
+    in blocks as it integrates, so a chunk holds O(runs x block) samples, not O(runs x steps).
+    """
     plan = task.plan
     n_ctrl, n, _ = task.params.shape
     summary = np.empty((n, n_ctrl, engine.N_SUMMARY))
@@ -83,9 +87,7 @@ def run_chunk(task: Task) -> ChunkResult:
     for j in range(n_ctrl):
         noise = None
         if plan.noisy[j]:
-            noise = np.empty((n, int(plan.n_updates[j]), engine.N_NOISE))
-            for i in range(n):
-                noise[i] = plan.stream(int(run_ids[i]), int(ctrl_ids[j])).standard_normal(noise.shape[1:])
+            noise = [plan.stream(int(run_ids[i]), int(ctrl_ids[j])) for i in range(n)]
         res = engine.run_batch(plan.grid, task.params[j], slot, plan.record_every, noise)
         summary[:, j] = res.summary
         if task.reservoir.size:

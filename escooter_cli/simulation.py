@@ -13,7 +13,7 @@ import pandas as pd
 
 from . import bounds as bnd
 from . import engine, model, plants
-from .engine import P, S
+from .engine import P, S, noise_updates
 from .errors import ScenarioError
 from .inputs import DEG, Planner
 from .scenario import Controller, Scenario
@@ -542,11 +542,6 @@ def _identical_notes(prep: Prepared, batch: engine.BatchResult) -> list[str]:
                 why = "their differences did not change the run"
             notes.append(f"{a.name} and {b.name} have identical trajectories: {why}")
     return notes
-
-
-def noise_updates(n_steps: int, update_steps: int) -> int:
-    """Number of noise samples a run draws: one per control update (per step if continuous)."""
-    return n_steps + 1 if update_steps == 0 else n_steps // update_steps + 1
 
 
 def nominal_noise(prep: Prepared) -> np.ndarray | None:
