@@ -1,4 +1,5 @@
-"""The unit of work of a study: one chunk of runs through the engine.
+"""The unit of work of a study: one chunk of runs through the engine, and how a batch of
+runs is cut into chunks.
 
 Kept free of pandas, scipy and plotting so that worker processes (local or on a Dask
 cluster) import only numpy, numba and the engine.
@@ -6,13 +7,19 @@ cluster) import only numpy, numba and the engine.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from . import engine
+from .engine import P
 
 NOISE_KEY = 1  # spawn-key prefix of the per-run noise streams (see uncertainty.py)
+
+#: Largest number of runs in an automatic chunk (the engine's speed rises with the chunk
+#: size up to about 800 runs and stays flat beyond).
+MAX_CHUNK = 2048
 
 
 def noise_stream(seed: int, run: int, controller: int) -> np.random.Generator:
@@ -94,3 +101,44 @@ def run_chunk(task: Task) -> ChunkResult:
             records[j] = res.records
             record_len[j] = res.record_len
     return ChunkResult(task.tag, task.start, summary, records, record_len, task.reservoir)
+
+
+# ----------------------------------------------------------------------------- cutting a batch into chunks
+
+#: Parameter columns of the noise standard deviations.
+NOISE_COLUMNS = [P[name] for name in engine.NOISE_PARAMS]
+
+
+def default_chunk_size(runs: int, workers: int) -> int:
+    """Chunks of up to MAX_CHUNK runs in a number that is a multiple of the workers, so that
+    none sits idle at the end. Noise does not limit the size: the engine draws it in blocks."""
+    n_chunks = max(1, workers) * max(1, math.ceil(runs / (max(1, workers) * MAX_CHUNK)))
+    return max(16, math.ceil(runs / n_chunks))
+
+
+def noisy_controllers(params: np.ndarray) -> np.ndarray:
+    """(n_ctrl,) bool: the controller's runs (params (n_ctrl, runs, NP)) draw sensor noise."""
+    return np.array([bool(np.any(p[:, NOISE_COLUMNS] > 0)) for p in params])
+
+
+def batch_plan(grid, params: np.ndarray, seed: int, record_every: int, noise_ids=None, nominal: bool = False) -> Plan:
+    """The shared data of a batch of runs (params (n_ctrl, runs, NP)) on one input grid:
+    which controllers draw noise, and how many samples a run draws."""
+    n_upd = np.array([max(engine.noise_updates(grid.n_steps, int(u)) for u in np.unique(p[:, P["update_steps"]]))
+                      for p in params])
+    return Plan(grid, seed, noisy_controllers(params), n_upd, record_every, noise_ids=noise_ids, nominal=nominal)
+
+
+def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk_size: int | None = None, executor=None,
+               tag: int = 0, run_ids: np.ndarray | None = None) -> list[Task]:
+    """The chunks of a batch: chunk_size runs each, or automatic (from the runs and the
+    workers); each with the reservoir runs it holds."""
+    runs = params.shape[1]
+    chunk = int(chunk_size or default_chunk_size(runs, getattr(executor, "workers", 1)))
+    tasks = []
+    for start in range(0, runs, chunk):
+        stop = min(runs, start + chunk)
+        res = reservoir[(reservoir >= start) & (reservoir < stop)]
+        tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), res, tag,
+                          None if run_ids is None else run_ids[start:stop]))
+    return tasks

@@ -9,7 +9,6 @@ any chunk size and any number of workers.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -23,13 +22,10 @@ from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .scenario import Scenario
 from .simulation import (RPM, SimulationResult, assumption_problems, bound_inputs, build_params, final_values,
-                         noise_updates, prepare, simulate, tau_rms, timeseries_frame)
-from .chunks import Plan, Task, run_chunk
+                         prepare, simulate, tau_rms, timeseries_frame)
+from .chunks import (NOISE_COLUMNS, Plan, Task, batch_plan, default_chunk_size, make_tasks,  # noqa: F401
+                     noisy_controllers, run_chunk)
 from .uncertainty import Design, check_sampled_ranges, make_design, reservoir_runs, with_runs_and_seed
-
-#: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
-NOISE_BUDGET = 64 * 2**20
-
 
 # ----------------------------------------------------------------------------- the result
 
@@ -91,49 +87,6 @@ def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndar
             f"{scenario.duration} s; set analysis.settle_time or lengthen the run",
         )])
     return params
-
-
-def default_chunk_size(runs: int, workers: int, noise_bytes_per_run: int) -> int:
-    """Chunks of up to 2048 runs (the engine's speed rises with the chunk size) in a
-    number that is a multiple of the workers, so that none sits idle at the end; none
-    larger than the noise budget."""
-    n_chunks = max(1, workers) * max(1, math.ceil(runs / (max(1, workers) * 2048)))
-    size = max(16, math.ceil(runs / n_chunks))
-    if noise_bytes_per_run:
-        size = max(1, min(size, NOISE_BUDGET // noise_bytes_per_run))
-    return size
-
-
-NOISE_COLUMNS = [P[f"noise_{k}"] for k in engine.NOISE]
-
-
-def noisy_controllers(params: np.ndarray) -> np.ndarray:
-    """(n_ctrl,) bool: the controller's runs (params (n_ctrl, runs, NP)) draw sensor noise."""
-    return np.array([bool(np.any(p[:, NOISE_COLUMNS] > 0)) for p in params])
-
-
-def batch_plan(grid, params: np.ndarray, seed: int, record_every: int, noise_ids=None, nominal: bool = False) -> Plan:
-    """The shared data of a batch of runs (params (n_ctrl, runs, NP)) on one input grid:
-    which controllers draw noise, and how many samples a run draws."""
-    n_upd = np.array([max(noise_updates(grid.n_steps, int(u)) for u in np.unique(p[:, P["update_steps"]]))
-                      for p in params])
-    return Plan(grid, seed, noisy_controllers(params), n_upd, record_every, noise_ids=noise_ids, nominal=nominal)
-
-
-def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk_size: int | None = None, executor=None,
-               tag: int = 0, run_ids: np.ndarray | None = None) -> list[Task]:
-    """The chunks of a batch: chunk_size runs each, or automatic (from the runs, the workers
-    and the noise memory); each with the reservoir runs it holds."""
-    runs = params.shape[1]
-    bytes_per_run = int(sum(n * engine.N_NOISE * 8 for n, noisy in zip(plan.n_updates, plan.noisy) if noisy))
-    chunk = int(chunk_size or default_chunk_size(runs, getattr(executor, "workers", 1), bytes_per_run))
-    tasks = []
-    for start in range(0, runs, chunk):
-        stop = min(runs, start + chunk)
-        res = reservoir[(reservoir >= start) & (reservoir < stop)]
-        tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), res, tag,
-                          None if run_ids is None else run_ids[start:stop]))
-    return tasks
 
 
 def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None = None, executor=None,

@@ -277,6 +277,21 @@ def test_results_do_not_depend_on_the_noise_block(monkeypatch, budget):
         assert np.array_equal(ref.records, got.records), ctrl.name
 
 
+def test_noise_does_not_limit_the_chunk_size():
+    """The engine draws noise in blocks, so a noisy study's chunks are as large as any
+    (they were capped at 64 MiB of samples: 55 runs of continuous noise over 30 s)."""
+    d = study_dict("noisy_roll")
+    d["controllers"][1].pop("control_rate_hz")    # continuous-time noise, the largest draw
+    sc = scenario_from_dict(d)
+    prep = prepare(sc)
+    params = np.repeat(prep.params[:, None, :], 1000, axis=1)
+    plan = chunks.batch_plan(prep.grid, params, 0, 100)
+    assert plan.noisy.tolist() == [False, True, True]
+    tasks = chunks.make_tasks(plan, params, np.zeros(0, np.int64))
+    assert [t.params.shape[1] for t in tasks] == [1000]
+    assert chunks.default_chunk_size(10000, 2) == 1667
+
+
 def test_a_priori_suprema_of_fallen_noisy_runs_do_not_depend_on_chunking():
     """After a run falls its a priori suprema go on over the whole run, with the noise the
     run's stream goes on giving. Before, a chunk whose runs had all fallen froze the noise
