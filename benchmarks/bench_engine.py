@@ -1,6 +1,14 @@
-"""Throughput, accuracy, memory and scaling of the engine on the paper's Monte Carlo case.
+"""Throughput, accuracy, memory and scaling of the engine.
 
-The case: FL-PD with uncertain estimates (the PDFLU controller of
+First, the kernel on one core for three cases, as runs x controllers per second:
+the paper's case (below), a noisy sampled case (studies/noisy_roll.yaml: 200 Hz, roll
+noise and bias, three controllers) and a hardware case (studies/momentum_wheel.yaml: a
+momentum wheel with torque and speed limits, upright and leaning), each beside the
+paper's case as a ratio. A shared host's speed drifts, so the cases run in interleaved
+rounds and the figures are medians over the rounds. The kernels as they were before the
+unified kernel (benchmarks/_legacy_engine.py) run in the same rounds, when present.
+
+The paper's case: FL-PD with uncertain estimates (the PDFLU controller of
 studies/paper_montecarlo.yaml), no sensor noise, 30 s at a 1 ms step. Prints
 
 * runs per second of the engine with default settings (all cores), from the executor's
@@ -13,14 +21,17 @@ studies/paper_montecarlo.yaml), no sensor noise, 30 s at a 1 ms step. Prints
   from /proc) at 10,000 and 100,000 runs;
 * wall time at 1x, 2x, 4x the runs and 1x, 2x the duration.
 
-Usage: python benchmarks/bench_engine.py [--quick]   (--quick: smaller counts)
+Usage: python benchmarks/bench_engine.py [--quick] [--kernel-only]
+(--quick: smaller counts; --kernel-only: the one-core kernel comparison alone)
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
+import sys
 import threading
 import time
 from importlib import resources
@@ -28,14 +39,30 @@ from pathlib import Path
 
 import numpy as np
 
-from escooter_cli import load_scenario
+from escooter_cli import engine, load_scenario
+from escooter_cli.chunks import batch_plan, make_tasks, run_chunk
 from escooter_cli.executor import default_workers, make_executor
-from escooter_cli.montecarlo import run_montecarlo
+from escooter_cli.montecarlo import run_montecarlo, study_params
 from escooter_cli.reference import solve_reference
 from escooter_cli.simulation import build_params, prepare
+from escooter_cli.uncertainty import make_design, with_runs_and_seed
+
+try:
+    sys.path.insert(0, str(Path(__file__).parent))
+    import _legacy_engine as legacy
+except ImportError:  # deleted once the comparison is no longer wanted
+    legacy = None
 
 DEG = np.pi / 180
 REPEATS = 3  # throughput measurements
+STUDIES = Path(str(resources.files("escooter_cli") / "studies"))
+
+#: The one-core kernel cases: (label, study, controllers (None: all), target ratio to the paper case)
+KERNEL_CASES = (
+    ("paper (PDFLU)", "paper_montecarlo", ["PDFLU"], None),
+    ("sampled noisy", "noisy_roll", None, 0.5),
+    ("wheel + lean", "momentum_wheel", None, 0.3),
+)
 
 
 def case(duration: float = 30.0, reservoir: int = 0):
@@ -103,6 +130,83 @@ class MemorySampler:
     def __exit__(self, *exc):
         self._stop.set()
         self._thread.join()
+
+
+def kernel_case(stem: str, controllers, runs: int):
+    """(tasks for the unified kernel, tasks for the legacy kernels, number of controllers) of
+    a Monte Carlo of ``runs`` runs of a shipped study, chunked as one worker would chunk it."""
+    sc = load_scenario(STUDIES / f"{stem}.yaml")
+    if controllers:
+        sc = sc.model_copy(update={"controllers": [sc.controller(c) for c in controllers]})
+    prep = prepare(with_runs_and_seed(sc, runs, None))
+    design = make_design(prep.scenario)
+    params = study_params(prep.scenario, design, prep.planner.path_mode)
+    plan = batch_plan(prep.grid, params, design.seed, prep.grid.n_steps)
+    none = np.zeros(0, np.int64)
+    tasks = make_tasks(plan, params, none)
+    old_tasks = []
+    if legacy is not None:
+        # today's chunking: noise memory capped a chunk at 64 MiB of samples
+        per_run = int(sum(n * engine.N_NOISE * 8 for n, noisy in zip(plan.n_updates, plan.noisy) if noisy))
+        size = tasks[0].params.shape[1]
+        if per_run:
+            size = max(1, min(size, (64 * 2**20) // per_run))
+        old_tasks = make_tasks(plan, params, none, size)
+    return tasks, old_tasks, len(prep.scenario.controllers)
+
+
+def legacy_chunk(task) -> None:
+    """What chunks.run_chunk did with the legacy kernels: each noisy controller's samples
+    drawn whole, then one kernel call per controller."""
+    plan = task.plan
+    n_ctrl, n, _ = task.params.shape
+    run_ids = np.arange(task.start, task.start + n)
+    grid = legacy.InputGrid(plan.grid.h, plan.grid.n_steps, plan.grid.v, plan.grid.v_dot, plan.grid.x, plan.grid.y)
+    for j in range(n_ctrl):
+        rows = np.zeros((n, legacy.N_PARAMS))
+        for name, col in legacy.P.items():
+            rows[:, col] = task.params[j][:, engine.P[name]]
+        noise = None
+        if plan.noisy[j]:
+            noise = np.empty((n, int(plan.n_updates[j]), legacy.N_NOISE))
+            for i in range(n):
+                noise[i] = plan.stream(int(run_ids[i]), j).standard_normal(noise.shape[1:])
+        legacy.run_batch(grid, rows, None, plan.record_every, noise)
+
+
+def kernel_comparison(runs: int, rounds: int) -> None:
+    """Runs x controllers per second on one core, interleaved rounds, medians."""
+    cases = [(label, *kernel_case(stem, ctrls, runs), target) for label, stem, ctrls, target in KERNEL_CASES]
+    for label, tasks, old_tasks, n_ctrl, target in cases:  # compile or load every kernel first
+        run_chunk(make_tasks(tasks[0].plan, tasks[0].params[:, :16], np.zeros(0, np.int64))[0])
+        if old_tasks:
+            legacy_chunk(make_tasks(old_tasks[0].plan, old_tasks[0].params[:, :16], np.zeros(0, np.int64))[0])
+    rates = {(label, kind): [] for label, *_ in cases for kind in ("unified", "legacy")}
+    for _ in range(rounds):
+        for label, tasks, old_tasks, n_ctrl, target in cases:
+            for kind, todo, fn in (("unified", tasks, run_chunk), ("legacy", old_tasks, legacy_chunk)):
+                if not todo:
+                    continue
+                t0 = time.perf_counter()
+                for t in todo:
+                    fn(t)
+                rates[(label, kind)].append(runs * n_ctrl / (time.perf_counter() - t0))
+    med = {k: float(np.median(v)) if v else math.nan for k, v in rates.items()}
+    paper = cases[0][0]
+    # per round: each case against the paper case of the same round
+    ratio = {k: float(np.median(np.array(v) / np.array(rates[(paper, "unified")]))) if v else math.nan
+             for k, v in rates.items()}
+    print(f"\n[kernel] runs x controllers per second on one core, {runs} runs per case, median of {rounds} "
+          f"interleaved rounds (ratios: to the unified kernel's paper case in the same round)")
+    print(f"  {'case':<16}{'unified':>10}{'ratio':>8}{'target':>9}{'legacy':>10}{'ratio':>8}{'unified/legacy':>16}")
+    for label, tasks, old_tasks, n_ctrl, target in cases:
+        u, o = med[(label, "unified")], med[(label, "legacy")]
+        tgt = f">= {target:g}" if target is not None else ""
+        print(f"  {label:<16}{u:>10,.0f}{ratio[(label, 'unified')]:>8.2f}{tgt:>9}{o:>10,.0f}"
+              f"{ratio[(label, 'legacy')]:>8.2f}{u / o:>16.2f}")
+    if legacy is not None:
+        print(f"  the paper case, unified / legacy kernel: {med[(paper, 'unified')] / med[(paper, 'legacy')]:.3f} "
+              f"(target >= 0.95)")
 
 
 def study(sc, runs: int, executor):
@@ -173,12 +277,18 @@ def cpu_model() -> str:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller run counts (a smoke test of the script)")
+    ap.add_argument("--kernel-only", action="store_true", help="the one-core kernel comparison alone")
     args = ap.parse_args()
     base_runs = 2000 if args.quick else 10000
     workers = default_workers()
     print(f"machine: {platform.machine()}, {os.cpu_count()} CPUs ({workers} usable), {cpu_model()}, "
           f"{platform.system()}")
-    print(f"python {platform.python_version()}, numpy {np.__version__}")
+    import numba
+
+    print(f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}")
+    kernel_comparison(256 if args.quick else 2048, 3 if args.quick else 7)
+    if args.kernel_only:
+        return
     sc = case()
     executor = make_executor(None)
     print(f"case: {sc.controllers[0].name} (FL-PD, uncertain estimates, no noise), {sc.duration:g} s at "

@@ -57,7 +57,7 @@ NOISE_PARAMS = tuple(f"noise_{k}" for k in NOISE)
 
 #: Bytes of noise samples a batch holds at a time: it draws the samples of this many
 #: bytes' worth of control updates, integrates over them, and draws the next block.
-NOISE_BUDGET = 64 * 2**20
+NOISE_BUDGET = 2 * 2**20
 
 # ----------------------------------------------------------------------------- tables
 

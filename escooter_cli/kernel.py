@@ -761,7 +761,12 @@ def hold(step, grid, K, X, ring):
             slot = j % ring[0].shape[0]
             th = ring[0][slot, i]
             om = ring[1][slot, i]
-        r = controller_coefficients(inputs_at(grid, 2 * j), K, i, X)
+        r = (X.e1[i], X.e2[i])
+        e = r
+        if DELAY or LEAN:
+            r = controller_coefficients(inputs_at(grid, 2 * j), K, i, X)
+            e = scaled(r, K, i)
+        # else the sensed time is the step point, whose law coefficients X holds already
         ref = (0.0, 0.0, 0.0)
         if LEAN:
             td = lean_target(r, X.lean_target[i], K, i)
@@ -770,7 +775,7 @@ def hold(step, grid, K, X, ring):
             tfd = X.ref_rate[i]
             ref = (tf, tfd, model.reference_acceleration(td, tf, tfd, K[C.reference_omega, i]))
         sn, cs = sincos(th)
-        tau, c_hat = command(th, om, sn, cs, scaled(r, K, i), ref, K, i, X)
+        tau, c_hat = command(th, om, sn, cs, e, ref, K, i, X)
         X.torque_held[i] = tau
         X.c_hat_held[i] = c_hat
 
