@@ -109,19 +109,34 @@ def _fmt(x, digits=4):
     return f"{x:.{digits}g}"
 
 
+def _not_computed_lines(s) -> list[str]:
+    """Lines stating the runs that are not results (non-finite states), for the top of a table."""
+    if "status" not in s:
+        return []
+    bad = s[s["status"] == "not computed"]
+    return [f"NOT COMPUTED: controller {r['controller']}: the state became non-finite at t = "
+            f"{r['nonfinite_time_s']:.4g} s, a numerical failure, not a fall; its row is not a result"
+            for _, r in bad.iterrows()]
+
+
 def print_summary(result) -> None:
     s = result.summary
+    for line in _not_computed_lines(s):
+        out_console.print(line, markup=False)
     table = Table(title=f"{result.scenario.title or 'simulation'}\nmeasured after the settle time")
     heads = ("controller", "settle\n[s]", "max |θ|\n[deg]", "at\n[s]", "max |θ'|\n[deg/s]",
              "peak |τ|\n[N m]", "RMS τ\n[N m]", "upright", "fell")
     for col in heads:
         table.add_column(escape(col), justify="left" if col == "controller" else "right")
     for _, r in s.iterrows():
+        failed = r.get("status") == "not computed"
+        peaks = ("-",) * 6 if failed else (
+            _fmt(r["theta_max_deg"]), _fmt(r["theta_max_time_s"]), _fmt(r["theta_dot_max_rad_s"] * 57.29577951308232),
+            _fmt(r["tau_peak_Nm"]), _fmt(r["tau_rms_Nm"]), None)
         table.add_row(
-            escape(r["controller"]), _fmt(r["settle_time_s"], 3), _fmt(r["theta_max_deg"]), _fmt(r["theta_max_time_s"]),
-            _fmt(r["theta_dot_max_rad_s"] * 57.29577951308232), _fmt(r["tau_peak_Nm"]), _fmt(r["tau_rms_Nm"]),
+            escape(r["controller"]), _fmt(r["settle_time_s"], 3), *peaks[:5],
             "stable" if r["upright_stable"] else "UNSTABLE",
-            f"{r['fall_time_s']:.3f} s" if r["fallen"] else "no",
+            "NOT COMPUTED" if failed else (f"{r['fall_time_s']:.3f} s" if r["fallen"] else "no"),
         )
     out_console.print(table)
     print_bounds(result.bounds)
@@ -150,6 +165,9 @@ def print_bounds(bounds) -> None:
         cells = []
         for fam in ("paper", "l1", "tight"):
             r = g[g["family"] == fam].iloc[0]
+            if str(r["verdict"]).startswith(("not computed", "not judged")):
+                cells.append(str(r["verdict"]).split(":")[0])
+                continue
             if pd_isna(r["bound"]):
                 cells.append("n/a")
                 continue
@@ -160,16 +178,19 @@ def print_bounds(bounds) -> None:
                       *cells)
     out_console.print(table)
     bad = post[post["violated"].fillna(False).astype(bool)]
+    untrusted = post["verdict"].astype(str).str.startswith(("not computed", "not judged"))
     if not bounds["violated"].fillna(False).astype(bool).any():
-        out_console.print("every bound held for every controller, with a posteriori and a priori suprema "
-                          "(bounds.csv)", markup=False)
+        what = "every judged bound held" if untrusted.any() else "every bound held for every controller"
+        out_console.print(f"{what}, with a posteriori and a priori suprema (bounds.csv)", markup=False)
     else:
         for _, r in bad.iterrows():
             q = "|theta|" if r["quantity"] == "theta" else "|theta_dot|"
             out_console.print(
                 f"VIOLATED: {r['controller']} {q} exceeds the {FAMILY_NAMES[r['family']]} bound: measured "
                 f"{r['measured']:.4g} {r['unit']} > {r['bound']:.4g} (ratio {r['ratio']:.3g})", markup=False)
-    na = post[post["bound"].isna()]
+    for _, r in post[untrusted].drop_duplicates(["controller"]).iterrows():
+        out_console.print(f"{r['controller']}: bounds {r['verdict']}", markup=False)
+    na = post[post["bound"].isna() & ~untrusted]
     for _, r in na.drop_duplicates(["controller", "family"]).iterrows():
         out_console.print(f"{r['controller']} {r['family']}: {r['verdict']}", markup=False)
     if (~post["assumptions_met"]).any():

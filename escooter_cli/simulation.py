@@ -6,13 +6,14 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
 
 from . import bounds as bnd
 from . import engine, model
+from . import stepcheck
 from .engine import P, S
 from .errors import ScenarioError
 from .inputs import DEG, Planner
@@ -193,22 +194,162 @@ def controller_params(scenario: Scenario, ctrl: Controller, planner: Planner) ->
     return build_params(scenario, ctrl, planner.path_mode, 1)[0]
 
 
+# ----------------------------------------------------------------------------- numerical trust
+
+
+#: run status: a result, a fall (a result too), or a numerical failure (no result)
+STATUS_OK, STATUS_FELL, STATUS_NOT_COMPUTED = "ok", "fell", "not computed"
+
+
+def run_status(summary: np.ndarray) -> np.ndarray:
+    """Status of each run from engine summary rows (..., N_SUMMARY): ``not computed`` when
+    the state became non-finite (a numerical failure, not a fall: the engine stops such a
+    run and flags it as fallen and non-finite), ``fell`` when |theta| passed the fall
+    angle, else ``ok``."""
+    s = np.asarray(summary)
+    return np.where(s[..., S["nonfinite"]] > 0, STATUS_NOT_COMPUTED,
+                    np.where(s[..., S["fallen"]] > 0, STATUS_FELL, STATUS_OK)).astype(object)
+
+
+def model_checks(params: np.ndarray) -> list[tuple[str, np.ndarray, object]]:
+    """The derived quantities the model needs, checked per run.
+
+    Floors on single fields cannot say whether a combination can be computed (a massless
+    part is fine as long as M = I + m h^2 > 0); these checks can. Returns (field, bad mask
+    (n,), describe(i) -> str) for: M finite and > 0, G and G^ finite, K_eff finite, the
+    linearised loop's poles finite, the settle time finite and >= 0.
+    """
+    p = np.atleast_2d(np.asarray(params, float))
+    M, G, g_hat = engine.loop_constants(p)
+    kp, kd, settle = p[:, P["kp"]], p[:, P["kd"]], p[:, P["settle_time"]]
+    with np.errstate(all="ignore"):
+        k_eff = model.upright_stiffness(kp, G, g_hat)
+        ev, present = stepcheck._modes(p)
+    bad_m = ~(np.isfinite(M) & (M > 0))
+    bad_g = ~(np.isfinite(G) & np.isfinite(g_hat)) & ~bad_m
+    bad_k = ~np.isfinite(k_eff) & ~bad_m & ~bad_g
+    ok_so_far = ~(bad_m | bad_g | bad_k)
+    bad_p = np.any(present & ~np.isfinite(ev), axis=1) & ok_so_far
+    bad_s = ~(np.isfinite(settle) & (settle >= 0)) & ok_so_far & ~bad_p
+
+    def col(name, i):
+        return p[i, P[name]]
+
+    return [
+        ("scooter", bad_m, lambda i: (
+            f"the total roll inertia M = I_theta + m h^2 = {M[i]:.4g} kg m^2 (roll_inertia {col('roll_inertia', i):.4g}"
+            f" kg m^2, mass {col('mass', i):.4g} kg, com_height {col('com_height', i):.4g} m) must be finite and > 0")),
+        ("scooter", bad_g, lambda i: (
+            f"the gravity torque G = m g h = {G[i]:.4g} N m (the controller's G^ = {g_hat[i]:.4g} N m) is not finite")),
+        ("kp", bad_k, lambda i: f"K_eff = K_p - G + G^ = {k_eff[i]:.4g} N m/rad is not finite"),
+        ("scooter", bad_p, lambda i: (
+            f"the poles of the linearised loop cannot be computed (not finite): M = {M[i]:.4g} kg m^2 is too small "
+            f"against K_d = {kd[i]:.4g} N m s/rad and K_eff = {k_eff[i]:.4g} N m/rad")),
+        ("analysis.settle_time", bad_s, lambda i: (
+            f"the settle time comes out as {settle[i]:.4g} s, not a finite time: the linearised loop M s^2 + K_d s "
+            f"+ K_eff (M = {M[i]:.4g} kg m^2, K_d = {kd[i]:.4g} N m s/rad, K_eff = {k_eff[i]:.4g} N m/rad) cannot be "
+            f"evaluated in floating point")),
+    ]
+
+
+def check_rows(names: list[str], params: np.ndarray, h: float, unit: str | None = None,
+               label=None) -> list[stepcheck.StepCheck]:
+    """Refuse what cannot be computed before anything runs; return the step check per controller.
+
+    Parameters
+    ----------
+    names : controller names, one per first axis of params
+    params : (n_ctrl, n, N_PARAMS) engine parameter rows
+    h : the time step [s]
+    unit : None for one deterministic run per controller, else what a row is ("sampled
+        run", "grid point") for messages that count them
+    label : label(j, i) -> str naming row i of controller j in a message (``run 12``)
+
+    Raises
+    ------
+    ScenarioError
+        One line per controller and problem: a derived quantity the model cannot compute
+        (:func:`model_checks`), or a step beyond RK4's stability limit for some mode
+        (:func:`escooter_cli.stepcheck.check_step`), naming the pole, the step and the
+        largest stable step.
+    """
+    label = label or (lambda j, i: f"row {i}")
+    problems = []
+    checks = []
+    for j, name in enumerate(names):
+        rows = params[j]
+        n = rows.shape[0]
+        bad_any = np.zeros(n, bool)
+        for fld, bad, describe in model_checks(rows):
+            if bad.any():
+                i = int(np.argmax(bad))
+                where = "" if unit is None else f" in {int(bad.sum())} of {n} {unit}s (first: {label(j, i)})"
+                problems.append((fld, f"controller {name}{where}: {describe(i)}"))
+            bad_any |= bad
+        if bad_any.any():
+            checks.append(None)
+            continue
+        ck = stepcheck.check_step(rows, h)
+        checks.append(ck)
+        if not ck.stable.all():
+            bad = np.nonzero(~ck.stable)[0]
+            i = int(bad[0])
+            h_max = float(np.min(ck.largest_stable_step(bad)))
+            what = stepcheck.describe(ck, i, rows[i])
+            if unit is None:
+                msg = f"controller {name}: RK4 is unstable at time_step {h:g} s for {what}; the largest stable step is"
+            else:
+                msg = (f"controller {name}: RK4 is unstable at time_step {h:g} s in {bad.size} of {n} {unit}s "
+                       f"(first: {label(j, i)}: {what}); the largest step stable for all of them is")
+            problems.append(("time_step", f"{msg} {h_max:.4g} s (set time_step below it, or make the pole slower)"))
+    if problems:
+        raise ScenarioError(problems)
+    return checks
+
+
+def accuracy_note(name: str, check: stepcheck.StepCheck, params: np.ndarray, unit: str, label) -> str | None:
+    """A sentence about the rows of one controller that the step check flags as inaccurate
+    (|lambda h| >= 1 but stable), or None."""
+    bad = np.nonzero(~check.accurate)[0]
+    if not bad.size:
+        return None
+    i = int(bad[np.argmax(check.lambda_h[bad])])
+    h_acc = float(np.min(check.accurate_step(bad)))
+    return (f"step check: controller {name}: {bad.size} of {check.lambda_h.size} {unit}s have |lambda h| >= "
+            f"{stepcheck.ACCURACY_LIMIT:g} at time_step {check.h:g} s (largest: {label(i)}, "
+            f"{stepcheck.describe(check, i, params[i])}): RK4 is stable but not accurate there, so their bounds are "
+            f"not judged; time_step <= {h_acc:.3g} s keeps |lambda h| < {stepcheck.ACCURACY_LIMIT:g}")
+
+
 @dataclass
 class Prepared:
-    """Everything the engine needs, checked before any run starts."""
+    """Everything the engine needs, checked before any run starts.
+
+    Attributes
+    ----------
+    step : the step check of each controller's run (:func:`escooter_cli.stepcheck.check_step`)
+    discrete : per controller, its sampled-data loop at the control rate (None for
+        continuous-time control)
+    """
 
     scenario: Scenario
     planner: Planner
     grid: engine.InputGrid
     params: np.ndarray
     loops: list[LoopInfo]
+    step: stepcheck.StepCheck | None = None
+    discrete: list | None = None
 
 
 def prepare(scenario: Scenario) -> Prepared:
-    """Build inputs and parameter rows; raise :class:`ScenarioError` for undrivable inputs."""
+    """Build inputs and parameter rows; raise :class:`ScenarioError` for undrivable inputs,
+    for a model that cannot be computed and for a step beyond RK4's stability limit."""
     scenario = scenario.resolved()
     planner = Planner(scenario.inputs)
     planner.check(scenario.duration, scenario.time_step)
+    params = np.stack([controller_params(scenario, c, planner) for c in scenario.controllers])
+    names = [c.name for c in scenario.controllers]
+    check_rows(names, params[:, None, :], scenario.time_step)
     loops = [loop_info(scenario, c) for c in scenario.controllers]
     problems = []
     for c, info in zip(scenario.controllers, loops):
@@ -220,9 +361,23 @@ def prepare(scenario: Scenario) -> Prepared:
             ))
     if problems:
         raise ScenarioError(problems)
+    step = stepcheck.check_step(params, scenario.time_step)
+    discrete = stepcheck.discrete_loops(params, scenario.time_step)
+    loops = [replace(info, stable=loop_stable(info, row, dl)) for info, row, dl in zip(loops, params, discrete)]
     grid = engine.InputGrid.from_planner(planner, scenario.duration, scenario.time_step)
-    params = np.stack([controller_params(scenario, c, planner) for c in scenario.controllers])
-    return Prepared(scenario, planner, grid, params, loops)
+    return Prepared(scenario, planner, grid, params, loops, step, discrete)
+
+
+def loop_stable(info: LoopInfo, row: np.ndarray, discrete) -> bool:
+    """Is the upright stable in the loop as implemented? Sampled-data control: the discrete
+    loop at the control rate (:func:`escooter_cli.stepcheck.discrete_loops`); continuous
+    control: every mode of the closed roll loop, with the actuator lag where there is one
+    (for an ideal actuator that is K_eff > 0)."""
+    if discrete is not None and discrete.stable is not None:
+        return bool(discrete.stable)
+    if row[P["actuator"]] == engine.ACT_LAG and row[P["update_steps"]] == 0:
+        return bool(stepcheck.roll_loop_stable(row[None, :])[0])
+    return bool(info.stable)
 
 
 @dataclass
@@ -259,11 +414,15 @@ class SimulationResult:
 def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
     sc = prep.scenario
     rows = []
+    status = run_status(batch.summary)
+    ck = prep.step
+    h_max = ck.largest_stable_step()
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
         s = batch.summary[j]
-        fallen = bool(s[S["fallen"]])
+        fallen = status[j] == STATUS_FELL  # a non-finite state is a numerical failure, not a fall
         rms = float(tau_rms(s))
         p_slow, p_fast = info.poles
+        dl = prep.discrete[j]
         rows.append({
             "controller": c.name, "law": c.law, "kp_Nm_rad": c.kp, "kd_Nms_rad": c.kd,
             "settle_time_s": info.settle_time,
@@ -278,8 +437,25 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "fallen": fallen, "fall_time_s": s[S["fall_time"]] if fallen else np.nan,
             "nonfinite": bool(s[S["nonfinite"]]),
             **hardware_columns(c, s),
+            "status": status[j],
+            "nonfinite_time_s": s[S["fall_time"]] if status[j] == STATUS_NOT_COMPUTED else np.nan,
+            "step_lambda_h": ck.lambda_h[j], "step_amplification": ck.amplification[j],
+            "max_stable_step_s": h_max[j],
+            "step_check": "ok" if ck.trusted[j] else ("inaccurate" if ck.stable[j] else "unstable"),
+            "discrete_spectral_radius": dl.spectral_radius if dl is not None else np.nan,
+            "discrete_poles": dl.poles_text() if dl is not None else "",
         })
     return pd.DataFrame(rows)
+
+
+def trust_reason(status: str, step_check: str, fail_time: float = np.nan) -> str:
+    """Why a run's numbers are not results ('' when they are)."""
+    if status == STATUS_NOT_COMPUTED:
+        return (f"not computed: the state became non-finite at t = {fail_time:.4g} s (a numerical failure, not "
+                f"a fall)")
+    if step_check != "ok":
+        return "not judged: the step check flags the integration as inaccurate (|lambda h| >= 1; see summary.csv)"
+    return ""
 
 
 def hardware_columns(c: Controller, s: np.ndarray) -> dict:
@@ -360,17 +536,22 @@ def _bounds_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
     res = bnd.evaluate(bound_inputs(prep.params, batch.summary))
     rows = []
     sc = prep.scenario
+    status = run_status(batch.summary)
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
         srow = batch.summary[j]
         unmet = assumption_problems(sc, c, info.stable, limits={"torque": srow[S["torque_limit_time"]],
                                                                  "wheel": srow[S["wheel_limit_time"]]})
+        # a run whose numbers are not trustworthy never "violates" (or "holds") a bound
+        untrusted = trust_reason(status[j], "ok" if prep.step.trusted[j] else "inaccurate", srow[S["fall_time"]])
         for q in bnd.QUANTITIES:
             for fam in bnd.FAMILIES:
                 for sup in bnd.SUPREMA:
                     r = res[(q, fam, sup)]
                     avail = bool(r["available"][j])
                     problems = unmet[fam]
-                    if not avail:
+                    if untrusted:
+                        verdict = untrusted
+                    elif not avail:
                         verdict = str(r["status"][j])
                     else:
                         verdict = "violated" if r["violated"][j] else "held"
@@ -385,12 +566,12 @@ def _bounds_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
                         "ultimate_bound": r["ultimate"][j] if avail else np.nan,
                         "free_response": r["free"][j] if avail else np.nan,
                         "bound": r["total"][j] if avail else np.nan,
-                        "measured": r["measured"][j],
-                        "ratio": r["ratio"][j] if avail else np.nan,
-                        "violated": bool(r["violated"][j]) if avail else pd.NA,
+                        "measured": r["measured"][j] if status[j] != STATUS_NOT_COMPUTED else np.nan,
+                        "ratio": r["ratio"][j] if avail and status[j] != STATUS_NOT_COMPUTED else np.nan,
+                        "violated": bool(r["violated"][j]) if avail and not untrusted else pd.NA,
                         "rigorous": RIGOROUS[fam],
                         "assumptions_met": not problems,
-                        "guarantee": bool(avail and RIGOROUS[fam] and not problems),
+                        "guarantee": bool(avail and RIGOROUS[fam] and not problems and not untrusted),
                         "assumptions": "; ".join(problems) if problems else "met",
                         "verdict": verdict,
                     })
@@ -499,9 +680,15 @@ def _warnings(prep: Prepared, batch: engine.BatchResult, summary: pd.DataFrame) 
         delta = np.abs(np.arctan(tan_d))
         if delta.max() > lim.steering_limit_deg * DEG:
             i = int(np.argmax(delta))
+            where = ""
+            if prep.planner.path is not None:
+                s_i = float(prep.planner.speed.distance(t[i]))
+                x_i, y_i = prep.planner.path.position(np.array([s_i]))
+                where = (f" (the path's curvature {abs(grid.x[i]):.3g} 1/m at (x, y) = ({float(x_i[0]):.4g}, "
+                         f"{float(y_i[0]):.4g}) m, arc length {s_i:.4g} m, is beyond what the steering can follow)")
             rows.append(("steering_limit", c.name, t[i], delta[i] / DEG, lim.steering_limit_deg,
                          f"steering angle reaches {delta[i] / DEG:.3g} deg at t = {t[i]:.3g} s, beyond the "
-                         f"steering limit {lim.steering_limit_deg} deg"))
+                         f"steering limit {lim.steering_limit_deg} deg{where}"))
     for j, c in enumerate(sc.controllers):
         th_all = float(batch.summary[j, S["theta_max_all"]])
         if th_all > lim.ground_strike_deg * DEG:
@@ -511,13 +698,47 @@ def _warnings(prep: Prepared, batch: engine.BatchResult, summary: pd.DataFrame) 
         row = summary.iloc[j]
         if row["fallen"]:
             rows.append(("fall", c.name, row["fall_time_s"], np.nan, sc.analysis.fall_angle_deg,
-                         f"controller {c.name}: the scooter fell (|theta| > {sc.analysis.fall_angle_deg} deg"
-                         f"{' or non-finite state' if row['nonfinite'] else ''}) at t = {row['fall_time_s']:.4g} s"))
+                         f"controller {c.name}: the scooter fell (|theta| > {sc.analysis.fall_angle_deg} deg) "
+                         f"at t = {row['fall_time_s']:.4g} s"))
+        if row["status"] == STATUS_NOT_COMPUTED:
+            rows.append(("not_computed", c.name, row["nonfinite_time_s"], np.nan, np.nan,
+                         f"controller {c.name}: NOT COMPUTED: the state became non-finite at t = "
+                         f"{row['nonfinite_time_s']:.4g} s; this is a numerical failure, not a fall, and the run's "
+                         f"numbers are not results (a smaller time_step may resolve it)"))
+        dl = prep.discrete[j]
         if not row["upright_stable"]:
-            rows.append(("unstable_upright", c.name, np.nan, row["k_eff_Nm_rad"], 0.0,
-                         f"controller {c.name}: the upright is unstable in the linearised loop "
-                         f"(K_eff = {row['k_eff_Nm_rad']:.4g} N m/rad <= 0: K_p must exceed G - G^)"))
+            if dl is not None and dl.stable is not None:
+                why = (f"in the sampled-data loop at {1.0 / dl.period:g} Hz (zero-order hold"
+                       f"{f', delay {dl.delay:g} s' if dl.delay > 0 else ''}): discrete poles {dl.poles_text()}, "
+                       f"spectral radius {dl.spectral_radius:.6g} > 1; this is the physics of the sampled loop, "
+                       f"not a numerical failure")
+                value = dl.spectral_radius
+            elif row["k_eff_Nm_rad"] <= 0:
+                why = f"in the linearised loop (K_eff = {row['k_eff_Nm_rad']:.4g} N m/rad <= 0: K_p must exceed G - G^)"
+                value = row["k_eff_Nm_rad"]
+            else:
+                why = "in the linearised loop with the actuator lag (a root of T M s^3 + M s^2 + (K_d - G T) s + K_eff " \
+                      "has Re >= 0)"
+                value = row["k_eff_Nm_rad"]
+            rows.append(("unstable_upright", c.name, np.nan, value, 1.0 if dl is not None else 0.0,
+                         f"controller {c.name}: the upright is unstable {why}"))
+        ck = prep.step
+        if not ck.accurate[j]:
+            rows.append(("step_accuracy", c.name, np.nan, ck.lambda_h[j], stepcheck.ACCURACY_LIMIT,
+                         f"controller {c.name}: time_step {sc.time_step:g} s is stable but not accurate for "
+                         f"{stepcheck.describe(ck, j, prep.params[j])} (RK4 is stable up to "
+                         f"{row['max_stable_step_s']:.3g} s; |lambda h| < {stepcheck.ACCURACY_LIMIT:g} needs "
+                         f"time_step <= {float(ck.accurate_step([j])[0]):.3g} s): the bounds are not judged"))
+    fall = sc.analysis.fall_angle_deg
+    if abs(sc.initial.roll_deg) > fall:
+        rows.append(("fall_angle", "", 0.0, abs(sc.initial.roll_deg), fall, fall_angle_message(sc)))
     return pd.DataFrame(rows, columns=["kind", "controller", "time_s", "value", "limit", "message"])
+
+
+def fall_angle_message(sc: Scenario) -> str:
+    """The warning for a fall angle below the initial roll (a units mix-up, usually)."""
+    return (f"analysis.fall_angle_deg {sc.analysis.fall_angle_deg:g} deg is below the initial roll "
+            f"{abs(sc.initial.roll_deg):g} deg (initial.roll_deg): every controller falls at t = 0")
 
 
 def _identical_notes(prep: Prepared, batch: engine.BatchResult) -> list[str]:
