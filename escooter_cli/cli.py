@@ -213,6 +213,9 @@ def _pct(p: float) -> str:
 
 
 def print_montecarlo(mc) -> None:
+    top = [n for n in mc.notes if n.startswith("NOT COMPUTED")]
+    for note in top:  # a study with numerical failures says so before its numbers
+        out_console.print(note, markup=False)
     s = mc.summary.set_index(["controller", "metric"])
     table = Table(title=f"{mc.scenario.title or 'Monte Carlo'}: {mc.design.runs} runs "
                         f"(probabilities in per cent, with 95 % Wilson intervals)")
@@ -238,7 +241,8 @@ def print_montecarlo(mc) -> None:
                       prob(ctrl, "P(theta_dot_paper_post_violated)"), _fmt(q_th), _fmt(q_tau))
     out_console.print(table)
     for note in mc.notes:
-        out_console.print(f"note: {note}", markup=False)
+        if note not in top:
+            out_console.print(f"note: {note}", markup=False)
 
 
 def _progress_bar(what: str = "runs"):

@@ -373,6 +373,41 @@ class Waypoints(Path):
         x, y = interpolate.splev(self._u(s), self.tck)
         return np.asarray(x), np.asarray(y)
 
+    #: relative parametric speed |r'(u)| / mean below which the spline is taken to stop
+    STOP_TOL = 1e-6
+
+    def cusps(self, s_max: float = np.inf) -> list[tuple[float, float, float, str]]:
+        """Points up to arc length s_max where the spline cannot be driven: (s, x, y, what).
+
+        A scooter follows a path forwards, with finite curvature. The spline breaks that
+        where its tangent reverses (a path that turns back along itself: x'(u) and y'(u)
+        change sign together, so the heading jumps by 180 degrees and the curvature formula
+        sees a straight line) or where its parametric speed |r'(u)| vanishes (a cusp). Both
+        are found on the arc-length table's nodes: a reversal as a negative dot product of
+        the tangents of neighbouring nodes (the tangent turns by more than 90 degrees within
+        about 1/20000 of the path), a stop as |r'(u)| below STOP_TOL of its mean.
+        """
+        u, s_nodes = self._tab.u_nodes, self._tab.s_nodes
+        x1, y1 = (np.asarray(a) for a in self._der(u, 1))
+        speed = np.hypot(x1, y1)
+        mean = self._tab.total / (u[-1] - u[0])
+        dots = x1[:-1] * x1[1:] + y1[:-1] * y1[1:]
+        bad = np.zeros(u.size, bool)
+        bad[:-1] |= dots < 0
+        bad |= speed < self.STOP_TOL * mean
+        limit = s_max if not self.closed else min(s_max, self._tab.total)
+        out = []
+        idx = np.nonzero(bad & (s_nodes <= limit))[0]
+        # one entry per place: consecutive flagged nodes belong to the same cusp
+        starts = idx[np.concatenate([[True], np.diff(idx) > 1])] if idx.size else idx
+        for i in starts:
+            j = i + int(np.argmin(speed[i:i + 2]))  # the node with the smaller speed
+            xs, ys = interpolate.splev(u[j], self.tck)
+            reverses = (j < dots.size and dots[j] < 0) or (j > 0 and dots[j - 1] < 0)
+            what = "reverses direction" if reverses else "stops (its tangent vanishes)"
+            out.append((float(s_nodes[j]), float(xs), float(ys), what))
+        return out
+
 
 def make_path(spec) -> Path:
     if isinstance(spec, sc.LemniscatePath):
@@ -575,5 +610,14 @@ class Planner:
                     ("inputs.path", f"the path is {self.path.length:.4g} m long but the speed profile travels "
                                     f"{travelled:.4g} m in {duration} s (shorten the run or set closed: true)")
                 )
+        if self.path is not None and hasattr(self.path, "cusps"):
+            dist = self.speed.distance(t)
+            for s_c, x_c, y_c, what in self.path.cusps(float(dist[-1]))[:1]:
+                t_c = float(t[min(int(np.searchsorted(dist, s_c)), t.size - 1)])
+                problems.append((
+                    "inputs.path",
+                    f"the waypoint path {what} at (x, y) = ({x_c:.4g}, {y_c:.4g}) m, arc length {s_c:.4g} m (reached "
+                    f"at t = {t_c:.3g} s): a scooter cannot follow a path that turns back on itself or has a cusp; "
+                    f"add waypoints that round the turn, or a larger smoothing"))
         if problems:
             raise ScenarioError(problems)

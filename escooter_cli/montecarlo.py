@@ -22,8 +22,10 @@ from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .scenario import Scenario
-from .simulation import (RPM, SimulationResult, assumption_problems, bound_inputs, build_params, final_values,
-                         noise_updates, prepare, simulate, tau_rms, timeseries_frame)
+from . import stepcheck
+from .simulation import (RPM, STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems,
+                         bound_inputs, build_params, check_rows, final_values, noise_updates, prepare, run_status,
+                         simulate, tau_rms, timeseries_frame)
 from .chunks import Plan, Task, run_chunk
 from .uncertainty import Design, check_sampled_ranges, make_design, reservoir_runs, with_runs_and_seed
 
@@ -90,6 +92,9 @@ def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndar
             f"run(s) (first: run {i}, controller {scenario.controllers[j].name}), not shorter than the duration "
             f"{scenario.duration} s; set analysis.settle_time or lengthen the run",
         )])
+    # what the model cannot compute, or RK4 cannot integrate at this step, is refused before any run
+    check_rows([c.name for c in scenario.controllers], params, scenario.time_step, "sampled run",
+               lambda j, i: f"run {i}")
     return params
 
 
@@ -203,7 +208,10 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
     for j, ctrl in enumerate(sc.controllers):
         s = summary[:, j]
         p = params[j]
-        fallen = s[:, S["fallen"]] > 0
+        status = run_status(s)
+        fallen = status == STATUS_FELL  # a non-finite state is a numerical failure, not a fall
+        step_ok = stepcheck.check_step(p, sc.time_step).trusted
+        trusted = (status != STATUS_NOT_COMPUTED) & step_ok
         rms = tau_rms(s)
         cols = {"run": np.arange(design.runs), "controller": ctrl.name, "replicate": design.replicate}
         finals = final_values(sc, p)
@@ -232,8 +240,12 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
             b, ratio, viol = bound_columns(q, fam, sup)
             cols[b] = r["total"]
             cols[ratio] = r["ratio"]
-            cols[viol] = pd.array(np.where(r["available"], r["violated"], None), dtype="boolean")
+            # no verdict on a run whose numbers are not trustworthy (see status and step_check)
+            cols[viol] = pd.array(np.where(r["available"] & trusted, r["violated"], None), dtype="boolean")
         cols["M_kgm2"] = M
+        cols["status"] = status
+        cols["nonfinite_time_s"] = np.where(status == STATUS_NOT_COMPUTED, s[:, S["fall_time"]], np.nan)
+        cols["step_check"] = np.where(step_ok, "ok", "inaccurate")
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)
 
@@ -245,8 +257,14 @@ def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFr
     cont = [m[0] for m in METRICS] + ["tau_rms_Nm", "e_max_rad", "wheel_speed_max_rpm", "torque_limit_time_s"] + \
         [bound_columns(q, f, "a_posteriori")[i] for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)]
     for ctrl in sc.controllers:
-        g = runs[runs["controller"] == ctrl.name]
+        g_all = runs[runs["controller"] == ctrl.name]
+        # runs that were not computed (non-finite states) are no results: excluded from every row
+        failed = (g_all["status"] == STATUS_NOT_COMPUTED).to_numpy() if "status" in g_all else np.zeros(len(g_all), bool)
+        n_failed = int(failed.sum())
+        g = g_all[~failed]
+        excluded = f"; {n_failed} not-computed runs excluded" if n_failed else ""
         rep = g["replicate"].to_numpy() if rep_for_se is not None else None
+        first = len(rows)
         for col in cont:
             if col not in g:
                 continue
@@ -281,13 +299,18 @@ def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFr
                          "mean": k / n, "count": k, "ci_low": float(lo), "ci_high": float(hi), "mean_se": se,
                          "interval": "Wilson 95 %",
                          "note": label + ("" if n == len(x) else f"; {len(x) - n} runs without this bound")})
+        for r in rows[first:]:
+            r["not_computed"] = n_failed
+            if n_failed:
+                r["note"] = (r.get("note") or "") + excluded
     cols = ["controller", "metric", "kind", "n", "count", "mean", "std", "q05", "q50", "q95", "q99", "mean_se",
-            "ci_low", "ci_high", "interval", "note"]
+            "ci_low", "ci_high", "interval", "note", "not_computed"]
     df = pd.DataFrame(rows)
     for c in cols:
         if c not in df:
             df[c] = np.nan
     df["count"] = df["count"].astype("Int64")
+    df["not_computed"] = df["not_computed"].astype("Int64")
     return df[cols]
 
 
@@ -295,6 +318,8 @@ def sensitivity_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.Da
     rows = []
     for ctrl in sc.controllers:
         g = runs[runs["controller"] == ctrl.name]
+        if "status" in g:
+            g = g[g["status"] != STATUS_NOT_COMPUTED]  # no results, no ranking
         dims = [d for d in design.dims if (d.controller is None or d.applies_to(ctrl.name)) and d.column in g]
         if not dims:
             continue
@@ -332,6 +357,17 @@ def _assemble(sc, design, params, summary, results, reservoir, nominal, every) -
         + (f" ({', '.join(d.key for d in design.dims)})" if design.dims else ""),
         f"estimates: {sc.uncertainty.estimates}",
     ] + list(design.warnings) + list(nominal.notes)
+    failed = runs[runs["status"] == STATUS_NOT_COMPUTED]
+    if len(failed):
+        per = ", ".join(f"{c}: {k}" for c, k in failed.groupby("controller", sort=False).size().items())
+        notes.insert(0, f"NOT COMPUTED: {len(failed)} of {len(runs)} runs ({per}) produced non-finite states, "
+                        f"numerical failures, not falls; they are excluded from P(fall), every other probability, "
+                        f"quantile and the sensitivity ranking (status column of runs.csv)")
+    for j, ctrl in enumerate(sc.controllers):
+        note = accuracy_note(ctrl.name, stepcheck.check_step(params[j], sc.time_step), params[j], "sampled run",
+                             lambda i: f"run {i}")
+        if note:
+            notes.append(note)
     noisy = noisy_controllers(params)
     for j, ctrl in enumerate(sc.controllers):
         limits = {"torque": float(summary[:, j, S["torque_limit_time"]].max()),

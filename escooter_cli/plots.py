@@ -42,10 +42,26 @@ def save(fig, path_stem: Path, formats=("png",), register: Callable[[str], Path]
     return names
 
 
+def _controller_names(result) -> list[str]:
+    """Every controller of a result, in scenario order, whether or not it has samples (a run
+    that fell at t = 0 has none)."""
+    return [c.name for c in result.scenario.controllers]
+
+
+def _no_samples_label(result, name: str) -> str:
+    """Legend text for a controller without samples: why there is nothing to draw."""
+    s = result.summary.set_index("controller")
+    if name in s.index and s.loc[name].get("status") == "not computed":
+        return f"{name}: not computed (non-finite state), nothing to draw"
+    if name in s.index and bool(s.loc[name, "fallen"]):
+        return f"{name}: fell at t = {s.loc[name, 'fall_time_s']:.3g} s, no samples"
+    return f"{name}: no samples"
+
+
 def inputs_figure(result):
     """The paper's Fig. 2: path with the travelled trajectory, speed and steering angle."""
     ts = result.timeseries
-    names = list(dict.fromkeys(ts["controller"]))
+    names = _controller_names(result)
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
         fig = plt.figure(figsize=(10, 6.2))
@@ -70,12 +86,19 @@ def inputs_figure(result):
         ax_p.set_ylabel("y [m]")
         ax_p.set_title("(a) path and travelled trajectory")
         ax_p.legend(loc="best")
-        first = ts[ts["controller"] == names[0]]
-        ax_v.plot(first["time_s"], first["v_m_s"], color="k", lw=1.3)
+        with_samples = [n for n in names if (ts["controller"] == n).any()]
+        if with_samples:
+            first = ts[ts["controller"] == with_samples[0]]
+            ax_v.plot(first["time_s"], first["v_m_s"], color="k", lw=1.3)
+        else:
+            for ax in (ax_v, ax_d):
+                ax.set_xlim(0, result.scenario.duration)
+                ax.text(0.5, 0.5, "no samples: every run ended at t = 0", transform=ax.transAxes, ha="center",
+                        va="center", fontsize=9, color="0.3")
         ax_v.set_ylabel("speed v [m/s]")
         ax_v.set_title("(b) speed and steering angle commanded by the planner")
         seen = {}
-        for n in names:
+        for n in with_samples:
             d = ts[ts["controller"] == n]
             key = tuple(np.round(d["delta_rad"].to_numpy()[::50], 12))
             if key in seen:
@@ -129,7 +152,7 @@ def _bound_lines(ax, bounds: pd.DataFrame | None, controller: str, quantity: str
 def response_figure(result, column: str, ylabel: str, scale: float, title: str, quantity: str | None = None):
     """One quantity over time for all controllers; bound lines for theta and theta_dot."""
     ts = result.timeseries
-    names = list(dict.fromkeys(ts["controller"]))
+    names = _controller_names(result)
     colors = controller_colors(names)
     bounds = getattr(result, "bounds", None)
     summary = result.summary.set_index("controller")
@@ -139,6 +162,9 @@ def response_figure(result, column: str, ylabel: str, scale: float, title: str, 
         drawn: dict[bytes, str] = {}
         for n in names:
             d = ts[ts["controller"] == n]
+            if d.empty:  # a run that ended at once: say so in the legend, draw nothing
+                ax.plot([], [], lw=1.2, ls=":", color=colors[n], label=_no_samples_label(result, n))
+                continue
             y = d[column].to_numpy()
             same = drawn.get(y.tobytes())
             if same is not None:  # identical trajectory (PD ignores model errors): say so, draw once

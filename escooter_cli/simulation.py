@@ -753,7 +753,7 @@ def _identical_notes(prep: Prepared, batch: engine.BatchResult) -> list[str]:
         for j in range(i):
             b = sc.controllers[j]
             n_a, n_b = int(batch.record_len[i]), int(batch.record_len[j])
-            if n_a != n_b or not np.array_equal(batch.records[i, :n_a, :3], batch.records[j, :n_b, :3]):
+            if n_a == 0 or n_a != n_b or not np.array_equal(batch.records[i, :n_a, :3], batch.records[j, :n_b, :3]):
                 continue
             differ = set(np.nonzero(prep.params[i] != prep.params[j])[0])
             if a.law == b.law == "pd" and differ and differ <= estimate_cols | {P["alpha"]}:
