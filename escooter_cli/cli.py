@@ -426,6 +426,9 @@ def print_sizing(sizing) -> None:
 
 
 def print_recommendation(result) -> None:
+    top = [n for n in result.notes if n.startswith("NOT COMPUTED")]
+    for note in top:  # a study with numerical failures says so before its numbers
+        out_console.print(note, markup=False)
     t = result.table
     unstable = t[~t["upright_stable"]]
     for n, g in unstable.groupby("controller"):
@@ -450,7 +453,8 @@ def print_recommendation(result) -> None:
         else:
             out_console.print(f"{head}: {r['controller']}: none; {r['reason']}", markup=False)
     for note in result.notes:
-        out_console.print(f"note: {note}", markup=False)
+        if note not in top:
+            out_console.print(f"note: {note}", markup=False)
 
 
 @sweep_app.command("gains")
@@ -564,14 +568,53 @@ def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file."
             if hasattr(exc, "problems") and exc.source is None:
                 exc.source = str(scenario)
             raise
+        notes = []
+        if sc.uncertainty is not None:
+            notes = _validate_sampled_runs(prep)
         out_console.print(f"{scenario}: valid ({len(sc.controllers)} controller(s), {sc.n_steps} steps of "
                           f"{sc.time_step} s)", markup=False)
-        for c, info in zip(sc.controllers, prep.loops):
+        for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
             state = "stable" if info.stable else "UNSTABLE"
-            out_console.print(f"  {c.name}: {c.law}, K_eff = {info.k_eff:.4g} N m/rad ({state} upright), "
-                              f"settle time {info.settle_time:.3g} s", markup=False)
+            dl = prep.discrete[j]
+            loop = (f", discrete loop at {1.0 / dl.period:g} Hz: spectral radius {dl.spectral_radius:.6g}"
+                    if dl is not None and dl.stable is not None else "")
+            out_console.print(f"  {c.name}: {c.law}, K_eff = {info.k_eff:.4g} N m/rad ({state} upright{loop}), "
+                              f"settle time {info.settle_time:.3g} s, |lambda h| "
+                              f"{prep.step.lambda_h[j]:.3g} (RK4 stable up to {prep.step.largest_stable_step([j])[0]:.3g} s)",
+                              markup=False)
+        from .simulation import fall_angle_message
+
+        warnings = []
+        if abs(sc.initial.roll_deg) > sc.analysis.fall_angle_deg:
+            warnings.append(fall_angle_message(sc))
+        for j, c in enumerate(sc.controllers):
+            if not prep.step.accurate[j]:
+                warnings.append(f"controller {c.name}: the step check flags time_step {sc.time_step:g} s as "
+                                f"inaccurate (|lambda h| = {prep.step.lambda_h[j]:.3g} >= 1); its bounds will not "
+                                f"be judged; time_step <= {prep.step.accurate_step([j])[0]:.3g} s avoids it")
+        for msg in warnings + notes:
+            err_console.print(f"warning: {msg}", markup=False)
 
     run_guarded(body)
+
+
+def _validate_sampled_runs(prep) -> list[str]:
+    """Draw a Monte Carlo scenario's design and check every sampled run as the study would
+    (model checks and step check; no simulation); returns the step-accuracy notes."""
+    from .montecarlo import study_params
+    from .simulation import accuracy_note
+    from .stepcheck import check_step
+    from .uncertainty import make_design
+
+    sc = prep.scenario
+    params = study_params(sc, make_design(sc), prep.planner.path_mode)
+    notes = []
+    for j, c in enumerate(sc.controllers):
+        note = accuracy_note(c.name, check_step(params[j], sc.time_step), params[j], "sampled run",
+                             lambda i: f"run {i}")
+        if note:
+            notes.append(note)
+    return notes
 
 
 @app.command()

@@ -551,7 +551,11 @@ def sweep_pareto_figure(result):
         ax.set_ylabel("max |theta| after the settle time, 95 % quantile [deg]")
         what = "K_p/K_d" if result.kind == "gains" else result.key
         ax.set_title(f"Roll against torque over the sweep (labels: {what})")
-        ax.legend(loc="upper right")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right")
+        else:  # every point unstable or falling: nothing to rank
+            ax.text(0.5, 0.5, "no stable, fall-free grid point", transform=ax.transAxes, ha="center", va="center",
+                    color="0.3")
         fig.tight_layout()
     return fig
 

@@ -27,7 +27,9 @@ from .executor import SerialExecutor
 from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
 from .scenario import Scenario, key_field, scenario_from_dict, scenario_to_dict
-from .simulation import RPM, bound_inputs, build_params, final_values, prepare, tau_rms
+from . import stepcheck
+from .simulation import (RPM, STATUS_NOT_COMPUTED, bound_inputs, build_params, check_rows, final_values, prepare,
+                         run_status, tau_rms)
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
 
 # ----------------------------------------------------------------------------- specs and keys
@@ -169,23 +171,72 @@ def _point_rows(sc: Scenario, ctrl_idx: list[int], design, runs: int, path_mode:
     return np.stack(out)
 
 
-def _loop_columns(rows: np.ndarray) -> dict[str, np.ndarray]:
-    """Nominal linearised loop of each point (first run's parameters): rows (n_pts, NP)."""
+def _loop_columns(rows: np.ndarray, h: float) -> dict[str, np.ndarray]:
+    """Nominal linearised loop of each point (first run's parameters): rows (n_pts, NP).
+
+    The upright is stable when the loop as implemented is: K_eff > 0 for continuous control
+    with an ideal actuator, every mode of the loop with the lag for an actuator lag, and the
+    discrete loop at the control rate for sampled-data or delayed control (its spectral
+    radius is a column then)."""
     M, G, g_hat = engine.loop_constants(rows)
     k_eff = model.upright_stiffness(rows[:, P["kp"]], G, g_hat)
     zeta = model.damping_ratio(M, rows[:, P["kd"]], k_eff)
-    return {"damping_ratio": zeta, "k_eff_Nm_rad": k_eff, "upright_stable": k_eff > 0}
+    stable = k_eff > 0
+    lag = (rows[:, P["actuator"]] == engine.ACT_LAG) & (rows[:, P["update_steps"]] == 0)
+    if lag.any():
+        stable = np.where(lag, stepcheck.roll_loop_stable(rows), stable)
+    out = {"damping_ratio": zeta, "k_eff_Nm_rad": k_eff, "upright_stable": stable}
+    if np.any(rows[:, P["update_steps"]] > 0):
+        loops = stepcheck.discrete_loops(rows, h)
+        rho = np.array([dl.spectral_radius if dl is not None else np.nan for dl in loops])
+        known = np.array([dl is not None and dl.stable is not None for dl in loops])
+        out["upright_stable"] = np.where(known, rho < 1.0, stable)
+        out["discrete_spectral_radius"] = rho
+    return out
 
 
-def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -> dict[str, np.ndarray]:
+def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int, h: float) -> dict[str, np.ndarray]:
     """Statistics over the runs of every point for one controller.
 
     rows: (n_pts * n_runs, NP) parameter rows; summary: (n_pts * n_runs, N_SUMMARY).
+    Runs that were not computed (non-finite states: numerical failures, not falls) are
+    excluded from every statistic, and counted in ``not_computed``; a point none of whose
+    runs was computed has no statistics. Bounds are judged only on runs the step check
+    trusts (``step_inaccurate`` counts the others).
     """
     s, p = summary, rows
     res = bnd.evaluate(bound_inputs(p, s))
     shape = (n_pts, n_runs)
-    fallen = (s[:, S["fallen"]] > 0).reshape(shape)
+    failed = (run_status(s) == STATUS_NOT_COMPUTED).reshape(shape)
+    step_ok = stepcheck.check_step(p, h).trusted.reshape(shape)
+    trusted = ~failed & step_ok
+    n_ok = n_runs - failed.sum(axis=1)
+    # with every run computed, the plain reductions (bit for bit the numbers of before);
+    # otherwise the same statistics over the computed runs only
+    any_failed = bool(failed.any())
+
+    def kept(x):
+        return np.where(failed, np.nan, x) if any_failed else x
+
+    with np.errstate(all="ignore"):
+        import warnings as _w
+
+        with _w.catch_warnings():
+            _w.simplefilter("ignore", RuntimeWarning)  # all-nan rows of points without computed runs
+            mean = (lambda x: np.nanmean(kept(x), axis=1)) if any_failed else (lambda x: x.mean(axis=1))
+            q95 = (lambda x: np.nanquantile(kept(x), 0.95, axis=1)) if any_failed else \
+                (lambda x: np.quantile(x, 0.95, axis=1))
+            vmax = (lambda x: np.nanmax(kept(x), axis=1)) if any_failed else (lambda x: x.max(axis=1))
+            out = _summary_stats(res, s, p, shape, failed, trusted, n_ok, n_runs, mean, q95, vmax)
+    out["not_computed"] = failed.sum(axis=1)
+    out["step_inaccurate"] = (~step_ok).sum(axis=1)
+    return out
+
+
+def _summary_stats(res, s, p, shape, failed, trusted, n_ok, n_runs, mean, q95, vmax):
+    """The statistics of :func:`_summarise` with its reductions over runs."""
+    n_pts = shape[0]
+    fallen = (s[:, S["fallen"]] > 0).reshape(shape) & ~failed
     rms = tau_rms(s).reshape(shape)
     th = np.where(s[:, S["fallen"]] > 0, np.maximum(s[:, S["theta_max"]], p[:, P["fall_angle"]]),
                   s[:, S["theta_max"]]).reshape(shape)
@@ -193,12 +244,12 @@ def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -
     tau = s[:, S["tau_peak"]].reshape(shape)
     out: dict[str, np.ndarray] = {"runs": np.full(n_pts, n_runs)}
     for name, x, unit in (("theta_max", th, "rad"), ("theta_dot_max", om, "rad_s")):
-        out[f"{name}_mean_{unit}"] = x.mean(axis=1)
-        out[f"{name}_q95_{unit}"] = np.quantile(x, 0.95, axis=1)
-        out[f"{name}_max_{unit}"] = x.max(axis=1)
+        out[f"{name}_mean_{unit}"] = mean(x)
+        out[f"{name}_q95_{unit}"] = q95(x)
+        out[f"{name}_max_{unit}"] = vmax(x)
     for fam in bnd.FAMILIES:
         r = res[("theta", fam, "a_posteriori")]
-        avail = r["available"].reshape(shape)
+        avail = r["available"].reshape(shape) & trusted
         total = np.where(avail, r["total"].reshape(shape), np.nan)
         with np.errstate(invalid="ignore"):
             q = np.nanquantile(np.where(avail.any(axis=1, keepdims=True), total, 0.0), 0.95, axis=1) \
@@ -210,21 +261,25 @@ def _summarise(rows: np.ndarray, summary: np.ndarray, n_pts: int, n_runs: int) -
         with np.errstate(invalid="ignore", divide="ignore"):
             out[f"theta_{fam}_violation_rate"] = np.where(n_av > 0, (viol & avail).sum(axis=1) / n_av, np.nan)
     ratio = res[("theta", "paper", "a_posteriori")]["ratio"].reshape(shape)
-    out["ratio_measured_paper_q95"] = np.quantile(ratio, 0.95, axis=1)
-    out["ratio_measured_paper_max"] = ratio.max(axis=1)
+    out["ratio_measured_paper_q95"] = q95(ratio)
+    out["ratio_measured_paper_max"] = vmax(ratio)
     kf = fallen.sum(axis=1)
-    lo, hi = st.wilson_interval(kf, np.full(n_pts, n_runs))
+    # the fall rate among the computed runs (all of them, unless some failed numerically)
+    lo, hi = st.wilson_interval(kf, np.maximum(n_ok, 1))
     wheel = s[:, S["wheel_speed_max"]].reshape(shape) / RPM
     if np.any(p[:, P["actuator"]] == engine.ACT_WHEEL):
         w_lim = p[::n_runs, P["wheel_speed_max"]] / RPM
-        out["wheel_speed_max_q95_rpm"] = np.quantile(wheel, 0.95, axis=1)
+        out["wheel_speed_max_q95_rpm"] = q95(wheel)
         out["wheel_speed_limit_rpm"] = w_lim
         with np.errstate(invalid="ignore", divide="ignore"):
             out["wheel_speed_use_q95"] = np.where(np.isfinite(w_lim), out["wheel_speed_max_q95_rpm"] / w_lim, 0.0)
-    out["torque_limit_time_q95_s"] = np.quantile(s[:, S["torque_limit_time"]].reshape(shape), 0.95, axis=1)
-    out.update({"fall_rate": kf / n_runs, "fall_rate_low": np.atleast_1d(lo), "fall_rate_high": np.atleast_1d(hi),
-                "tau_peak_q95_Nm": np.quantile(tau, 0.95, axis=1), "tau_peak_max_Nm": tau.max(axis=1),
-                "tau_rms_q95_Nm": np.quantile(rms, 0.95, axis=1)})
+    out["torque_limit_time_q95_s"] = q95(s[:, S["torque_limit_time"]].reshape(shape))
+    none = n_ok == 0
+    out.update({"fall_rate": np.where(none, np.nan, kf / np.maximum(n_ok, 1)),
+                "fall_rate_low": np.where(none, np.nan, np.atleast_1d(lo)),
+                "fall_rate_high": np.where(none, np.nan, np.atleast_1d(hi)),
+                "tau_peak_q95_Nm": q95(tau), "tau_peak_max_Nm": vmax(tau),
+                "tau_rms_q95_Nm": q95(rms)})
     return out
 
 
@@ -262,6 +317,18 @@ def _run_points(base: Scenario, columns: dict[str, np.ndarray], ctrl_idx: list[i
         params = np.stack([point_rows(sc, prep, idx, j, design, n_runs) for j in ctrl_idx])
         # a loop too slow to settle within the run: judged on its last sample only, and said so
         params[:, :, P["settle_time"]] = np.minimum(params[:, :, P["settle_time"]], sc.duration)
+        # what the model cannot compute, or RK4 cannot integrate at this step, is refused before any run
+
+        def label(j, i, idx=idx):
+            pt = int(np.asarray(idx)[i // n_runs])
+            vals = ", ".join(f"{k} = {np.asarray(v)[pt]:.4g}" for k, v in columns.items() if k != "kp_grid")
+            where = f"grid point {pt}" + (f" ({vals})" if vals else "")
+            if "kp_grid" in columns:
+                where += f" (K_p = {params[j, i, P['kp']]:.4g} N m/rad, K_d = {params[j, i, P['kd']]:.4g} N m s/rad)"
+            return where + (f", run {i % n_runs}" if n_runs > 1 else "")
+
+        check_rows([sc.controllers[j].name for j in ctrl_idx], params, sc.time_step,
+                   "run" if n_runs > 1 else "grid point", label)
         plan = batch_plan(prep.grid, params, seed_, prep.grid.n_steps, noise_ids=np.array(ctrl_idx),
                           nominal=unc is None)
         tasks += make_tasks(plan, params, np.zeros(0, np.int64), chunk_size, executor, tag=gi,
@@ -293,18 +360,38 @@ def _run_points(base: Scenario, columns: dict[str, np.ndarray], ctrl_idx: list[i
             frame["controller"] = sc.controllers[j].name
             frame["kp_Nm_rad"] = first[:, P["kp"]]
             frame["kd_Nms_rad"] = first[:, P["kd"]]
-            frame.update(_loop_columns(first))
+            frame.update(_loop_columns(first, sc.time_step))
             frame["settle_time_s"] = first[:, P["settle_time"]]
             frame["settles_in_run"] = first[:, P["settle_time"]] < sc.duration
-            frame.update(_summarise(params[k], summary[:, k], len(idx), n_runs))
+            frame.update(_summarise(params[k], summary[:, k], len(idx), n_runs, sc.time_step))
             frames.append(pd.DataFrame(frame))
     table = pd.concat(frames, ignore_index=True).sort_values(["point", "controller"], kind="stable")
     table = table.reset_index(drop=True)
     table["verdict"] = np.where(
-        ~table["upright_stable"], "unstable upright (linearised loop)",
-        np.where(~table["settles_in_run"], "does not settle within the run (automatic settle time >= duration)",
-                 np.where(table["fall_rate"] > 0, "falls", "stays up")))
+        table["not_computed"] >= table["runs"], "not computed (numerical failure in every run)",
+        np.where(~table["upright_stable"], "unstable upright (linearised loop)",
+                 np.where(~table["settles_in_run"], "does not settle within the run (automatic settle time >= duration)",
+                          np.where(table["fall_rate"] > 0, "falls", "stays up"))))
     return table, n_runs, time.perf_counter() - t0
+
+
+def trust_notes(table: pd.DataFrame) -> list[str]:
+    """Statements about runs that are not results (non-finite states) and points the step
+    check flags, for the top of a sweep's notes."""
+    notes = []
+    bad = table[table["not_computed"] > 0]
+    if len(bad):
+        per = ", ".join(f"{c}: {int(g['not_computed'].sum())} at {len(g)} point(s)"
+                        for c, g in bad.groupby("controller", sort=False))
+        notes.append(f"NOT COMPUTED: {int(bad['not_computed'].sum())} of {int(table['runs'].sum())} runs ({per}) "
+                     f"produced non-finite states, numerical failures, not falls; fall rates, quantiles, the "
+                     f"recommendation and sizing exclude them (column not_computed of sweep.csv)")
+    flagged = table[table["step_inaccurate"] > 0]
+    if len(flagged):
+        notes.append(f"step check: {len(flagged)} of {len(table)} grid point(s) and controller(s) have runs with "
+                     f"|lambda h| >= {stepcheck.ACCURACY_LIMIT:g} (column step_inaccurate): RK4 is stable there but "
+                     f"not accurate, their bounds are not judged and they are not recommended")
+    return notes
 
 
 def recommend(table: pd.DataFrame, max_torque_nm: float | None, max_roll_deg: float | None) -> pd.DataFrame:
@@ -313,6 +400,8 @@ def recommend(table: pd.DataFrame, max_torque_nm: float | None, max_roll_deg: fl
     rows = []
     for ctrl, g in table.groupby("controller", sort=False):
         ok = g[g["upright_stable"] & g["settles_in_run"] & (g["fall_rate"] == 0)]
+        if "not_computed" in ok:  # only points whose every run is a trustworthy result
+            ok = ok[(ok["not_computed"] == 0) & (ok["step_inaccurate"] == 0)]
         tq = ok["tau_peak_q95_Nm"]
         th = ok["theta_max_q95_rad"] / DEG
         meet_t = tq <= max_torque_nm if max_torque_nm is not None else pd.Series(True, index=ok.index)
@@ -384,7 +473,7 @@ def sweep_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers:
     res = SweepResult(base, "gains", table, {"kp_Nm_rad": kp, "kd_Nms_rad": kd}, runs=n_runs,
                       recommendation=recommend(table, max_torque_nm, max_roll_deg), wall_time_s=wall,
                       workers=getattr(executor, "workers", 1))
-    res.notes.append(_crn_note(base, n_runs))
+    res.notes = trust_notes(table) + [_crn_note(base, n_runs)]
     return res
 
 
@@ -430,7 +519,7 @@ def sweep_param(scenario: Scenario, key: str, values: np.ndarray, controllers: l
     res = SweepResult(base, "param", table, {col: values}, key=key, runs=n_runs,
                       recommendation=recommend(table, max_torque_nm, max_roll_deg), wall_time_s=wall,
                       workers=getattr(executor, "workers", 1))
-    res.notes.append(_crn_note(base, n_runs))
+    res.notes = trust_notes(table) + [_crn_note(base, n_runs)]
     return res
 
 
@@ -455,6 +544,9 @@ def smallest_sufficient(result: SweepResult, level: float) -> pd.DataFrame:
                                    f"(95 % interval {worst['fall_rate_low']:.3g}-{worst['fall_rate_high']:.3g})"})
             continue
         r = g.iloc[int(np.argmax(tail))]
+        failed = int(r["not_computed"]) if "not_computed" in r else 0
+        if failed:
+            base["not_computed"] = failed
         demonstrated = bool(r["fall_rate_high"] <= level)
         # the smallest value whose interval's upper end stays below the level for it and every larger one
         ok95 = (g["fall_rate_high"] <= level).to_numpy()
@@ -467,6 +559,9 @@ def smallest_sufficient(result: SweepResult, level: float) -> pd.DataFrame:
                       f"more runs would be needed to demonstrate it; ")
             reason += (f"the smallest value demonstrated with these runs is {demo_value:.4g}" if tail95.any() else
                        "no value on the grid is demonstrated with these runs")
+        if failed:
+            reason += (f"; {failed} of {int(r['runs'])} runs at this value were not computed (non-finite states) and "
+                       f"are excluded: P(fall) is over the {int(r['runs']) - failed} computed runs")
         rows.append({**base, "found": True, "value": r[col], "fall_rate": r["fall_rate"],
                      "fall_rate_low": r["fall_rate_low"], "fall_rate_high": r["fall_rate_high"],
                      "demonstrated_95": demonstrated, "smallest_demonstrated_value": demo_value,
