@@ -116,7 +116,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     g_hat = model.gravity_torque(est["mass"], est["com_height"], g) if fl else np.zeros(n)
     k_eff = model.upright_stiffness(kp, G, g_hat)
     if scenario.analysis.settle_time == "auto":
-        settle = np.asarray(model.default_settle_time(M, kd, k_eff), float) * np.ones(n)
+        with np.errstate(all="ignore"):  # a degenerate loop is refused by model_checks
+            settle = np.asarray(model.default_settle_time(M, kd, k_eff), float) * np.ones(n)
     else:
         settle = np.full(n, float(scenario.analysis.settle_time))
     rows = np.zeros((n, engine.N_PARAMS))

@@ -293,7 +293,8 @@ def _gain_rows(base_rows: np.ndarray, sc: Scenario, kp: np.ndarray, kd: np.ndarr
     if sc.analysis.settle_time == "auto":
         M, G, g_hat = engine.loop_constants(rows)
         k_eff = model.upright_stiffness(rows[:, P["kp"]], G, g_hat)
-        rows[:, P["settle_time"]] = np.asarray(model.default_settle_time(M, rows[:, P["kd"]], k_eff))
+        with np.errstate(all="ignore"):  # a degenerate loop is refused by check_rows
+            rows[:, P["settle_time"]] = np.asarray(model.default_settle_time(M, rows[:, P["kd"]], k_eff))
     return rows
 
 
