@@ -598,6 +598,10 @@ def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file."
     run_guarded(body)
 
 
+#: sampled runs `escooter validate` draws and checks (model and step checks, no simulation)
+VALIDATE_MAX_RUNS = 200_000
+
+
 def _validate_sampled_runs(prep) -> list[str]:
     """Draw a Monte Carlo scenario's design and check every sampled run as the study would
     (model checks and step check; no simulation); returns the step-accuracy notes."""
@@ -607,6 +611,9 @@ def _validate_sampled_runs(prep) -> list[str]:
     from .uncertainty import make_design
 
     sc = prep.scenario
+    if sc.uncertainty.runs > VALIDATE_MAX_RUNS:  # the study itself checks them before it runs
+        return [f"the {sc.uncertainty.runs} sampled runs are not checked here (more than {VALIDATE_MAX_RUNS}); "
+                f"simulate checks them before the first run"]
     params = study_params(sc, make_design(sc), prep.planner.path_mode)
     notes = []
     for j, c in enumerate(sc.controllers):

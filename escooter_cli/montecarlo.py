@@ -238,8 +238,9 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         res = bnd.evaluate(bound_inputs(p, s))
         for (q, fam, sup), r in res.items():
             b, ratio, viol = bound_columns(q, fam, sup)
-            cols[b] = r["total"]
-            cols[ratio] = r["ratio"]
+            # an untrusted run's bound is built from its own (untrusted) disturbance suprema
+            cols[b] = r["total"] if trusted.all() else np.where(trusted, r["total"], np.nan)
+            cols[ratio] = r["ratio"] if trusted.all() else np.where(trusted, r["ratio"], np.nan)
             # no verdict on a run whose numbers are not trustworthy (see status and step_check)
             cols[viol] = pd.array(np.where(r["available"] & trusted, r["violated"], None), dtype="boolean")
         cols["M_kgm2"] = M

@@ -491,3 +491,24 @@ def test_the_shipped_studies_pass_the_step_check():
         d.pop("uncertainty", None)
         prep = prepare(scenario_from_dict(d, base_dir=STUDIES))
         assert prep.step.trusted.all(), p.name
+
+
+def test_validate_checks_the_sampled_runs(cli, tmp_path):
+    d = straight(controllers=[pd_ctrl()],
+                 uncertainty={"runs": 40, "seed": 1, "reservoir": 0,
+                              "parameters": {"controllers.PD.kd": {"distribution": "uniform", "low": 80.0,
+                                                                   "high": 20000.0}}})
+    r = cli("validate", write_yaml(tmp_path / "s.yaml", d))
+    assert r.exit_code == 2 and "sampled runs (first: run" in r.output and "RK4 is unstable" in r.output
+
+
+def test_a_monte_carlo_study_with_failures_says_so_above_its_table(cli, tmp_path):
+    d = _nonfinite_mc(runs=30)
+    d["title"] = "TITLE"
+    r = _run(cli, tmp_path, d, "--workers", "1")
+    assert r.exit_code == 0, r.output
+    text = r.output
+    assert text.index("NOT COMPUTED:") < text.index("TITLE: 30 runs")
+    notes = (tmp_path / "out" / "mc_notes.txt").read_text().splitlines()
+    assert notes[0].startswith("NOT COMPUTED:")
+    assert pd.read_csv(tmp_path / "out" / "mc_summary.csv")["not_computed"].gt(0).all()
