@@ -284,9 +284,14 @@ def mc_envelope_figure(mc):
     return fig
 
 
+def _computed_runs(runs: pd.DataFrame) -> pd.DataFrame:
+    """The runs that are results: those not computed (non-finite states) are left out."""
+    return runs[runs["status"] != "not computed"] if "status" in runs else runs
+
+
 def mc_ecdf_figure(mc):
     """ECDF of measured max |theta| per controller, with ECDFs of the per-run bounds."""
-    runs = mc.runs
+    runs = _computed_runs(mc.runs)
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
@@ -345,7 +350,7 @@ def mc_convergence_figure(mc):
     """Running mean of max |theta| and running violation / fall probabilities with 95 % bands."""
     from .stats import Z95, wilson_interval
 
-    runs = mc.runs
+    runs = _computed_runs(mc.runs)
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
