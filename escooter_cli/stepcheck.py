@@ -8,8 +8,9 @@ eigen-component by the stability function
 
 so a decaying mode (Re lambda <= 0) stays bounded only where |R(lambda h)| <= 1. On the
 negative real axis that is -2.7853 <= lambda h <= 0 (the real root of x^3 + 4 x^2 + 12 x
-+ 24, where R returns to 1), on the imaginary axis |lambda h| <= 2 sqrt 2; a damped complex
-pole lies in between (about 2.6 at 135 degrees). Beyond the limit the numerical solution
++ 24, where R returns to 1), on the imaginary axis |lambda h| <= 2 sqrt 2; for damped complex
+poles the limit drops to 2.62 (least near 123 degrees from the positive real axis, damping
+ratio 0.54). Beyond the limit the numerical solution
 grows without bound although the exact one decays: the run then "falls" or turns
 non-finite for numerical reasons alone. Well inside the limit the step is still
 inaccurate from |lambda h| ~ 1 on: R(-1) = 0.375 against e^-1 = 0.368.
