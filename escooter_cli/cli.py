@@ -109,19 +109,34 @@ def _fmt(x, digits=4):
     return f"{x:.{digits}g}"
 
 
+def _not_computed_lines(s) -> list[str]:
+    """Lines stating the runs that are not results (non-finite states), for the top of a table."""
+    if "status" not in s:
+        return []
+    bad = s[s["status"] == "not computed"]
+    return [f"NOT COMPUTED: controller {r['controller']}: the state became non-finite at t = "
+            f"{r['nonfinite_time_s']:.4g} s, a numerical failure, not a fall; its row is not a result"
+            for _, r in bad.iterrows()]
+
+
 def print_summary(result) -> None:
     s = result.summary
+    for line in _not_computed_lines(s):
+        out_console.print(line, markup=False)
     table = Table(title=f"{result.scenario.title or 'simulation'}\nmeasured after the settle time")
     heads = ("controller", "settle\n[s]", "max |θ|\n[deg]", "at\n[s]", "max |θ'|\n[deg/s]",
              "peak |τ|\n[N m]", "RMS τ\n[N m]", "upright", "fell")
     for col in heads:
         table.add_column(escape(col), justify="left" if col == "controller" else "right")
     for _, r in s.iterrows():
+        failed = r.get("status") == "not computed"
+        peaks = ("-",) * 6 if failed else (
+            _fmt(r["theta_max_deg"]), _fmt(r["theta_max_time_s"]), _fmt(r["theta_dot_max_rad_s"] * 57.29577951308232),
+            _fmt(r["tau_peak_Nm"]), _fmt(r["tau_rms_Nm"]), None)
         table.add_row(
-            escape(r["controller"]), _fmt(r["settle_time_s"], 3), _fmt(r["theta_max_deg"]), _fmt(r["theta_max_time_s"]),
-            _fmt(r["theta_dot_max_rad_s"] * 57.29577951308232), _fmt(r["tau_peak_Nm"]), _fmt(r["tau_rms_Nm"]),
+            escape(r["controller"]), _fmt(r["settle_time_s"], 3), *peaks[:5],
             "stable" if r["upright_stable"] else "UNSTABLE",
-            f"{r['fall_time_s']:.3f} s" if r["fallen"] else "no",
+            "NOT COMPUTED" if failed else (f"{r['fall_time_s']:.3f} s" if r["fallen"] else "no"),
         )
     out_console.print(table)
     print_bounds(result.bounds)
@@ -150,6 +165,9 @@ def print_bounds(bounds) -> None:
         cells = []
         for fam in ("paper", "l1", "tight"):
             r = g[g["family"] == fam].iloc[0]
+            if str(r["verdict"]).startswith(("not computed", "not judged")):
+                cells.append(str(r["verdict"]).split(":")[0])
+                continue
             if pd_isna(r["bound"]):
                 cells.append("n/a")
                 continue
@@ -160,16 +178,19 @@ def print_bounds(bounds) -> None:
                       *cells)
     out_console.print(table)
     bad = post[post["violated"].fillna(False).astype(bool)]
+    untrusted = post["verdict"].astype(str).str.startswith(("not computed", "not judged"))
     if not bounds["violated"].fillna(False).astype(bool).any():
-        out_console.print("every bound held for every controller, with a posteriori and a priori suprema "
-                          "(bounds.csv)", markup=False)
+        what = "every judged bound held" if untrusted.any() else "every bound held for every controller"
+        out_console.print(f"{what}, with a posteriori and a priori suprema (bounds.csv)", markup=False)
     else:
         for _, r in bad.iterrows():
             q = "|theta|" if r["quantity"] == "theta" else "|theta_dot|"
             out_console.print(
                 f"VIOLATED: {r['controller']} {q} exceeds the {FAMILY_NAMES[r['family']]} bound: measured "
                 f"{r['measured']:.4g} {r['unit']} > {r['bound']:.4g} (ratio {r['ratio']:.3g})", markup=False)
-    na = post[post["bound"].isna()]
+    for _, r in post[untrusted].drop_duplicates(["controller"]).iterrows():
+        out_console.print(f"{r['controller']}: bounds {r['verdict']}", markup=False)
+    na = post[post["bound"].isna() & ~untrusted]
     for _, r in na.drop_duplicates(["controller", "family"]).iterrows():
         out_console.print(f"{r['controller']} {r['family']}: {r['verdict']}", markup=False)
     if (~post["assumptions_met"]).any():
@@ -192,6 +213,9 @@ def _pct(p: float) -> str:
 
 
 def print_montecarlo(mc) -> None:
+    top = [n for n in mc.notes if n.startswith("NOT COMPUTED")]
+    for note in top:  # a study with numerical failures says so before its numbers
+        out_console.print(note, markup=False)
     s = mc.summary.set_index(["controller", "metric"])
     table = Table(title=f"{mc.scenario.title or 'Monte Carlo'}: {mc.design.runs} runs "
                         f"(probabilities in per cent, with 95 % Wilson intervals)")
@@ -217,7 +241,8 @@ def print_montecarlo(mc) -> None:
                       prob(ctrl, "P(theta_dot_paper_post_violated)"), _fmt(q_th), _fmt(q_tau))
     out_console.print(table)
     for note in mc.notes:
-        out_console.print(f"note: {note}", markup=False)
+        if note not in top:
+            out_console.print(f"note: {note}", markup=False)
 
 
 def _progress_bar(what: str = "runs"):
@@ -401,6 +426,9 @@ def print_sizing(sizing) -> None:
 
 
 def print_recommendation(result) -> None:
+    top = [n for n in result.notes if n.startswith("NOT COMPUTED")]
+    for note in top:  # a study with numerical failures says so before its numbers
+        out_console.print(note, markup=False)
     t = result.table
     unstable = t[~t["upright_stable"]]
     for n, g in unstable.groupby("controller"):
@@ -425,7 +453,8 @@ def print_recommendation(result) -> None:
         else:
             out_console.print(f"{head}: {r['controller']}: none; {r['reason']}", markup=False)
     for note in result.notes:
-        out_console.print(f"note: {note}", markup=False)
+        if note not in top:
+            out_console.print(f"note: {note}", markup=False)
 
 
 @sweep_app.command("gains")
@@ -539,14 +568,60 @@ def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file."
             if hasattr(exc, "problems") and exc.source is None:
                 exc.source = str(scenario)
             raise
+        notes = []
+        if sc.uncertainty is not None:
+            notes = _validate_sampled_runs(prep)
         out_console.print(f"{scenario}: valid ({len(sc.controllers)} controller(s), {sc.n_steps} steps of "
                           f"{sc.time_step} s)", markup=False)
-        for c, info in zip(sc.controllers, prep.loops):
+        for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
             state = "stable" if info.stable else "UNSTABLE"
-            out_console.print(f"  {c.name}: {c.law}, K_eff = {info.k_eff:.4g} N m/rad ({state} upright), "
-                              f"settle time {info.settle_time:.3g} s", markup=False)
+            dl = prep.discrete[j]
+            loop = (f", discrete loop at {1.0 / dl.period:g} Hz: spectral radius {dl.spectral_radius:.6g}"
+                    if dl is not None and dl.stable is not None else "")
+            out_console.print(f"  {c.name}: {c.law}, K_eff = {info.k_eff:.4g} N m/rad ({state} upright{loop}), "
+                              f"settle time {info.settle_time:.3g} s, |lambda h| "
+                              f"{prep.step.lambda_h[j]:.3g} (RK4 stable up to {prep.step.largest_stable_step([j])[0]:.3g} s)",
+                              markup=False)
+        from .simulation import fall_angle_message
+
+        warnings = []
+        if abs(sc.initial.roll_deg) > sc.analysis.fall_angle_deg:
+            warnings.append(fall_angle_message(sc))
+        for j, c in enumerate(sc.controllers):
+            if not prep.step.accurate[j]:
+                warnings.append(f"controller {c.name}: the step check flags time_step {sc.time_step:g} s as "
+                                f"inaccurate (|lambda h| = {prep.step.lambda_h[j]:.3g} >= 1); its bounds will not "
+                                f"be judged; time_step <= {prep.step.accurate_step([j])[0]:.3g} s avoids it")
+        for msg in warnings + notes:
+            err_console.print(f"warning: {msg}", markup=False)
 
     run_guarded(body)
+
+
+#: sampled runs `escooter validate` draws and checks (model and step checks, no simulation)
+VALIDATE_MAX_RUNS = 200_000
+
+
+def _validate_sampled_runs(prep) -> list[str]:
+    """Draw a Monte Carlo scenario's design and check every sampled run as the study would
+    (model checks and step check; no simulation); returns the step-accuracy notes."""
+    from .montecarlo import study_params
+    from .simulation import accuracy_note
+    from .stepcheck import check_step
+    from .uncertainty import make_design
+
+    sc = prep.scenario
+    if sc.uncertainty.runs > VALIDATE_MAX_RUNS:  # the study itself checks them before it runs
+        return [f"the {sc.uncertainty.runs} sampled runs are not checked here (more than {VALIDATE_MAX_RUNS}); "
+                f"simulate checks them before the first run"]
+    params = study_params(sc, make_design(sc), prep.planner.path_mode)
+    notes = []
+    for j, c in enumerate(sc.controllers):
+        note = accuracy_note(c.name, check_step(params[j], sc.time_step), params[j], "sampled run",
+                             lambda i: f"run {i}")
+        if note:
+            notes.append(note)
+    return notes
 
 
 @app.command()
