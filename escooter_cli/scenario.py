@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator, model_serializer,
+                      model_validator)
 
 from .errors import ScenarioError
 
@@ -570,6 +571,126 @@ Distribution = Annotated[
 ]
 
 
+class SobolIndices(StrictModel):
+    """Variance-based sensitivity: first-order and total Sobol indices from a Saltelli design.
+
+    The study runs base_runs x (d + 2) runs for its d sampled (not fixed) parameters: two
+    base samples A and B (the halves of one scrambled Sobol sequence in 2 d dimensions) and,
+    for each parameter i, A with column i taken from B. It replaces `runs`; `plan` and
+    `replicates` do not apply. S1 and ST of max |theta|, max |theta_dot|, peak |tau| and
+    the fall indicator go to sensitivity.csv, with bootstrap 95 % intervals.
+    """
+
+    base_runs: int = F(..., "1", "N, the number of base samples: a power of two (the Sobol points keep their "
+                                 "balance only then), e.g. 512", ge=8, le=2**16)
+    bootstrap: int = F(1000, "1", "bootstrap resamples of the base samples for the 95 % intervals", ge=100,
+                       le=100_000)
+
+    @field_validator("base_runs")
+    @classmethod
+    def _power_of_two(cls, n: int) -> int:
+        if n & (n - 1):
+            lo = 1 << (n.bit_length() - 1)
+            raise ValueError(f"base_runs must be a power of two (the Sobol points keep their balance only then), "
+                             f"got {n}; use {lo} or {2 * lo}")
+        return n
+
+
+#: Per-run metrics a rare event can name: metric -> (unit of its threshold, meaning).
+RARE_METRICS: dict[str, tuple[str, str]] = {
+    "fall": ("", "the run falls: |theta| passes analysis.fall_angle_deg, or the state stops being finite"),
+    "theta_max_deg": ("deg", "max |theta| after the settle time"),
+    "theta_dot_max_deg_s": ("deg/s", "max |theta_dot| after the settle time"),
+    "tau_peak_Nm": ("N m", "peak |tau| over the run"),
+    **{f"{q}_{fam}_{sup}_ratio": ("1", f"measured max |{q}| / its {fam} bound (a {word} supremum)")
+       for q in ("theta", "theta_dot") for fam in ("paper", "l1", "tight")
+       for sup, word in (("post", "posteriori"), ("prior", "priori"))},
+}
+_RARE_STEMS = {"theta_max": "theta_max_deg", "theta_dot_max": "theta_dot_max_deg_s", "tau_peak": "tau_peak_Nm"}
+
+
+class RareEvent(StrictModel):
+    """One event: a fall, or a per-run metric above a threshold in the unit its name carries.
+
+    A run that falls exceeds every threshold. A bound ratio whose bound is not available in
+    a run (see bounds.csv) counts as exceeded there: without a bound there is no guarantee.
+    """
+
+    metric: str = Field(description=(
+        "fall: |theta| passes analysis.fall_angle_deg (or the state stops being finite); theta_max_deg: max |theta| "
+        "after the settle time [deg]; theta_dot_max_deg_s: max |theta_dot| after it [deg/s]; tau_peak_Nm: peak "
+        "|tau| [N m]; a bound ratio, measured peak / bound as the *_ratio columns of runs.csv: "
+        "theta[_dot]_{paper,l1,tight}_{post,prior}_ratio, e.g. theta_paper_post_ratio (above 1: the bound is "
+        "exceeded). A run that falls exceeds every threshold; a ratio whose bound is not available counts as "
+        "exceeded"))
+    above: float | None = F(None, "metric unit", "the threshold: the event is metric > above (deg, deg/s, N m or "
+                                                 "a ratio, as the metric's name says); omitted for fall", gt=0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _unit_in_the_name(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or not isinstance(data.get("metric"), str):
+            return data
+        m = data["metric"]
+        if m not in RARE_METRICS:
+            stem = next((s for s in sorted(_RARE_STEMS, key=len, reverse=True) if m == s or m.startswith(s + "_")),
+                        None)
+            if stem is not None:
+                want = _RARE_STEMS[stem]
+                raise ValueError(f"metric {m!r}: wrong unit; thresholds on {stem} are given in "
+                                 f"{RARE_METRICS[want][0]}: use metric {want}")
+            raise ValueError(f"unknown metric {m!r}; use fall, theta_max_deg, theta_dot_max_deg_s, tau_peak_Nm or a "
+                             f"bound ratio theta[_dot]_{{paper,l1,tight}}_{{post,prior}}_ratio")
+        unit = RARE_METRICS[m][0]
+        above = data.get("above")
+        if m == "fall":
+            if above is not None:
+                raise ValueError("metric fall takes no threshold (above): the fall angle is analysis.fall_angle_deg")
+        elif above is None:
+            raise ValueError(f"metric {m} needs a threshold: above: VALUE (in {unit})")
+        elif isinstance(above, str):
+            raise ValueError(f"above: give a plain number in {unit}, the unit of {m}, got {above!r}")
+        elif isinstance(above, (int, float)) and not isinstance(above, bool) and above <= 0:
+            raise ValueError(f"above: {above!r} {unit}: must be > 0; {RARE_METRICS[m][1]} is never negative, so "
+                             f"every run would exceed it")
+        return data
+
+    @property
+    def label(self) -> str:
+        """The event in words, e.g. ``theta_max_deg > 12``."""
+        return "fall" if self.metric == "fall" else f"{self.metric} > {self.above:g}"
+
+
+class RareEvents(StrictModel):
+    """Rare-event probabilities by subset simulation (Au and Beck 2001).
+
+    Each event of each controller gets its own estimate: runs_per_level runs sampled from
+    the distributions, then levels of intermediate thresholds, each reached by the top
+    conditional_probability share of the runs, whose next runs are Markov chains started
+    there. Reported: the probability, its coefficient of variation, a 95 % interval, the
+    runs used and every level. Sensor noise is not supported (every random input must be
+    part of the sampled state).
+    """
+
+    events: list[RareEvent] = Field(min_length=1, description="the events to estimate, e.g. {metric: fall} or "
+                                                               "{metric: theta_max_deg, above: 12}")
+    controllers: list[Name] | None = Field(None, description="controllers to estimate for (omitted: all)")
+    runs_per_level: int = F(2000, "1", "N, runs per level (the first level is plain Monte Carlo)", ge=100,
+                            le=1_000_000)
+    conditional_probability: float = F(0.1, "1", "p0: the share of a level's runs above its intermediate "
+                                                 "threshold, the seeds of the next level", ge=0.02, le=0.5)
+    max_levels: int = F(10, "1", "most levels; a threshold not reached within them is reported as below what the "
+                                 "runs resolve", ge=1, le=40)
+
+    @model_validator(mode="after")
+    def _whole_chains(self) -> "RareEvents":
+        chains = self.runs_per_level * self.conditional_probability
+        if abs(chains - round(chains)) > 1e-9 * chains or round(chains) < 10:
+            raise ValueError(f"runs_per_level x conditional_probability = {chains:g} must be a whole number of "
+                             f"Markov chains, at least 10")
+        return self
+
+
 class Uncertainty(StrictModel):
     """Monte Carlo over parameter and measurement errors (`escooter simulate` then samples runs).
 
@@ -580,7 +701,8 @@ class Uncertainty(StrictModel):
     factor when relative). Quantities are sampled independently.
     """
 
-    runs: int = F(1000, "1", "number of sampled runs", ge=1, le=10_000_000)
+    runs: int = F(1000, "1", "number of sampled runs (not with sobol_indices, whose design sets them)", ge=1,
+                  le=10_000_000)
     seed: int = F(0, "1", "seed of numpy's SeedSequence: same seed, same numbers", ge=0)
     plan: Literal["random", "latin_hypercube", "sobol"] = Field(
         "random", description="sampling plan: independent random, Latin hypercube or scrambled Sobol (scipy.stats.qmc)"
@@ -599,6 +721,35 @@ class Uncertainty(StrictModel):
     parameters: dict[str, Distribution] = Field(
         default_factory=dict, description="distribution of each uncertain quantity, by scenario key"
     )
+    sobol_indices: SobolIndices | None = Field(
+        None, description="first-order and total Sobol indices from a Saltelli design of base_runs x (d + 2) runs "
+                          "(replaces runs)")
+    rare_events: RareEvents | None = Field(
+        None, description="probabilities of rare events (falls, metrics above thresholds) by subset simulation, "
+                          "after the Monte Carlo runs")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _runs_or_sobol(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("sobol_indices") is not None and "runs" in data:
+            raise ValueError("runs cannot be given together with sobol_indices: the Saltelli design runs base_runs "
+                             "x (d + 2) runs for d sampled parameters; remove runs")
+        return data
+
+    @model_validator(mode="after")
+    def _something_to_sample(self) -> "Uncertainty":
+        sampled = [k for k, dist in self.parameters.items() if not isinstance(dist, FixedDist)]
+        for key, section in (("sobol_indices", self.sobol_indices), ("rare_events", self.rare_events)):
+            if section is not None and not sampled:
+                raise ValueError(f"{key} needs at least one sampled (not fixed) parameter")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _without_derived_runs(self, handler):
+        data = handler(self)
+        if self.sobol_indices is not None and isinstance(data, dict):
+            data.pop("runs", None)  # follows from base_runs; written, it would make the file invalid
+        return data
 
 
 
@@ -683,6 +834,20 @@ class Scenario(StrictModel):
                 msg = check_uncertain_key(key, names_set)
                 if msg:
                     problems.append(f"uncertainty.parameters.{key}: {msg}")
+            if u.rare_events is not None:
+                for name in u.rare_events.controllers or []:
+                    if name not in names_set:
+                        problems.append(f"uncertainty.rare_events.controllers: no controller named {name!r} "
+                                        f"(have {', '.join(sorted(names_set))})")
+                chosen = set(u.rare_events.controllers or names_set)
+                noisy = [f"controllers.{c.name}.measurement" for c in self.controllers
+                         if c.name in chosen and c.measurement.has_noise()]
+                noisy += [f"uncertainty.parameters.{k}" for k, dist in u.parameters.items() if "noise_std" in k
+                          and not (isinstance(dist, FixedDist) and dist.value == 0)]
+                if noisy:
+                    problems.append(f"uncertainty.rare_events: sensor noise ({', '.join(noisy)}) is not supported: "
+                                    f"subset simulation needs every random input in its sampled state; set the "
+                                    f"noise to zero or leave its controllers out (rare_events.controllers)")
         names = [c.name for c in self.controllers]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
