@@ -25,7 +25,8 @@ from .scenario import Scenario
 from .simulation import (RPM, SimulationResult, assumption_problems, bound_inputs, build_params, final_values,
                          noise_updates, prepare, simulate, tau_rms, timeseries_frame)
 from .chunks import Plan, Task, run_chunk
-from .uncertainty import Design, check_sampled_ranges, make_design, reservoir_runs, with_runs_and_seed
+from .uncertainty import (Design, check_runs_option, check_sampled_ranges, reservoir_runs, study_design,
+                          with_runs_and_seed)
 
 #: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
 NOISE_BUDGET = 64 * 2**20
@@ -152,17 +153,19 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     t0 = time.perf_counter()
     if scenario.uncertainty is None:
         raise SimulationError("the scenario has no uncertainty section: nothing to sample")
+    check_runs_option(scenario, runs)
     scenario = with_runs_and_seed(scenario, runs, seed)
     unc = scenario.uncertainty
     nominal = simulate(scenario)
     prep = nominal.prepared
     sc = prep.scenario
-    design = make_design(sc)
+    design = study_design(sc)
     params = study_params(sc, design, prep.planner.path_mode)
     every = int(round(unc.reservoir_interval / sc.time_step))
     reservoir = reservoir_runs(design.seed, design.runs, unc.reservoir)
     executor = executor or SerialExecutor()
-    tasks = make_tasks(batch_plan(prep.grid, params, design.seed, every), params, reservoir, chunk_size, executor)
+    tasks = make_tasks(batch_plan(prep.grid, params, design.seed, every), params, reservoir, chunk_size, executor,
+                       run_ids=design.noise_runs)
     done = [0]
 
     def on_done(i, res):
@@ -177,6 +180,10 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
         raise SimulationError(f"the executor returned {got} of {design.runs} runs; refusing to write a partial study")
     summary = np.concatenate([r.summary for r in results], axis=0)     # (runs, n_ctrl, N_SUMMARY)
     mc = _assemble(sc, design, params, summary, results, reservoir, nominal, every)
+    if design.saltelli is not None:
+        from .sobol import add_sobol_indices
+
+        add_sobol_indices(mc)
     mc.wall_time_s = time.perf_counter() - t0
     mc.workers = getattr(executor, "workers", 1)
     return mc

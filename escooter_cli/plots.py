@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Callable
 
@@ -384,11 +385,119 @@ def mc_sensitivity_figure(mc):
     return fig
 
 
+SOBOL_OUTPUTS = (("theta_max_rad", "max |theta|"), ("theta_dot_max_rad_s", "max |theta_dot|"),
+                 ("tau_peak_Nm", "peak |tau|"), ("fallen", "fall indicator"))
+
+
+def mc_sobol_figure(mc):
+    """First-order (S1) and total (ST) Sobol indices with their 95 % intervals, per
+    controller and output; estimates below 0 drawn as estimated, hatched."""
+    sens = mc.sensitivity
+    if "S1" not in sens.columns:
+        return None
+    names = [c.name for c in mc.scenario.controllers if c.name in set(sens["controller"])]
+    if not names:
+        return None
+    n_in = int(sens.groupby("controller")["input"].nunique().max())
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(len(names), len(SOBOL_OUTPUTS), figsize=(16, (0.5 * n_in + 1.3) * len(names) + 1.0),
+                                 squeeze=False, sharey="row")
+        negative = False
+        for row, n in zip(axes, names):
+            g = sens[sens["controller"] == n]
+            inputs = list(dict.fromkeys(g["input"]))
+            y = np.arange(len(inputs))[::-1]
+            for ax, (out, label) in zip(row, SOBOL_OUTPUTS):
+                s = g[g["output"] == out].set_index("input").reindex(inputs)
+                ax.set_title(f"{n}: {label}")
+                ax.axvline(0, color="k", lw=0.6)
+                if s["S1"].isna().all():
+                    note = str(s["sobol_note"].dropna().iloc[0]) if s["sobol_note"].notna().any() else "not computed"
+                    ax.text(0.5, 0.5, textwrap.fill(note, 34), transform=ax.transAxes, ha="center", va="center",
+                            fontsize=8)
+                    ax.set_xlim(-0.1, 1.05)
+                else:
+                    for off, col, colour, lab in ((0.18, "S1", "tab:blue", "S1 (first order)"),
+                                                  (-0.18, "ST", "tab:orange", "ST (total)")):
+                        v = s[col].to_numpy(float)
+                        lo, hi = s[f"{col}_low"].to_numpy(float), s[f"{col}_high"].to_numpy(float)
+                        err = np.vstack([np.maximum(v - lo, 0.0), np.maximum(hi - v, 0.0)])
+                        bars = ax.barh(y + off, v, height=0.34, xerr=err, color=colour, alpha=0.8, capsize=2,
+                                       label=lab, error_kw={"lw": 0.8})
+                        for b, val in zip(bars, v):
+                            if val < 0:
+                                b.set_hatch("////")
+                                b.set_edgecolor("k")
+                                negative = True
+                    lo = float(np.nanmin(s[["S1_low", "ST_low"]].to_numpy(float)))
+                    hi = float(np.nanmax(s[["S1_high", "ST_high"]].to_numpy(float)))
+                    ax.set_xlim(min(-0.05, lo - 0.03), max(1.0, hi + 0.03))
+                ax.set_xlabel("Sobol index [-]")
+                ax.set_yticks(y, [lab.replace(f"controllers.{n}.", "") for lab in inputs], fontsize=7)
+            row[0].legend(loc="lower right", fontsize=7)
+        runs = mc.design.runs
+        base = mc.design.saltelli.base_runs if mc.design.saltelli is not None else runs
+        title = (f"Sobol indices from {base} base samples ({runs} runs); bars: BCa bootstrap 95 % intervals; "
+                 f"a fall enters max |theta| at the fall angle")
+        if negative:
+            title += "\nhatched: estimated below 0, shown as estimated (an effect too small to resolve)"
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+    return fig
+
+
+def rare_event_figure(rare):
+    """P(metric > b) at every level of each subset simulation, the estimate and its 95 %
+    interval at the event's threshold; one panel per event."""
+    lev, tab = rare.levels, rare.table
+    if tab.empty:
+        return None
+    events = list(dict.fromkeys(tab["event"]))
+    names = list(dict.fromkeys(tab["controller"]))
+    colors = controller_colors([c.name for c in rare.scenario.controllers])
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, len(events), figsize=(5.6 * len(events), 4.4), squeeze=False)
+        for ax, ev in zip(axes[0], events):
+            for n in names:
+                g = lev[(lev["controller"] == n) & (lev["event"] == ev)].sort_values("level")
+                r = tab[(tab["controller"] == n) & (tab["event"] == ev)].iloc[0]
+                inter = g[~g["final"].astype(bool)]
+                ax.plot(inter["threshold"], inter["probability"], "o-", color=colors[n], ms=4, lw=1.0,
+                        label=f"{n}: levels")
+                if r["resolved"]:
+                    p = r["probability"]
+                    ax.errorbar([r["threshold"]], [p], yerr=[[p - r["ci_low"]], [r["ci_high"] - p]], fmt="s",
+                                color=colors[n], capsize=4, ms=6,
+                                label=f"{n}: P = {p:.3g} [{r['ci_low']:.3g}, {r['ci_high']:.3g}]")
+                    if len(inter):
+                        ax.plot([inter["threshold"].iloc[-1], r["threshold"]], [inter["probability"].iloc[-1], p],
+                                ":", color=colors[n], lw=1.0)
+                else:
+                    ax.plot([r["threshold"]], [r["probability_below"]], "v", color=colors[n], ms=8,
+                            label=f"{n}: P < {r['probability_below']:.3g} (not resolved)")
+                ax.axvline(r["threshold"], color="0.4", lw=0.8, ls="--")
+            ax.set_yscale("log")
+            ax.set_xlabel(str(lev[lev["event"] == ev]["quantity"].iloc[0]))
+            ax.set_ylabel("probability of exceeding [-]")
+            ax.set_title(f"P({ev})", fontsize=9)
+            ax.legend(fontsize=7, loc="lower left")
+        per = int(tab["runs_per_level"].iloc[0])
+        fig.suptitle(f"Subset simulation, {per} runs per level: each level's threshold and P(metric > it); "
+                     f"dashed: the event's threshold", fontsize=10)
+        fig.tight_layout()
+    return fig
+
+
+def rare_figures(rare, stem_dir: Path, formats=("png",), register=None) -> list[str]:
+    fig = rare_event_figure(rare)
+    return save(fig, stem_dir / "rare_events", formats, register) if fig is not None else []
+
+
 def montecarlo_figures(mc, stem_dir: Path, formats=("png",), register=None) -> list[str]:
     files = simulation_figures(mc.nominal, stem_dir, formats, register)
     for name, make in (("mc_envelope", mc_envelope_figure), ("mc_max_roll_ecdf", mc_ecdf_figure),
                        ("mc_measured_vs_bound", mc_scatter_figure), ("mc_convergence", mc_convergence_figure),
-                       ("mc_sensitivity", mc_sensitivity_figure)):
+                       ("mc_sensitivity", mc_sensitivity_figure), ("mc_sobol", mc_sobol_figure)):
         fig = make(mc)
         if fig is not None:
             files += save(fig, stem_dir / name, formats, register)

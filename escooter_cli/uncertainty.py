@@ -8,7 +8,10 @@ Every random number of a study descends from one ``numpy.random.SeedSequence(see
   is exactly ``SeedSequence(seed).spawn(2)[1].spawn(runs)[run].spawn(n)[controller]``, so a
   worker can rebuild any run's stream without the others;
 * the choice of the runs whose time series are kept: child ``(2,)``;
-* the noise of the nominal run (and of a noisy scenario without uncertainty): ``(3, controller)``.
+* the noise of the nominal run (and of a noisy scenario without uncertainty): ``(3, controller)``;
+* a Saltelli design for Sobol indices: child ``(4,)`` (its bootstrap: ``(4, 1)``); its rows
+  draw their noise from the streams of their base sample (see :func:`saltelli_design`);
+* the subset simulations of rare events: ``(5, controller, event)``.
 
 The same scenario and seed therefore give the same numbers on any number of workers and
 for any chunk size.
@@ -28,7 +31,7 @@ from .errors import ScenarioError
 from .scenario import (FixedDist, LogNormalDist, NormalDist, Scenario, TruncatedNormalDist, UniformDist,
                        field_limits, key_field)
 
-DESIGN_KEY, RESERVOIR_KEY = 0, 2
+DESIGN_KEY, RESERVOIR_KEY, SALTELLI_KEY, RARE_KEY = 0, 2, 4, 5
 
 
 @dataclass(frozen=True)
@@ -88,6 +91,22 @@ def replicate_sizes(runs: int, replicates: int) -> np.ndarray:
     return np.array([base + (1 if r < extra else 0) for r in range(replicates)])
 
 
+@dataclass(frozen=True)
+class Saltelli:
+    """Where the rows of a Saltelli design come from (:func:`saltelli_design`).
+
+    Rows are in blocks of ``base_runs``: A, B, then AB_1 ... AB_d (A with column i from B).
+    """
+
+    base_runs: int
+    block: np.ndarray        # (runs,) 0: A, 1: B, 2 + i: AB_i
+    base: np.ndarray         # (runs,) base sample k of the row
+
+    def rows(self, block: int) -> np.ndarray:
+        """Row indices of one block, ordered by base sample."""
+        return np.arange(block * self.base_runs, (block + 1) * self.base_runs)
+
+
 @dataclass
 class Design:
     """The sampled values of every run (drawn once, for all runs)."""
@@ -102,6 +121,8 @@ class Design:
     replicate: np.ndarray    # (runs,) replicate index
     n_replicates: int
     warnings: list[str]
+    noise_runs: np.ndarray | None = None   # (runs,) noise stream of each row; None: the row's own index
+    saltelli: Saltelli | None = None       # the layout of a Saltelli design
 
     def per_controller(self, name: str):
         """values and factors dicts for :func:`escooter_cli.simulation.build_params`."""
@@ -156,6 +177,81 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
         values[:, j] = inverse_cdf(dim.dist, u[:, j])
     replicate = np.repeat(np.arange(R), sizes)
     return Design(runs, seed, unc.plan, dims, fixed, u, values, replicate, R, notes)
+
+
+def saltelli_layout(u_a: np.ndarray, u_b: np.ndarray) -> tuple[np.ndarray, Saltelli, np.ndarray]:
+    """Rows of a Saltelli design from two base samples u_a, u_b (N, d) of the unit cube.
+
+    Returns the (N (d + 2), d) points (blocks A, B, AB_1 ... AB_d; AB_i is A with column i
+    from B), their layout, and each row's noise stream: A_k and every AB_i,k use stream k,
+    B_k uses stream N + k. The total index of input i compares A with AB_i, which must
+    differ in input i alone, noise included; the first-order estimator correlates B with
+    AB_i, which must share input i alone: were B's noise that of A, it would estimate
+    S_i plus the interaction of input i with the noise.
+    """
+    n, d = u_a.shape
+    blocks = [u_a, u_b]
+    for i in range(d):
+        ab = u_a.copy()
+        ab[:, i] = u_b[:, i]
+        blocks.append(ab)
+    u = np.concatenate(blocks, axis=0)
+    block = np.repeat(np.arange(d + 2), n)
+    base = np.tile(np.arange(n), d + 2)
+    noise_runs = np.where(block == 1, n + base, base)
+    return u, Saltelli(n, block, base), noise_runs
+
+
+def saltelli_design(scenario: Scenario, seed: int | None = None) -> Design:
+    """The Saltelli design of ``uncertainty.sobol_indices``: N (d + 2) runs for d sampled keys.
+
+    A and B are the two halves of one scrambled Sobol sequence in 2 d dimensions (Saltelli
+    et al. 2010, sec. 5: uncorrelated, and better spread than two independent draws), N a
+    power of two so that the points keep their balance.
+    """
+    unc = scenario.uncertainty
+    seed = int(seed if seed is not None else unc.seed)
+    dims, fixed = dimensions(scenario)
+    d, n = len(dims), int(unc.sobol_indices.base_runs)
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SALTELLI_KEY,)))
+    ab = qmc.Sobol(d=2 * d, scramble=True, rng=rng).random(n)
+    u, layout, noise_runs = saltelli_layout(ab[:, :d], ab[:, d:])
+    values = np.empty_like(u)
+    for j, dim in enumerate(dims):
+        values[:, j] = inverse_cdf(dim.dist, u[:, j])
+    runs = u.shape[0]
+    return Design(runs, seed, "saltelli", dims, fixed, u, values, np.zeros(runs, dtype=np.int64), 1, [],
+                  noise_runs=noise_runs, saltelli=layout)
+
+
+def study_design(scenario: Scenario) -> Design:
+    """The design of a Monte Carlo study: a Saltelli design with ``sobol_indices``, else :func:`make_design`."""
+    if scenario.uncertainty.sobol_indices is not None:
+        return saltelli_design(scenario)
+    return make_design(scenario)
+
+
+def check_runs_option(scenario: Scenario, runs: int | None) -> None:
+    """Refuse --runs for a scenario whose runs follow from its Saltelli design."""
+    unc = scenario.uncertainty
+    if runs is None or unc is None or unc.sobol_indices is None:
+        return
+    d = len(dimensions(scenario)[0])
+    n = unc.sobol_indices.base_runs
+    raise ScenarioError([("--runs", f"cannot be combined with uncertainty.sobol_indices, whose design runs "
+                                    f"base_runs x (d + 2) = {n} x {d + 2} = {n * (d + 2)} runs; change base_runs "
+                                    f"instead")])
+
+
+def from_standard_normal(dist, z: np.ndarray) -> np.ndarray:
+    """Map standard-normal points to the distribution (the isoprobabilistic transform of
+    subset simulation); exact for normal and lognormal, through Phi(z) for the others."""
+    z = np.asarray(z, float)
+    if isinstance(dist, NormalDist):
+        return dist.mean + dist.std * z
+    if isinstance(dist, LogNormalDist):
+        return dist.median * np.exp(dist.sigma * z)
+    return inverse_cdf(dist, stats.norm.cdf(z))
 
 
 def with_runs_and_seed(scenario: Scenario, runs: int | None, seed: int | None) -> Scenario:
