@@ -193,7 +193,9 @@ def _pct(p: float) -> str:
 
 def print_montecarlo(mc) -> None:
     s = mc.summary.set_index(["controller", "metric"])
-    table = Table(title=f"{mc.scenario.title or 'Monte Carlo'}: {mc.design.runs} runs "
+    # a Saltelli design's summary is over its 2N independent rows of A and B
+    n_runs = mc.design.runs if mc.design.saltelli is None else f"{2 * mc.design.saltelli.base_runs} (A and B)"
+    table = Table(title=f"{mc.scenario.title or 'Monte Carlo'}: {n_runs} runs "
                         f"(probabilities in per cent, with 95 % Wilson intervals)")
     heads = ("controller", "P(fall)\n[%]", "P(|θ| > paper)\n[%]", "P(|θ| > L1)\n[%]", "P(|θ| > tight)\n[%]",
              "P(|θ'| > Lemma 1)\n[%]", "max |θ| q95\n[deg]", "peak |τ| q95\n[N m]")
@@ -218,6 +220,82 @@ def print_montecarlo(mc) -> None:
     out_console.print(table)
     for note in mc.notes:
         out_console.print(f"note: {note}", markup=False)
+
+
+def announce_study(sc, total: int) -> None:
+    """Say before the runs start what a Saltelli design costs."""
+    unc = sc.uncertainty
+    if unc.sobol_indices is not None:
+        d = total // unc.sobol_indices.base_runs - 2
+        out_console.print(f"Sobol indices: {unc.sobol_indices.base_runs} base samples x ({d} sampled inputs + 2) = "
+                          f"{total:,} runs", markup=False)
+
+
+def _cell(v, lo, hi) -> str:
+    import math
+
+    if v is None or not math.isfinite(v):
+        return "-"
+    return f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def print_sobol(mc) -> None:
+    """S1 and ST with their 95 % intervals, per controller: inputs by rows, outputs by columns."""
+    s = mc.sensitivity
+    if "S1" not in s.columns:
+        return
+    labels = {"theta_max_rad": "max |θ|", "theta_dot_max_rad_s": "max |θ'|", "tau_peak_Nm": "peak |τ|",
+              "fallen": "fall"}
+    for ctrl in dict.fromkeys(s["controller"]):
+        g = s[s["controller"] == ctrl]
+        # outputs without a single index (no run fell) are said in a line below, not as a column
+        outs = [o for o in labels if g.loc[g["output"] == o, "S1"].notna().any()]
+        table = Table(title=f"{ctrl}: Sobol indices S1 / ST [95 % interval] ({mc.design.saltelli.base_runs} base "
+                            f"samples, {mc.design.runs} runs)")
+        table.add_column("input")
+        for o in outs:
+            table.add_column(escape(labels[o]), justify="right")
+        for inp in dict.fromkeys(g["input"]):
+            cells = []
+            for o in outs:
+                r = g[(g["output"] == o) & (g["input"] == inp)]
+                if r.empty or not np.isfinite(r["S1"].iloc[0]):
+                    cells.append("-")
+                    continue
+                r = r.iloc[0]
+                cells.append(f"S1 {_cell(r['S1'], r['S1_low'], r['S1_high'])}\n"
+                             f"ST {_cell(r['ST'], r['ST_low'], r['ST_high'])}")
+            table.add_row(escape(inp.replace(f"controllers.{ctrl}.", "")), *cells)
+        out_console.print(table)
+        notes = g[g["sobol_note"].fillna("").str.len() > 0]
+        for o, gg in notes.groupby("output", sort=False):
+            if gg["S1"].isna().all():
+                out_console.print(f"{ctrl} {labels.get(o, o)}: {gg['sobol_note'].iloc[0]}", markup=False)
+        neg = g[g["S1"] < 0]
+        if not neg.empty:
+            out_console.print(f"{ctrl}: {len(neg)} S1 estimate(s) below 0, shown as estimated (an effect too small "
+                              f"for the base samples to resolve; see sobol_note in sensitivity.csv)", markup=False)
+
+
+def print_rare_events(rare) -> None:
+    """The rare-event estimates: probability, coefficient of variation, interval, runs, levels."""
+    if rare is None:
+        return
+    t = rare.table
+    table = Table(title=f"rare events by subset simulation ({int(t['runs_per_level'].iloc[0])} runs per level)")
+    for h in ("controller", "event", "P", "CoV", "95 % interval", "runs", "levels (thresholds)"):
+        table.add_column(escape(h), justify="left" if h in ("controller", "event", "levels (thresholds)") else "right")
+    for _, r in t.iterrows():
+        if r["resolved"]:
+            p, cov, ci = f"{r['probability']:.3g}", f"{r['cov']:.2f}", f"{r['ci_low']:.3g} - {r['ci_high']:.3g}"
+        else:
+            p, cov, ci = f"< {r['probability_below']:.3g}", "-", "not resolved"
+        unit = "" if r["threshold_unit"] == "1" else f" {r['threshold_unit']}"
+        table.add_row(escape(r["controller"]), escape(r["event"]), p, cov, ci, f"{r['runs']:,}",
+                      escape(f"{r['levels']}: {r['intermediate_thresholds'] or '-'}{unit}"))
+    out_console.print(table)
+    for _, r in t[~t["resolved"].astype(bool)].iterrows():
+        out_console.print(f"{r['controller']} {r['event']}: {r['note']}", markup=False)
 
 
 def _progress_bar(what: str = "runs"):
@@ -293,14 +371,16 @@ def simulate(
                               markup=False)
             return
         from .executor import make_executor
-        from .montecarlo import run_montecarlo
-        from .uncertainty import with_runs_and_seed
+        from .study import design_runs, run_study
+        from .uncertainty import check_runs_option, with_runs_and_seed
 
+        check_runs_option(sc, runs)
         sc = with_runs_and_seed(sc, runs, seed)  # checked before any worker starts
+        total = design_runs(sc, runs)
+        announce_study(sc, total)
 
         executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
-        total = runs if runs is not None else sc.uncertainty.runs
-        mc = _run_with_progress(executor, "runs", total, lambda progress: run_montecarlo(
+        mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
             sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
         with outputs.output_dir(target, force) as od:
             write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
@@ -309,16 +389,28 @@ def simulate(
             od.write_csv("sensitivity.csv", mc.sensitivity)
             od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
             plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+            extra = {}
+            if rare is not None:
+                od.write_csv("rare_events.csv", rare.table)
+                od.write_csv("rare_levels.csv", rare.levels)
+                plots.rare_figures(rare, od.tmp, formats, od.path)
+                extra["rare_event_runs"] = rare.runs
+            if mc.design.saltelli is not None:
+                extra["sobol_base_runs"] = mc.design.saltelli.base_runs
             od.commit(outputs.base_manifest(
                 "simulate", scenario, started, mode="montecarlo", runs=mc.design.runs, seed=mc.design.seed,
                 plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
                 reservoir_runs=int(mc.reservoir.size),
-                controllers=[c.name for c in mc.scenario.controllers]))
+                controllers=[c.name for c in mc.scenario.controllers], **extra))
         print_summary(mc.nominal)
         print_montecarlo(mc)
-        out_console.print(f"{mc.design.runs} runs in {mc.wall_time_s:.1f} s on {mc.workers} worker(s); wrote "
-                          f"{target}/ (runs.csv, mc_summary.csv, sensitivity.csv, timeseries.csv, figures, "
-                          f"manifest.json)", markup=False)
+        print_sobol(mc)
+        print_rare_events(rare)
+        rare_files = ", rare_events.csv, rare_levels.csv" if rare is not None else ""
+        rare_runs = f" and {rare.runs} rare-event runs" if rare is not None else ""
+        out_console.print(f"{mc.design.runs} runs{rare_runs} in {mc.wall_time_s + (rare.wall_time_s if rare else 0):.1f}"
+                          f" s on {mc.workers} worker(s); wrote {target}/ (runs.csv, mc_summary.csv, sensitivity.csv"
+                          f"{rare_files}, timeseries.csv, figures, manifest.json)", markup=False)
 
     run_guarded(body)
 
