@@ -24,14 +24,17 @@ from __future__ import annotations
 
 import base64
 import csv
+import hashlib
 import html
 import io
+import itertools
 import json
 import math
 import os
 import re
 import shutil
 import struct
+import zlib
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -42,7 +45,7 @@ import pandas as pd
 import yaml
 
 from . import __version__
-from .errors import OutputError
+from .errors import OutputError, ScenarioError
 from .outputs import FORMAT_VERSION, MANIFEST, TOOL, temp_sibling
 
 DEG = math.pi / 180.0
@@ -229,6 +232,7 @@ class Figure:
     height: int = 0
     number: int = 0
     md_name: str = ""
+    data: bytes = b""  # the file's content as read and checked when the study was loaded
 
 
 @dataclass
@@ -267,6 +271,16 @@ def P(*parts: Inline, cls: str = "") -> Para:
 
 
 @dataclass
+class Image:
+    """A figure file of a study, read and checked once: the report embeds these bytes."""
+
+    path: Path
+    data: bytes
+    width: int
+    height: int
+
+
+@dataclass
 class Study:
     path: Path
     manifest: dict
@@ -274,7 +288,7 @@ class Study:
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     scenario: dict | None = None
     texts: dict[str, str] = field(default_factory=dict)
-    images: dict[str, tuple[Path, int, int]] = field(default_factory=dict)
+    images: dict[str, Image] = field(default_factory=dict)
 
     @property
     def title(self) -> str:
@@ -335,6 +349,8 @@ def _read_manifest(d: Path) -> dict:
         raise _fail(p, f"cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
     except ValueError as exc:
         raise _fail(p, f"is not valid JSON ({exc}); not a readable escooter study output") from None
+    except RecursionError:
+        raise _fail(p, "is nested too deeply; not a readable escooter study output") from None
     if not isinstance(data, dict) or data.get("tool") != TOOL:
         tool = data.get("tool") if isinstance(data, dict) else None
         raise _fail(p, f"not written by escooter (tool: {tool!r}); not an escooter study output")
@@ -352,7 +368,57 @@ def _read_manifest(d: Path) -> dict:
     outside = [f for f in files or [] if f in ("", ".", "..") or "/" in f or "\\" in f]
     if outside:
         raise _fail(p, f"files names {outside[0]!r}, not a file of this directory")
+    _check_manifest_fields(p, data)
     return data
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _check_manifest_fields(p: Path, m: dict) -> None:
+    """The manifest entries the report computes with have the types escooter writes."""
+    names = m.get("controllers")
+    if names is not None:
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) and n for n in names):
+            raise _fail(p, f"controllers is {_short(names)}, not a list of controller names")
+        twice = [n for n in dict.fromkeys(names) if names.count(n) > 1]
+        if twice:
+            raise _fail(p, f"controllers names {twice[0]!r} twice")
+    for key, least in (("runs", 1), ("reservoir_runs", 0), ("workers", 1)):
+        v = m.get(key)
+        if v is not None and (not _is_int(v) or v < least):
+            raise _fail(p, f"{key} is {_short(v)}, not a whole number of at least {least}")
+    seed = m.get("seed")
+    if seed is not None and not _is_int(seed):
+        raise _fail(p, f"seed is {_short(seed)}, not a whole number")
+    for key in ("kind", "mode", "sweep_kind", "key", "plan", "command", "created_utc", "tool_version",
+                "scenario_file", "scenario_sha256", "platform"):
+        v = m.get(key)
+        if v is not None and not isinstance(v, str):
+            raise _fail(p, f"{key} is {_short(v)}, not a text")
+    for key in ("wall_time_s", "simulation_wall_time_s"):
+        v = m.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise _fail(p, f"{key} is {_short(v)}, not a number")
+    versions = m.get("versions")
+    if versions is not None and not isinstance(versions, dict):
+        raise _fail(p, f"versions is {_short(versions)}, not a mapping of library versions")
+    axes = m.get("axes")
+    if axes is not None:
+        if not isinstance(axes, dict) or not axes:
+            raise _fail(p, f"axes is {_short(axes)}, not a mapping of grid values")
+        for k, vals in axes.items():
+            if (not isinstance(vals, list) or not vals or
+                    not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                            for v in vals)):
+                raise _fail(p, f"axes.{k} is {_short(vals)}, not a list of grid values")
+
+
+def _short(v: Any) -> str:
+    """A value as it appears in a message: its repr, cut to a readable length."""
+    r = repr(v)
+    return r if len(r) <= 40 else r[:37] + "..."
 
 
 def _study_kind(d: Path, m: dict) -> str:
@@ -422,16 +488,94 @@ def _read_csv(d: Path, name: str) -> pd.DataFrame:
     return frame
 
 
-def _png_size(p: Path) -> tuple[int, int]:
+# channels per PNG colour type, and the bit depths each allows (PNG specification, section 11.2.2)
+PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
+PNG_DEPTHS = {0: (1, 2, 4, 8, 16), 2: (8, 16), 3: (1, 2, 4, 8), 4: (8, 16), 6: (8, 16)}
+# Adam7 passes: (first column, first row, column step, row step)
+ADAM7 = ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2), (0, 1, 1, 2))
+MAX_IMAGE_BYTES = 256 * 2**20  # decoded size refused beyond this: a figure, not a decompression bomb
+
+
+def _png_rows(width: int, height: int, bits_per_pixel: int, interlaced: bool) -> list[tuple[int, int]]:
+    """(rows, bytes per row without the filter byte) of each (sub-)image of the scanline data."""
+    if not interlaced:
+        return [(height, (width * bits_per_pixel + 7) // 8)]
+    out = []
+    for x0, y0, dx, dy in ADAM7:
+        w, h = (width - x0 + dx - 1) // dx, (height - y0 + dy - 1) // dy
+        if w > 0 and h > 0:
+            out.append((h, (w * bits_per_pixel + 7) // 8))
+    return out
+
+
+def decode_png(p: Path) -> tuple[bytes, int, int]:
+    """Read a PNG file and check that it decodes; return (its bytes, width, height).
+
+    Every chunk is checked against its CRC, the chunks must run from IHDR to IEND with
+    nothing after it, and the image data is decompressed in full: it must hold exactly the
+    scanlines the header announces, each with a valid filter type. A file cut short, with a
+    damaged or random body, or of another format raises :class:`OutputError`, so that the
+    report never embeds an image a browser would show as broken.
+    """
     try:
-        with p.open("rb") as fh:
-            head = fh.read(24)
+        data = p.read_bytes()
     except OSError as exc:
         raise _fail(p, f"cannot be read ({exc.strerror or exc})") from None
-    if len(head) < 24 or not head.startswith(PNG_MAGIC) or head[12:16] != b"IHDR":
+    if not data.startswith(PNG_MAGIC):
         raise _fail(p, "not a PNG image (corrupt figure)")
-    w, h = struct.unpack(">II", head[16:24])
-    return int(w), int(h)
+    pos, header, idat, plte, ended = len(PNG_MAGIC), None, [], False, False
+    while not ended:
+        if pos + 8 > len(data):
+            raise _fail(p, "corrupt PNG image: the file was cut short (no end chunk)")
+        length, ctype = struct.unpack(">I4s", data[pos:pos + 8])
+        end = pos + 12 + length
+        if end > len(data):
+            raise _fail(p, "corrupt PNG image: the file was cut short (a chunk is incomplete)")
+        body = data[pos + 8:pos + 8 + length]
+        name = ctype.decode("latin-1")
+        if zlib.crc32(ctype + body) != struct.unpack(">I", data[end - 4:end])[0]:
+            raise _fail(p, f"corrupt PNG image: checksum of chunk {name!r} does not match its content")
+        if header is None and ctype != b"IHDR":
+            raise _fail(p, "corrupt PNG image: it does not begin with its header chunk")
+        if ctype == b"IHDR":
+            if header is not None or length != 13:
+                raise _fail(p, "corrupt PNG image: bad header chunk")
+            header = struct.unpack(">IIBBBBB", body)
+        elif ctype == b"PLTE":
+            plte = True
+        elif ctype == b"IDAT":
+            idat.append(body)
+        elif ctype == b"IEND":
+            ended = True
+        pos = end
+    if pos != len(data):
+        raise _fail(p, f"corrupt PNG image: {len(data) - pos} bytes after its end chunk")
+    width, height, depth, colour, compression, filtering, interlace = header
+    if (width == 0 or height == 0 or colour not in PNG_DEPTHS or depth not in PNG_DEPTHS[colour]
+            or compression != 0 or filtering != 0 or interlace not in (0, 1) or (colour == 3 and not plte)):
+        raise _fail(p, f"corrupt PNG image: header {width} x {height}, bit depth {depth}, colour type {colour}, "
+                       f"interlace {interlace} is not a valid image")
+    rows = _png_rows(width, height, depth * PNG_CHANNELS[colour], bool(interlace))
+    expected = sum(h * (1 + n) for h, n in rows)
+    if expected > MAX_IMAGE_BYTES:
+        raise _fail(p, f"PNG image of {width} x {height} pixels is too large to embed")
+    if not idat:
+        raise _fail(p, "corrupt PNG image: no image data")
+    z = zlib.decompressobj()
+    try:
+        raw = z.decompress(b"".join(idat), expected + 1)
+    except zlib.error as exc:
+        raise _fail(p, f"corrupt PNG image: the image data does not decompress ({exc})") from None
+    if not z.eof or z.unused_data or len(raw) != expected:
+        raise _fail(p, f"corrupt PNG image: the image data holds {len(raw)}{'+' if not z.eof else ''} bytes, "
+                       f"the header announces {expected}")
+    at = 0
+    for h, n in rows:
+        for _ in range(h):
+            if raw[at] > 4:
+                raise _fail(p, f"corrupt PNG image: scanline filter type {raw[at]} (0 to 4 exist)")
+            at += 1 + n
+    return data, int(width), int(height)
 
 
 def load_study(d: Path) -> Study:
@@ -453,18 +597,7 @@ def load_study(d: Path) -> Study:
         # optional tables (sizing.csv) and ones added by newer engines: read when listed
         if name.lower().endswith(".csv") and name not in st.tables and name not in SKIP_TABLES:
             st.tables[name] = _read_csv(d, name)
-    p = d / "scenario.resolved.yaml"
-    if p.is_file():
-        try:
-            data = yaml.safe_load(p.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise _fail(p, f"unreadable ({first})") from None
-        if not isinstance(data, dict):
-            raise _fail(p, "not a scenario (expected a mapping)")
-        st.scenario = data
-    else:
-        raise _fail(p, "missing (every study output has it); the directory is incomplete")
+    st.scenario = _read_scenario(d)
     note = NOTES.get(kind)
     if note and (d / note).is_file():
         try:
@@ -474,9 +607,140 @@ def load_study(d: Path) -> Study:
     names = listed if listed is not None else sorted(x.name for x in d.iterdir() if x.is_file())
     for name in names:
         if name.lower().endswith(".png"):
-            w, h = _png_size(d / name)
-            st.images[name] = (d / name, w, h)
+            st.images[name] = Image(d / name, *decode_png(d / name))
+    _check_rows(st)
     return st
+
+
+RESOLVED = "scenario.resolved.yaml"
+
+
+def _read_scenario(d: Path) -> dict:
+    """The resolved scenario of a study, checked against the scenario models.
+
+    Only a valid scenario is described; a resolved scenario holds its tables inline, so
+    one that names a table file is refused rather than followed.
+    """
+    from .scenario import scenario_from_dict
+
+    p = d / RESOLVED
+    if not p.is_file():
+        raise _fail(p, "missing (every study output has it); the directory is incomplete")
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise _fail(p, f"unreadable ({first})") from None
+    except RecursionError:
+        raise _fail(p, "unreadable (nested too deeply)") from None
+    if not isinstance(data, dict):
+        raise _fail(p, "not a scenario (expected a mapping)")
+    stack = [("", data)]
+    while stack:
+        where, x = stack.pop()
+        items = x.items() if isinstance(x, dict) else enumerate(x) if isinstance(x, list) else ()
+        for k, v in items:
+            if k == "file" and isinstance(x, dict):
+                raise _fail(p, f"{where}file names a table file; a resolved scenario holds its tables inline")
+            stack.append((f"{where}{k}.", v))
+    try:
+        scenario_from_dict(data, base_dir=d)
+    except ScenarioError as exc:
+        raise _fail(p, f"not a valid scenario ({exc.lines()[0]})") from None
+    return data
+
+
+def _key_text(columns: tuple[str, ...], key: tuple) -> str:
+    if len(columns) == 1 and columns[0] in ("run", "point"):
+        return f"{columns[0]} {_short(key[0])}"
+    return " ".join(str(k) for k in key)
+
+
+def _complete(st: Study, name: str, names: list[str], columns: tuple[str, ...],
+              expected: Iterable[tuple] | dict[str, Iterable[tuple]], what: str, others: bool = False) -> None:
+    """Every controller of the study has exactly one row of ``name`` for each key in
+    ``expected`` (tuples of the ``columns``' values; a mapping gives them per controller).
+    With ``others``, rows of further keys may exist (written by a newer engine).
+
+    A table cut at a line boundary parses, but lacks the rows of its end: this finds them.
+    """
+    frame = st.tables.get(name)
+    if frame is None:
+        return
+    p = st.path / name
+    per = expected if isinstance(expected, dict) else dict.fromkeys(names, list(expected))
+    foreign = [c for c in dict.fromkeys(frame["controller"]) if c not in names]
+    if foreign:
+        raise _fail(p, f"has rows of controller {foreign[0]!r}, which {MANIFEST} does not list")
+    keys: dict[str, list[tuple]] = {n: [] for n in names}
+    for r in zip(frame["controller"], *(frame[c] for c in columns)):
+        keys[r[0]].append(tuple(r[1:]))
+    for n in names:
+        want = list(per.get(n, []))
+        allowed = set(want)
+        seen: set = set()
+        for k in keys[n]:
+            if k in seen:
+                raise _fail(p, f"corrupt: the row of {n}{' ' + _key_text(columns, k) if k else ''} appears twice")
+            seen.add(k)
+            if not others and k not in allowed:
+                raise _fail(p, f"corrupt: a row of {n} has {_key_text(columns, k)}, not one of the {what}")
+        missing = [k for k in want if k not in seen]
+        if not missing:
+            continue
+        if not columns:
+            raise _fail(p, f"incomplete: no row of {n}, one of the {len(names)} controllers in {MANIFEST} "
+                           f"(the table was cut short?)")
+        more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+        raise _fail(p, f"incomplete: {n} has {len(want) - len(missing)} of its {len(want)} rows ({what}); "
+                       f"missing {_key_text(columns, missing[0])}{more} (the table was cut short?)")
+
+
+def _check_rows(st: Study) -> None:
+    """Cross-check the number of rows of each table with what the manifest says it holds."""
+    from .bounds import FAMILIES, QUANTITIES, SUPREMA
+
+    m = st.manifest
+    if st.kind in ("deterministic", "montecarlo"):
+        names = m.get("controllers") or list(dict.fromkeys(st.tables["summary.csv"]["controller"]))
+        _complete(st, "summary.csv", names, (), [()], "controllers")
+        _complete(st, "bounds.csv", names, ("quantity", "family", "supremum"),
+                  itertools.product(QUANTITIES, FAMILIES, SUPREMA),
+                  f"{len(QUANTITIES)} quantities × {len(FAMILIES)} bound families × {len(SUPREMA)} suprema",
+                  others=True)
+    if st.kind == "montecarlo":
+        runs = m.get("runs")
+        if runs is not None:
+            _complete(st, "runs.csv", names, ("run",), [(i,) for i in range(runs)],
+                      f"runs 0 to {runs - 1} of the {runs} runs in {MANIFEST}")
+        events = ["P(fallen)"] + [f"P({q}_{f}_{'post' if s == 'a_posteriori' else 'prior'}_violated)"
+                                  for q in QUANTITIES for f in FAMILIES for s in SUPREMA]
+        _complete(st, "mc_summary.csv", names, ("metric",),
+                  [(x,) for x in ("theta_max_rad", "theta_dot_max_rad_s", "tau_peak_Nm", "tau_rms_Nm", *events)],
+                  "peaks and event probabilities every Monte Carlo summary has", others=True)
+        # sensitivity: both outputs against every input sampled for the controller (runs.csv)
+        r = st.tables["runs.csv"]
+        sens = st.tables["sensitivity.csv"]
+        sampled = [c for c in r.columns if c.startswith(("scooter.", "initial.", "controllers.", "inputs."))]
+        grid = {}
+        for n in names:
+            g = r[r["controller"] == n]
+            own = [c for c in sampled if g[c].notna().any() and (
+                not c.startswith("controllers.") or c.startswith((f"controllers.{n}.", "controllers.*.")))]
+            inputs = list(dict.fromkeys(own + list(sens.loc[sens["controller"] == n, "input"])))
+            grid[n] = list(itertools.product(("theta_max_rad", "tau_peak_Nm"), inputs))
+        _complete(st, "sensitivity.csv", names, ("output", "input"), grid,
+                  "2 outputs (max |θ|, peak |τ|) × the inputs sampled for the controller")
+    if st.kind == "sweep":
+        names = m.get("controllers") or list(dict.fromkeys(st.tables["sweep.csv"]["controller"]))
+        axes = m.get("axes")
+        if axes:
+            n_pts = math.prod(len(v) for v in axes.values())
+            _complete(st, "sweep.csv", names, ("point",), [(i,) for i in range(n_pts)],
+                      f"grid points 0 to {n_pts - 1} of the {' × '.join(str(len(v)) for v in axes.values())} "
+                      f"grid in {MANIFEST}")
+        _complete(st, "recommended.csv", names, (), [()], "controllers")
+        _complete(st, "sizing.csv", names, (), [()], "controllers")
 
 
 # ============================================================================ labels
@@ -505,17 +769,21 @@ def signal_label(signal: Any, quantity: Any) -> str:
 SUPREMUM = {"a_posteriori": "a posteriori", "a_priori": "a priori"}
 
 
-def _unit_of(section: str, key: str) -> str:
-    """The unit recorded in the scenario schema for a field (empty when unknown)."""
-    try:
-        from . import scenario as sc_mod
-
-        model = getattr(sc_mod, section)
-        extra = model.model_fields[key].json_schema_extra or {}
-        unit = extra.get("unit", "")
-    except Exception:  # the schema is optional decoration here
-        return ""
+def _field_unit(f: Any) -> str:
+    """The unit a scenario model's field records (empty for none or dimensionless)."""
+    extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
+    unit = extra.get("unit", "")
     return "" if unit in ("1", None) else _pretty_unit(str(unit))
+
+
+def _unit_of(section: str, key: str) -> str:
+    """The unit recorded in the scenario schema for a field of a section (empty when the
+    section or the field is not one the schema has: a scenario of a newer engine)."""
+    from .scenario import Actuator, Controller, Measurement, Scooter
+
+    model = {"Scooter": Scooter, "Measurement": Measurement, "Controller": Controller, "Actuator": Actuator}.get(section)
+    f = model.model_fields.get(key) if model is not None else None
+    return "" if f is None else _field_unit(f)
 
 
 def _pretty_unit(u: str) -> str:
@@ -523,25 +791,25 @@ def _pretty_unit(u: str) -> str:
 
 
 def _is_key(key: str) -> bool:
-    try:
-        from .scenario import key_field
+    """Whether ``key`` is a sampleable scenario key (scooter.mass, controllers.PD.kd, ...)."""
+    from .scenario import key_field
 
+    try:
         key_field(key)
-    except Exception:
+    except KeyError:  # key_field's answer for a key that is not one
         return False
     return True
 
 
 def _key_unit(key: str) -> str:
     """Unit of a dotted scenario key (scooter.mass, controllers.PD.estimates.mass, ...)."""
-    try:
-        from .scenario import key_field
+    from .scenario import key_field
 
+    try:
         f, _, _ = key_field(key)
-        unit = (f.json_schema_extra or {}).get("unit", "")
-    except Exception:
+    except KeyError:
         return ""
-    return "" if unit in ("1", None) else _pretty_unit(str(unit))
+    return _field_unit(f)
 
 
 UNIT_SUFFIXES = (
@@ -984,8 +1252,8 @@ class Builder:
 def _figure(st: Study, idx: int, name: str, caption: str, alt: str) -> Figure | None:
     if name not in st.images:
         return None
-    p, w, h = st.images[name]
-    return Figure(p, caption, alt, w, h, md_name=f"s{idx}_{name}")
+    im = st.images[name]
+    return Figure(im.path, caption, alt, im.width, im.height, md_name=f"s{idx}_{name}", data=im.data)
 
 
 def _controllers(st: Study) -> list[str]:
@@ -1484,33 +1752,20 @@ def _glance_mc(st: Study) -> list[list[Inline]]:
                   f"{len(_controllers(st))} controllers; statistics over every run"
                   + (f", envelope figure from {fint(m.get('reservoir_runs'))} stored runs" if m.get("reservoir_runs")
                      else "") + "."])
-    idx = s.set_index(["controller", "metric"])
+    # one row per controller and metric (load_study checked it), these among them
+    rows = {(r["controller"], r["metric"]): r for _, r in s.iterrows()}
     for n in dict.fromkeys(s["controller"]):
         parts = []
-
-        def prob(metric, label):
-            try:
-                r = idx.loc[(n, metric)]
-            except KeyError:
-                return
-            if isinstance(r, pd.DataFrame):
-                r = r.iloc[0]
-            if not _float(r.get("n")):
-                return
-            parts.append(f"{label} {fpct(r['mean'])} [{fpct(r.get('ci_low'))}, {fpct(r.get('ci_high'))}]")
-
-        prob("P(fallen)", "P(fall)")
-        prob("P(theta_paper_post_violated)", "P(|θ| > paper bound)")
-        prob("P(theta_tight_post_violated)", "P(|θ| > tight bound)")
+        for metric, label in (("P(fallen)", "P(fall)"), ("P(theta_paper_post_violated)", "P(|θ| > paper bound)"),
+                              ("P(theta_tight_post_violated)", "P(|θ| > tight bound)")):
+            r = rows[(n, metric)]
+            if _float(r.get("n")):
+                parts.append(f"{label} {fpct(r['mean'])} [{fpct(r.get('ci_low'))}, {fpct(r.get('ci_high'))}]")
         for metric, label, scale, unit in (("theta_max_rad", "max |θ|", DEG, "°"), ("tau_peak_Nm", "peak |τ|", 1.0,
                                                                                   " N m")):
-            try:
-                r = idx.loc[(n, metric)]
-                if isinstance(r, pd.DataFrame):
-                    r = r.iloc[0]
-                parts.append(f"95 % quantile of {label} {fnum(_float(r['q95']) / scale)}{unit}")
-            except (KeyError, TypeError):
-                pass
+            q = _float(rows[(n, metric)].get("q95"))
+            if q is not None:
+                parts.append(f"95 % quantile of {label} {fnum(q / scale)}{unit}")
         items.append([Strong(n), ": " + "; ".join(parts) + "."])
     return items
 
@@ -2077,7 +2332,10 @@ window.addEventListener("load", function () {
 });
 """
 
-CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'; "
+# Only the image counter above may run: the policy names its hash, so no other script
+# would, even if one slipped into the page.
+CSP = ("default-src 'none'; img-src data:; style-src 'unsafe-inline'; "
+       f"script-src 'sha256-{base64.b64encode(hashlib.sha256(LOAD_SCRIPT.encode()).digest()).decode()}'; "
        "base-uri 'none'; form-action 'none'")
 
 
@@ -2103,8 +2361,8 @@ def html_inline(parts: list[Inline]) -> str:
     return "".join(out)
 
 
-def _data_uri(p: Path) -> str:
-    return "data:image/png;base64," + base64.b64encode(p.read_bytes()).decode("ascii")
+def _data_uri(data: bytes) -> str:
+    return "data:image/png;base64," + base64.b64encode(data).decode("ascii")
 
 
 def html_block(b) -> str:
@@ -2134,7 +2392,7 @@ def html_block(b) -> str:
                 f'<tbody>{"".join(body)}</tbody></table>{notes}</div>')
     if isinstance(b, Figure):
         size = f' width="{b.width}" height="{b.height}"' if b.width and b.height else ""
-        return (f'<figure id="fig{b.number}"><img src="{_data_uri(b.path)}" alt="{_h(b.alt)}"{size}>'
+        return (f'<figure id="fig{b.number}"><img src="{_data_uri(b.data)}" alt="{_h(b.alt)}"{size}>'
                 f"<figcaption><b>Figure {b.number}.</b> {_h(b.caption)}</figcaption></figure>")
     if isinstance(b, Details):
         return f"<details><summary>{_h(b.summary)}</summary>" + "".join(html_block(x) for x in b.blocks) + \
@@ -2176,34 +2434,62 @@ def render_html(title: str, intro: list, toc: list[tuple[int, str, str]], blocks
 
 
 def _md_line(t: str) -> str:
-    """Escape what would make a line a heading, quote or list item."""
-    return re.sub(r"^([#>+\-]|\d+\.)(\s)", r"\\\1\2", t)
+    """Escape what would make a line a block of its own kind: a heading, quote, list item,
+    thematic break, fenced code, table or link reference definition (the text stays as it
+    reads)."""
+    t = t.lstrip(" \t")  # four spaces would make it code
+    t = re.sub(r"^(\d+)([.)])", r"\1\\\2", t)  # "1." and "1)" start ordered lists
+    return re.sub(r"^([#>+\-=_~|\[])", r"\\\1", t)
 
 
 def _md_escape(text: str, in_table: bool = False, line_start: bool = False) -> str:
-    t = text.replace("\\", "\\\\").replace("*", "\\*").replace("`", "\\`").replace("<", "&lt;")
+    """Text as Markdown shows it literally: no emphasis, code, link, image, HTML or entity
+    forms, and on one line (a line break in user text would start a block)."""
+    t = (text.replace("\\", "\\\\").replace("*", "\\*").replace("`", "\\`").replace("&", "&amp;")
+         .replace("<", "&lt;"))
+    # a link or image needs "](" or "][" (a reference definition "[x]:" only begins a line:
+    # _md_line): brackets alone stay as they are
+    t = re.sub(r"\](?=[(\[])", r"\\]", t)
+    t = " ".join(t.splitlines()) if "\n" in t or "\r" in t else t
     if line_start and not in_table:
         t = _md_line(t)
     if in_table:
-        t = t.replace("|", "\\|").replace("\n", " ")
+        t = t.replace("|", "\\|")
     return t
 
 
-def md_inline(parts: list[Inline], in_table: bool = False) -> str:
+def _md_code(text: str, in_table: bool) -> str:
+    """A code span holding ``text`` literally, whatever backticks it contains."""
+    txt = " ".join(text.splitlines()) if "\n" in text or "\r" in text else text
+    if in_table:
+        txt = txt.replace("|", "\\|")
+    fence = "`" * (max((len(r) for r in re.findall(r"`+", txt)), default=0) + 1)
+    pad = " " if txt[:1] in ("`", " ") or txt[-1:] in ("`", " ") else ""
+    return f"{fence}{pad}{txt}{pad}{fence}"
+
+
+def md_inline(parts: list[Inline], in_table: bool = False, line_start: bool = False) -> str:
+    """Inline parts as Markdown; ``line_start``: they begin a line (a paragraph, a list item),
+    where text must not read as the start of another block."""
     out = []
+    at_start = line_start and not in_table
     for p in parts:
         if isinstance(p, Code):
-            txt = p.text.replace("|", "\\|") if in_table else p.text
-            fence = "``" if "`" in txt else "`"
-            out.append(f"{fence}{txt}{fence}")
+            out.append(_md_code(p.text, in_table))
         elif isinstance(p, (Strong, Tag)):
             out.append(f"**{_md_escape(p.text, in_table)}**")
         elif isinstance(p, Link):
             out.append(f"[{_md_escape(p.text, in_table)}](#{p.anchor})")
         elif isinstance(p, Br):
             out.append("<br>" if in_table else "  \n")
+            at_start = not in_table
+            continue
         else:
-            out.append(_md_escape(str(p), in_table))
+            t = _md_escape(str(p), in_table)
+            out.append(_md_line(t) if at_start else t)
+            if not t:
+                continue
+        at_start = False
     return "".join(out)
 
 
@@ -2211,9 +2497,9 @@ def md_block(b, files_dir: str) -> str:
     if isinstance(b, Heading):
         return f'<a id="{b.anchor}"></a>\n\n{"#" * b.level} {_md_escape(b.text)}'
     if isinstance(b, Para):
-        return _md_line(md_inline(b.parts))
+        return md_inline(b.parts, line_start=True)
     if isinstance(b, Bullets):
-        return "\n".join(f"- {_md_line(md_inline(i))}" for i in b.items)
+        return "\n".join(f"- {md_inline(i, line_start=True)}" for i in b.items)
     if isinstance(b, Pre):
         return f"```\n{b.text}\n```"
     if isinstance(b, Table):
@@ -2232,7 +2518,7 @@ def md_block(b, files_dir: str) -> str:
                 cells.append(txt)
             lines.append("| " + " | ".join(cells) + " |")
         for n in b.notes:
-            lines.append("\n" + _md_line(md_inline(n)))
+            lines.append("\n" + md_inline(n, line_start=True))
         return "\n".join(lines)
     if isinstance(b, Figure):
         link = quote(f"{files_dir}/{b.md_name}")
@@ -2298,6 +2584,22 @@ def _check_out(out: Path, force: bool) -> tuple[Path, Path, Path]:
     return html_p, md_p, files_p
 
 
+def _check_out_of_studies(out: Path, paths: tuple[Path, ...], studies: list[Study]) -> None:
+    """No file of the report lies in a study directory (which escooter replaces whole when
+    the study is run again), at any depth and through symbolic links, and no study lies in
+    the figure folder that the report replaces."""
+    for st in studies:
+        d = st.path.resolve()
+        for p in paths:
+            q = p.resolve()
+            if q.is_relative_to(d):
+                raise OutputError(f"--out {out}: inside the study output {st.path}, which escooter replaces whole "
+                                  f"when the study is run again; write the report elsewhere")
+            if d.is_relative_to(q):
+                raise OutputError(f"--out {out}: the study output {st.path} lies in {p}, which the report would "
+                                  f"replace; write the report elsewhere")
+
+
 def _remove(p: Path) -> None:
     if p.is_dir() and not p.is_symlink():
         shutil.rmtree(p, ignore_errors=True)
@@ -2319,7 +2621,7 @@ def _commit(html_text: str, md_text: str, figures: list[Figure], html_p: Path, m
     try:
         tmps[files_p].mkdir()
         for f in figures:
-            shutil.copyfile(f.path, tmps[files_p] / f.md_name)
+            (tmps[files_p] / f.md_name).write_bytes(f.data)
         tmps[md_p].write_text(md_text, encoding="utf-8")
         tmps[html_p].write_text(html_text, encoding="utf-8")
         for f in finals:
@@ -2359,18 +2661,13 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     for d in dirs:
         seen.setdefault(Path(d).resolve() if Path(d).exists() else Path(d), None)
     studies = [load_study(Path(d)) for d in seen]
-    for st in studies:
-        if html_p.parent.resolve() == st.path.resolve():
-            raise OutputError(f"--out {out}: inside the study output {st.path}, which escooter replaces whole "
-                              f"when the study is run again; write the report elsewhere")
+    _check_out_of_studies(out, (html_p, md_p, files_p), studies)
 
     b = Builder()
+    # load_study refused whatever does not fit what escooter writes; an exception from here
+    # on is a bug of the report, and surfaces as one
     for i, st in enumerate(studies, 1):
-        try:
-            study_section(st, i, b)
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError, ZeroDivisionError) as exc:
-            # content that parsed but does not fit what escooter writes (edited by hand, or damaged)
-            raise _fail(st.path, f"unexpected content, cannot report it ({type(exc).__name__}: {exc})") from None
+        study_section(st, i, b)
     now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     if len(studies) == 1:
         title = f"{studies[0].title}: escooter report"

@@ -7,16 +7,24 @@ Chromium and is skipped where Chromium is not installed.
 
 from __future__ import annotations
 
+import base64
+import hashlib
+import html
+import io
 import json
 import re
 import shutil
+import struct
 import subprocess
 import tempfile
+import zlib
 from html.parser import HTMLParser
 from pathlib import Path
 from urllib.parse import unquote
 
+import numpy as np
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from escooter_cli.cli import app
@@ -460,3 +468,326 @@ def test_report_renders_in_headless_chromium_with_all_its_images(studies, tmp_pa
     assert attrs.get("data-report-ready") == "1", attrs
     assert int(attrs["data-images"]) == n_img > 0
     assert int(attrs["data-images-loaded"]) == n_img  # every embedded figure decoded
+
+
+# ----------------------------------------------------------------------------- broken inputs
+
+
+def _chunk(ctype: bytes, body: bytes) -> bytes:
+    return struct.pack(">I", len(body)) + ctype + body + struct.pack(">I", zlib.crc32(ctype + body))
+
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _png(width: int, height: int, raw: bytes, *, colour: int = 0, interlace: int = 0, idat: bytes | None = None) -> bytes:
+    """A PNG of 8-bit samples from its scanline data (filter bytes included), built by hand."""
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, colour, 0, 0, interlace)
+    return (PNG_MAGIC + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(raw) if idat is None else idat)
+            + _chunk(b"IEND", b""))
+
+
+def _damaged_pngs(good: bytes) -> dict[str, bytes]:
+    """Ways a figure file breaks: each must be refused before it is embedded."""
+    rng = np.random.default_rng(7)
+    n_idat = good.index(b"IDAT")
+    flipped = bytearray(good)
+    flipped[n_idat + 100] ^= 0x01
+    rows = 2 * (1 + 3)  # a 3 x 2 grey image
+    return {
+        "cut to 200 bytes": good[:200],
+        "random body": good[:8] + rng.integers(0, 256, len(good) - 8, dtype=np.uint8).tobytes(),
+        "random body after a valid header": good[:33] + rng.integers(0, 256, len(good) - 33, dtype=np.uint8).tobytes(),
+        "one bit flipped in the image data": bytes(flipped),
+        "no end chunk": good[:-12],
+        "bytes after the end chunk": good + b"\x00" * 16,
+        "random image data with valid checksums": _png(3, 2, b"", idat=rng.integers(0, 256, 64, dtype=np.uint8)
+                                                        .tobytes()),
+        "image data shorter than the header says": _png(3, 2, b"\x00" * (rows - 1)),
+        "image data longer than the header says": _png(3, 2, b"\x00" * (rows + 4)),
+        "an unknown scanline filter": _png(3, 2, b"\x07" + b"\x00" * (rows - 1)),
+        "zero width": _png(0, 2, b"\x00\x00"),
+    }
+
+
+def test_damaged_figures_are_refused_before_they_are_embedded(studies, tmp_path):
+    good = (studies["det"] / "roll.png").read_bytes()
+    for name, data in _damaged_pngs(good).items():
+        d = _copy(studies["det"], tmp_path / name.replace(" ", "_"))
+        (d / "roll.png").write_bytes(data)
+        with pytest.raises(OutputError, match=r"roll\.png: (corrupt PNG image|not a PNG)") as exc:
+            build_report([d], tmp_path / "r.html")
+        assert len(str(exc.value).splitlines()) == 1, name
+        assert not (tmp_path / "r.html").exists(), name
+
+
+def test_the_figure_check_accepts_every_png_layout_a_decoder_reads(tmp_path):
+    """Pillow (matplotlib's image reader) is the reference: every kind of PNG it writes, and an
+    interlaced one built by hand, is accepted with the size Pillow reads."""
+    import matplotlib.image as mpimg
+    from PIL import Image
+
+    from escooter_cli.report import decode_png
+
+    rng = np.random.default_rng(3)
+    pixels = rng.integers(0, 256, (13, 21, 4), dtype=np.uint8)
+    cases = {}
+    rgba = Image.fromarray(pixels)
+    for mode in ("1", "L", "LA", "P", "RGB", "RGBA", "I;16"):
+        img = Image.fromarray(pixels[..., 0].astype(np.uint16) * 257) if mode == "I;16" else rgba.convert(mode)
+        assert img.mode == mode
+        p = tmp_path / f"{mode.replace(';', '')}.png"
+        img.save(p)
+        cases[mode] = p
+    # Adam7: a 5 x 3 grey image of distinct values; its seven passes hold these pixels
+    grey = np.arange(15, dtype=np.uint8).reshape(3, 5) * 10
+    raw = b""
+    for x0, y0, dx, dy in ((0, 0, 8, 8), (4, 0, 8, 8), (0, 4, 4, 8), (2, 0, 4, 4), (0, 2, 2, 4), (1, 0, 2, 2),
+                           (0, 1, 1, 2)):
+        sub = grey[y0::dy, x0::dx]
+        if sub.size:
+            raw += b"".join(b"\x00" + r.tobytes() for r in sub)
+    p = tmp_path / "interlaced.png"
+    p.write_bytes(_png(5, 3, raw, interlace=1))
+    cases["interlaced"] = p
+    assert np.array_equal(np.asarray(Image.open(p)), grey)  # the hand-made file is a valid PNG
+    for mode, p in cases.items():
+        data, w, h = decode_png(p)
+        assert data == p.read_bytes()
+        assert (h, w) == mpimg.imread(p).shape[:2], mode
+    cut = tmp_path / "cut.png"
+    cut.write_bytes(_png(5, 3, raw[:-1], interlace=1))
+    # passes of 1x1, 1x1, none, 1x1, 3x1, 2x2 and 5x1 pixels: 2 + 2 + 2 + 4 + 2*3 + 6 = 22 bytes
+    with pytest.raises(OutputError, match="holds 21 bytes, the header announces 22"):
+        decode_png(cut)
+
+
+def test_every_embedded_figure_decodes(studies, full_report):
+    """What the report embeds is what matplotlib's reader decodes (and what the study wrote)."""
+    import matplotlib.image as mpimg
+
+    text = full_report.read_text(encoding="utf-8")
+    sources = re.findall(r'<img src="data:image/png;base64,([^"]+)"', text)
+    assert len(sources) >= 15
+    written = {p.read_bytes() for d in studies.values() for p in d.glob("*.png")}
+    for s in sources:
+        data = base64.b64decode(s)
+        assert data in written
+        assert mpimg.imread(io.BytesIO(data), format="png").size > 0
+
+
+def _drop_last_lines(p: Path, n: int) -> None:
+    lines = p.read_text(encoding="utf-8").splitlines(keepends=True)
+    p.write_text("".join(lines[:-n]), encoding="utf-8")
+
+
+CUT_TABLES = [
+    # study, table, lines dropped from its end (1: one row; more: a whole controller's rows)
+    ("det", "summary.csv", 1), ("det", "bounds.csv", 1), ("det", "bounds.csv", 12),
+    ("mc", "summary.csv", 1), ("mc", "bounds.csv", 3), ("mc", "runs.csv", 1), ("mc", "runs.csv", 16),
+    ("mc", "mc_summary.csv", 1), ("mc", "sensitivity.csv", 1), ("mc", "sensitivity.csv", 18),
+    ("sw", "sweep.csv", 1), ("sw", "sweep.csv", 2), ("sw", "recommended.csv", 1),
+]
+
+
+@pytest.mark.parametrize("kind, name, n", CUT_TABLES)
+def test_a_table_cut_at_a_line_boundary_is_refused(studies, tmp_path, kind, name, n):
+    d = _copy(studies[kind], tmp_path / kind)
+    _drop_last_lines(d / name, n)
+    with pytest.raises(OutputError, match=rf"{re.escape(name)}: incomplete: .* \(the table was cut short\?\)"):
+        build_report([d], tmp_path / "r.html")
+    assert not (tmp_path / "r.html").exists()
+
+
+def test_rows_twice_or_of_unknown_controllers_are_refused(studies, tmp_path):
+    d = _copy(studies["det"], tmp_path / "twice")
+    lines = (d / "bounds.csv").read_text().splitlines(keepends=True)
+    (d / "bounds.csv").write_text("".join(lines + lines[-1:]))
+    with pytest.raises(OutputError, match=r"bounds\.csv: corrupt: the row of PDFLU theta_dot tight a_priori "
+                                          r"appears twice"):
+        build_report([d], tmp_path / "r.html")
+    d = _copy(studies["sw"], tmp_path / "stranger")
+    text = (d / "recommended.csv").read_text()
+    (d / "recommended.csv").write_text(text + text.splitlines()[-1].replace("PDFLU", "PDX", 1) + "\n")
+    with pytest.raises(OutputError, match=r"recommended\.csv: has rows of controller 'PDX', which manifest\.json "
+                                          r"does not list"):
+        build_report([d], tmp_path / "r.html")
+
+
+def test_an_optional_table_is_checked_too(studies, tmp_path):
+    """sizing.csv (sweep param --max-fall-probability): one row per controller."""
+    d = _copy(studies["sw"], tmp_path / "sized")
+    (d / "sizing.csv").write_text("controller,found,key,value,reason\nPD,True,controllers.PD.kd,60,ok\n")
+    m = json.loads((d / "manifest.json").read_text())
+    m["files"] = sorted(m["files"] + ["sizing.csv"])
+    (d / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(OutputError, match=r"sizing\.csv: incomplete: no row of PDFLU"):
+        build_report([d], tmp_path / "r.html")
+
+
+def test_a_report_inside_a_study_directory_is_refused_at_any_depth(studies, tmp_path):
+    s = _copy(studies["det"], tmp_path / "s")
+    link = tmp_path / "link"
+    link.symlink_to(s, target_is_directory=True)
+    for out in (s / "r.html", s / "sub" / "r.html", s / "sub" / "deeper" / "r.html", link / "sub" / "r.html"):
+        with pytest.raises(OutputError, match="inside the study output"):
+            build_report([s], out)
+    assert sorted(p.name for p in s.iterdir()) == sorted(p.name for p in studies["det"].iterdir())
+    # nor may a study lie in the figure folder that the report replaces
+    inner = _copy(studies["det"], tmp_path / "r_files" / "study")
+    with pytest.raises(OutputError, match="lies in|refusing to replace"):
+        build_report([inner], tmp_path / "r.html", force=True)
+    assert (inner / "manifest.json").is_file()
+
+
+HOSTILE = ("[x](javascript:alert(1)) ![i](javascript:alert(2)) <script>alert(3)</script> "
+           "<javascript:alert(4)> [y][r] `` code `` &lt;b&gt; <img src=x onerror=alert(5)>")
+
+
+def _hostile_study(studies, tmp_path) -> Path:
+    d = _copy(studies["det"], tmp_path / "hostile")
+    sc = yaml.safe_load((d / "scenario.resolved.yaml").read_text())
+    sc["title"] = "[t](javascript:alert(6))\n# not a heading"
+    sc["description"] = "[r]: javascript:alert(7)\n\n" + HOSTILE
+    (d / "scenario.resolved.yaml").write_text(yaml.safe_dump(sc, allow_unicode=True))
+    w = (d / "warnings.csv").read_text()
+    (d / "warnings.csv").write_text(w + 'fall,PD,1.0,,,"~~~ [m](javascript:alert(8)) ``` a|b"\n')
+    return d
+
+
+def test_user_text_stays_text_in_the_markdown(studies, tmp_path):
+    """A CommonMark renderer (markdown-it, which rich brings) is the reference: nothing of the
+    user's text becomes a link, an image or HTML, and the text itself is all still there."""
+    markdown_it = pytest.importorskip("markdown_it")
+    d = _hostile_study(studies, tmp_path)
+    out = tmp_path / "r.html"
+    build_report([d], out)
+    md = (tmp_path / "r.md").read_text(encoding="utf-8")
+    rendered = markdown_it.MarkdownIt("commonmark").enable("table").render(md)
+    hrefs = re.findall(r'<a href="([^"]*)"', rendered)
+    assert hrefs and all(h.startswith("#") for h in hrefs), [h for h in hrefs if not h.startswith("#")]
+    srcs = re.findall(r'<img src="([^"]*)"', rendered)
+    assert srcs and all(s.startswith("r_files/") for s in srcs), srcs
+    assert "<script" not in rendered and "onerror" not in re.sub(r"&[a-z]+;|&#\d+;", "", "".join(
+        re.findall(r"<[^>]+>", rendered)))  # no tag carries it
+    assert "<pre>" not in rendered and "<h1>not a heading" not in rendered
+    text = html.unescape(re.sub(r"<[^>]+>", "", rendered))
+    for piece in ("[x](javascript:alert(1))", "![i](javascript:alert(2))", "<script>alert(3)</script>",
+                  "<javascript:alert(4)>", "[y][r]", "&lt;b&gt;", "[r]: javascript:alert(7)",
+                  "[t](javascript:alert(6)) # not a heading", "~~~ [m](javascript:alert(8)) ``` a|b"):
+        assert piece in text, piece
+
+
+def test_user_text_stays_text_in_the_html(studies, tmp_path):
+    d = _hostile_study(studies, tmp_path)
+    out = tmp_path / "r.html"
+    build_report([d], out)
+    text = out.read_text(encoding="utf-8")
+    p = _Tags()
+    p.feed(text)
+    assert [t for t, _ in p.tags].count("script") == 1
+    assert all(not a.get("href", "#").lower().lstrip().startswith("javascript") for _, a in p.tags)
+    assert not any("onerror" in a for _, a in p.tags)
+    assert html.escape("<script>alert(3)</script>", quote=True) in text
+    # the policy lets only the page's own script run, by its hash
+    script = p.script_bodies[0]
+    digest = base64.b64encode(hashlib.sha256(script.encode()).digest()).decode()
+    assert f"script-src 'sha256-{digest}'" in text and "unsafe-inline'; base-uri" not in text
+    assert "script-src 'unsafe-inline'" not in text
+
+
+def test_code_spans_hold_any_backticks():
+    from escooter_cli.report import Code, md_inline
+
+    markdown_it = pytest.importorskip("markdown_it")
+    for t in ("a`b", "``x``", "`lead", "trail`", " spaced ", "a|b"):
+        for in_table in (False, True):
+            md = md_inline([Code(t)], in_table)
+            src = f"| h |\n|---|\n| {md} |\n" if in_table else md
+            rendered = markdown_it.MarkdownIt("commonmark").enable("table").render(src)
+            assert f"<code>{html.escape(t, quote=False)}</code>" in rendered, (t, in_table, md, rendered)
+
+
+# ----------------------------------------------------------------------------- bugs surface as bugs
+
+
+def test_a_bug_in_a_section_surfaces_as_itself(studies, tmp_path, monkeypatch):
+    """Content the report cannot handle is refused by load_study; an exception while building
+    the sections is a bug and must not be reworded as "unexpected content" of the study."""
+    import escooter_cli.report as report
+
+    def broken(*args, **kwargs):
+        raise KeyError("a bug")
+
+    monkeypatch.setattr(report, "summary_table", broken)
+    with pytest.raises(KeyError, match="a bug"):
+        build_report([studies["det"]], tmp_path / "r.html")
+    assert not (tmp_path / "r.html").exists()
+
+
+def test_a_bug_in_the_unit_lookup_surfaces_as_itself(studies, tmp_path, monkeypatch):
+    import escooter_cli.scenario as scenario
+
+    def broken(key):
+        raise ZeroDivisionError("a bug")
+
+    monkeypatch.setattr(scenario, "key_field", broken)
+    with pytest.raises(ZeroDivisionError, match="a bug"):
+        build_report([studies["mc"]], tmp_path / "r.html")
+
+
+BAD_CONTENT = [
+    # file, change, words of the message
+    ("manifest.json", {"controllers": "PD"}, "controllers is 'PD', not a list of controller names"),
+    ("manifest.json", {"controllers": ["PD", "PD"]}, "controllers names 'PD' twice"),
+    ("manifest.json", {"runs": "many"}, "runs is 'many', not a whole number of at least 1"),
+    ("manifest.json", {"seed": 1.5}, "seed is 1.5, not a whole number"),
+    ("manifest.json", {"axes": {"kp_Nm_rad": "x"}}, "axes.kp_Nm_rad is 'x', not a list of grid values"),
+    ("manifest.json", {"versions": ["numpy"]}, "versions is ['numpy'], not a mapping"),
+    ("scenario.resolved.yaml", {"controllers": 5}, "not a valid scenario (controllers:"),
+    ("scenario.resolved.yaml", {"inputs": "x"}, "not a valid scenario (inputs:"),
+    ("scenario.resolved.yaml", {"description": ["a", "list"]}, "not a valid scenario (description:"),
+    ("scenario.resolved.yaml", {"inputs": {"speed": {"type": "table", "file": "/etc/passwd"}}},
+     "inputs.speed.file names a table file; a resolved scenario holds its tables inline"),
+]
+
+
+@pytest.mark.parametrize("name, change, words", BAD_CONTENT)
+def test_content_that_does_not_fit_is_refused_when_loading(studies, tmp_path, name, change, words):
+    d = _copy(studies["mc"], tmp_path / "edited")
+    p = d / name
+    if name.endswith(".json"):
+        p.write_text(json.dumps({**json.loads(p.read_text()), **change}))
+    else:
+        p.write_text(yaml.safe_dump({**yaml.safe_load(p.read_text()), **change}))
+    with pytest.raises(OutputError) as exc:
+        build_report([d], tmp_path / "r.html")
+    assert str(exc.value).startswith(f"{p}: ") and words in str(exc.value), str(exc.value)
+
+
+@pytest.mark.slow
+def test_wrong_types_anywhere_in_the_manifest_or_scenario_are_reported_or_refused(studies, tmp_path):
+    """Each manifest entry and each scenario section replaced by a value of another type (or
+    removed): the report is built, or refused with an OutputError; nothing else escapes."""
+    values = [None, "x", [], "__removed__"]
+    outcomes = {"built": 0, "refused": 0}
+    for kind in ("mc",):
+        d = _copy(studies[kind], tmp_path / kind)
+        for name, load, dump in (("manifest.json", json.loads, json.dumps),
+                                 ("scenario.resolved.yaml", yaml.safe_load, yaml.safe_dump)):
+            original = (d / name).read_text()
+            data = load(original)
+            for key in data:
+                for v in values:
+                    changed = {k: x for k, x in data.items() if k != key or v != "__removed__"}
+                    if v != "__removed__":
+                        changed[key] = v
+                    (d / name).write_text(dump(changed))
+                    try:
+                        build_report([d], tmp_path / "r.html", force=True)
+                        outcomes["built"] += 1
+                    except OutputError as exc:
+                        assert len(str(exc).splitlines()) == 1
+                        outcomes["refused"] += 1
+            (d / name).write_text(original)
+    assert outcomes["built"] > 0 and outcomes["refused"] > 0, outcomes
