@@ -30,7 +30,8 @@ from typer.testing import CliRunner
 from escooter_cli.cli import app
 from escooter_cli.errors import OutputError
 from escooter_cli.outputs import FORMAT_VERSION
-from escooter_cli.report import build_report, fnum
+from escooter_cli.report import build_report
+from escooter_cli.report.formatting import fnum
 
 from .conftest import study_dict, write_yaml
 
@@ -379,20 +380,20 @@ def test_existing_report_is_refused_without_force_and_replaced_with_it(studies, 
 
 
 def test_a_failed_write_leaves_the_previous_report_whole(studies, tmp_path, monkeypatch):
-    import escooter_cli.report as report
+    import escooter_cli.report.writing as writing
 
     out = tmp_path / "r.html"
     build_report([studies["det"]], out)
     before = {p.name: p.read_bytes() for p in (out, tmp_path / "r.md")}
     figures = sorted(p.name for p in (tmp_path / "r_files").iterdir())
-    real = report.os.replace
+    real = writing.os.replace
 
     def failing(src, dst):
         if Path(dst) == out and ".tmp-" in Path(src).name:
             raise OSError(28, "No space left on device")
         return real(src, dst)
 
-    monkeypatch.setattr(report.os, "replace", failing)
+    monkeypatch.setattr(writing.os, "replace", failing)
     with pytest.raises(OutputError, match="No space left on device"):
         build_report([studies["sw"]], out, force=True)
     monkeypatch.undo()
@@ -480,7 +481,8 @@ def _chunk(ctype: bytes, body: bytes) -> bytes:
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def _png(width: int, height: int, raw: bytes, *, colour: int = 0, interlace: int = 0, idat: bytes | None = None) -> bytes:
+def _png(width: int, height: int, raw: bytes, *, colour: int = 0, interlace: int = 0,
+         idat: bytes | None = None) -> bytes:
     """A PNG of 8-bit samples from its scanline data (filter bytes included), built by hand."""
     ihdr = struct.pack(">IIBBBBB", width, height, 8, colour, 0, 0, interlace)
     return (PNG_MAGIC + _chunk(b"IHDR", ihdr) + _chunk(b"IDAT", zlib.compress(raw) if idat is None else idat)
@@ -527,7 +529,7 @@ def test_the_figure_check_accepts_every_png_layout_a_decoder_reads(tmp_path):
     import matplotlib.image as mpimg
     from PIL import Image
 
-    from escooter_cli.report import decode_png
+    from escooter_cli.report.loading import decode_png
 
     rng = np.random.default_rng(3)
     pixels = rng.integers(0, 256, (13, 21, 4), dtype=np.uint8)
@@ -697,7 +699,8 @@ def test_user_text_stays_text_in_the_html(studies, tmp_path):
 
 
 def test_code_spans_hold_any_backticks():
-    from escooter_cli.report import Code, md_inline
+    from escooter_cli.report.document import Code
+    from escooter_cli.report.md_render import md_inline
 
     markdown_it = pytest.importorskip("markdown_it")
     for t in ("a`b", "``x``", "`lead", "trail`", " spaced ", "a|b"):
@@ -714,12 +717,12 @@ def test_code_spans_hold_any_backticks():
 def test_a_bug_in_a_section_surfaces_as_itself(studies, tmp_path, monkeypatch):
     """Content the report cannot handle is refused by load_study; an exception while building
     the sections is a bug and must not be reworded as "unexpected content" of the study."""
-    import escooter_cli.report as report
+    import escooter_cli.report.deterministic as deterministic
 
     def broken(*args, **kwargs):
         raise KeyError("a bug")
 
-    monkeypatch.setattr(report, "summary_table", broken)
+    monkeypatch.setattr(deterministic, "summary_table", broken)
     with pytest.raises(KeyError, match="a bug"):
         build_report([studies["det"]], tmp_path / "r.html")
     assert not (tmp_path / "r.html").exists()
@@ -791,3 +794,41 @@ def test_wrong_types_anywhere_in_the_manifest_or_scenario_are_reported_or_refuse
                         outcomes["refused"] += 1
             (d / name).write_text(original)
     assert outcomes["built"] > 0 and outcomes["refused"] > 0, outcomes
+
+
+# ----------------------------------------------------------------------------- packaging
+
+
+def test_the_style_sheet_is_a_file_of_the_installed_package(full_report):
+    """The CSS is a resource of escooter_cli.report (CI tests a regular, non-editable install),
+    and the page carries it inline."""
+    from importlib import resources
+
+    css = resources.files("escooter_cli.report").joinpath("report.css")
+    assert css.is_file()
+    text = css.read_text(encoding="utf-8")
+    assert text.startswith(":root {") and "@media print" in text
+    assert f"<style>\n{text}</style>" in full_report.read_text(encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_a_wheel_ships_the_report_package_and_its_style_sheet(tmp_path):
+    import sys
+    import zipfile
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / "pyproject.toml").is_file():
+        pytest.skip("not run from a source checkout")
+    src = tmp_path / "src"  # a copy: building in the checkout would leave build/ behind
+    src.mkdir()
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(root / name, src / name)
+    shutil.copytree(root / "escooter_cli", src / "escooter_cli", ignore=shutil.ignore_patterns("__pycache__"))
+    res = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(tmp_path / "dist"),
+                          str(src)], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    (wheel,) = (tmp_path / "dist").glob("escooter-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    package = root / "escooter_cli" / "report"
+    expected = {f"escooter_cli/report/{p.name}" for p in package.iterdir() if p.suffix in (".py", ".css")}
+    assert "escooter_cli/report/report.css" in expected and expected <= names, sorted(expected - names)

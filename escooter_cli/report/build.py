@@ -1,0 +1,168 @@
+"""Building the report: one section per study directory, the introduction and the reading
+guide, then both renderings written together."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+
+from .. import __version__
+from ..errors import OutputError
+from .common import _figure
+from .deterministic import _glance_det, deterministic_section
+from .document import Builder, Bullets, Code, Details, Figure, Heading, Link, P, Para, Strong, Table, _figures, cell
+from .formatting import DASH, _float, fdate, fnum
+from .html_render import render_html
+from .loading import KNOWN_TABLES, Study, load_study
+from .md_render import render_md
+from .montecarlo import _glance_mc, montecarlo_section
+from .provenance import provenance_table
+from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
+from .sweep import _glance_sweep, _sweep_axis, sweep_section
+from .writing import _check_out, _check_out_of_studies, _commit
+
+
+def other_tables(st: Study, limit: int = 40) -> list[Table]:
+    """CSV tables this version of the report does not know, shown as they are."""
+    out = []
+    for name, t in st.tables.items():
+        if name in KNOWN_TABLES:
+            continue
+        rows = []
+        for _, r in t.head(limit).iterrows():
+            rows.append([cell(fnum(v) if _float(v) is not None and not isinstance(v, bool) else
+                              (DASH if v is None or (isinstance(v, float) and math.isnan(v)) else str(v)))
+                         for v in r.tolist()])
+        more = [[f"First {limit} of {len(t)} rows; the rest is in {name}."]] if len(t) > limit else []
+        out.append(Table([str(c) for c in t.columns], rows, f"{name} (shown as written; no description known to "
+                                                            f"this version of the report)", more))
+    return out
+
+
+KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep"}
+
+
+def study_section(st: Study, idx: int, b: Builder) -> None:
+    a = f"s{idx}"
+    words = KIND_WORDS[st.kind]
+    if st.kind == "sweep":
+        kind, _ = _sweep_axis(st)
+        words = "gain sweep (K_p × K_d)" if kind == "gains" else f"parameter sweep ({st.manifest.get('key')})"
+    b.heading(2, f"{idx}. {st.title}: {words}", a)
+    b.add(P("Directory ", Code(str(st.path)), f", written {fdate(st.manifest.get('created_utc'))} by ",
+            Code(str(st.manifest.get("command", "escooter"))), "."))
+    glance = (_glance_det(st) if st.kind == "deterministic" else
+              _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else _glance_sweep(st))
+    b.add(Bullets(glance, cls="glance"))
+    b.heading(3, "Scenario", f"{a}-scenario")
+    if st.scenario is not None:
+        b.add(*scenario_sentences(st.scenario))
+        b.add(parameter_table(st.scenario))
+        if st.kind == "montecarlo":
+            b.add(*uncertainty_blocks(st.scenario, st.manifest))
+        if st.kind == "sweep":
+            b.add(P("The sweep changes the swept values of this scenario; all else is as listed."))
+    if st.kind == "deterministic":
+        deterministic_section(st, idx, b)
+    elif st.kind == "montecarlo":
+        montecarlo_section(st, idx, b)
+        deterministic_section(st, idx, b, nominal=True)
+    else:
+        sweep_section(st, idx, b)
+    others = other_tables(st)
+    if others:
+        b.heading(3, "Other tables", f"{a}-tables")
+        b.add(*others)
+    extra = sorted(n for n in st.images if n not in _used_images(b, st))
+    if extra:
+        b.heading(3, "Other figures", f"{a}-other")
+        for n in extra:
+            f = _figure(st, idx, n, f"Figure file {n} of this directory (no description known to this version of "
+                                    f"the report).", n)
+            if f is not None:
+                b.add(f)
+    b.heading(3, "Provenance", f"{a}-provenance")
+    b.add(provenance_table(st))
+
+
+def _used_images(b: Builder, st: Study) -> set[str]:
+    used = set()
+
+    def walk(blocks):
+        for x in blocks:
+            if isinstance(x, Figure) and x.path.parent == st.path:
+                used.add(x.path.name)
+            elif isinstance(x, Details):
+                walk(x.blocks)
+
+    walk(b.blocks)
+    return used
+
+
+def reading_guide() -> list:
+    return [
+        Bullets([
+            ["θ: roll angle, dθ/dt: roll rate, τ: balancing torque; angles in degrees. K_p [N m/rad] and K_d "
+             "[N m s/rad]: the PD gains; PD uses roll and roll rate only, FL-PD also cancels the gravity and "
+             "centrifugal terms with the controller's estimates (Lin, Jafari, Liu 2024)."],
+            ["Bounds: the paper's Theorem 1 (|θ|) and Lemma 1 (|dθ/dt|); the L1 worst-case bound; the tight "
+             "fixed-point bound. Each uses a supremum of the disturbance: a posteriori (along the simulated run) or "
+             "a priori (|sin θ| ≤ 1, known before the run)."],
+            ["Verdicts: ", Strong("held"), " (measured peak ≤ bound), ", Strong("VIOLATED"),
+             " (measured peak > bound), ", Strong("assumptions not met"), " (e.g. sensor noise, sampled-data "
+             "control or an unstable upright: the bound is reported but is no guarantee), ", Strong("not available"),
+             " (no finite bound exists). Margin = bound − measured."],
+            ["Monte Carlo probabilities carry 95 % Wilson intervals; quantiles (5 %, median, 95 %, 99 %) are over "
+             "the runs."],
+        ]),
+    ]
+
+
+def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]:
+    """Write the HTML report of the study output directories ``dirs`` to ``out`` and its
+    Markdown twin beside it; return the paths written (HTML, Markdown, figure folder).
+
+    Raises OutputError (nothing written) when a directory is not a readable study output
+    or ``out`` exists and ``force`` is not given.
+    """
+    if not dirs:
+        raise OutputError("report: give at least one output directory of escooter simulate or sweep")
+    out = Path(out)
+    html_p, md_p, files_p = _check_out(out, force)
+    seen: dict[Path, None] = {}
+    for d in dirs:
+        seen.setdefault(Path(d).resolve() if Path(d).exists() else Path(d), None)
+    studies = [load_study(Path(d)) for d in seen]
+    _check_out_of_studies(out, (html_p, md_p, files_p), studies)
+
+    b = Builder()
+    # load_study refused whatever does not fit what escooter writes; an exception from here
+    # on is a bug of the report, and surfaces as one
+    for i, st in enumerate(studies, 1):
+        study_section(st, i, b)
+    now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    if len(studies) == 1:
+        title = f"{studies[0].title}: escooter report"
+    else:
+        title = f"escooter report: {len(studies)} studies"
+    intro: list = [Heading(1, title, "top")]
+    listing = []
+    for i, st in enumerate(studies, 1):
+        listing.append([Link(f"{i}. {st.title}", f"s{i}"), f" ({KIND_WORDS[st.kind]}, ", Code(str(st.path)), ")"])
+    intro.append(Para([f"Generated {now} by escooter {__version__} from {len(studies)} output "
+                       f"director{'y' if len(studies) == 1 else 'ies'}. Balance of riderless electric scooters "
+                       "under PD and feedback-linearised PD control, with the theoretical bounds of Lin, Jafari and "
+                       "Liu (2024), \u201cDynamic Modeling and Stability Analysis of Balancing in Riderless Electric "
+                       "Scooters\u201d."], "sub"))
+    intro.append(Bullets(listing))
+    intro.append(Heading(3, "How to read this report", "guide"))
+    intro += reading_guide()
+    footer = (f"Report written by escooter {__version__} on {now}. Every number is read from the files of the "
+              f"listed directories (manifest.json, scenario.resolved.yaml, CSV tables, figures) or derived directly "
+              f"from them (margins, counts, non-dominated points); nothing is simulated again.")
+    html_text = render_html(title, intro, b.toc, b.blocks, footer)
+    md_text = render_md(intro, b.toc, b.blocks, files_p.name, footer)
+    figures = _figures(b.blocks)
+    _commit(html_text, md_text, figures, html_p, md_p, files_p)
+    return [html_p, md_p, files_p]
