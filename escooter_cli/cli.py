@@ -20,7 +20,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from . import __version__
+from . import __version__, labels
 from .errors import EscooterError
 
 app = typer.Typer(
@@ -94,9 +94,9 @@ SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask s
 ExecutorOpt = Annotated[Optional[Executor], typer.Option(
     "--executor", help="local processes, or dask (a local Dask cluster without --scheduler).")]
 MaxTorqueOpt = Annotated[Optional[float], typer.Option(
-    "--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")]
+    "--max-torque-nm", help=f"Limit on the 95 % quantile of {labels.label('tau_peak', plain=True)}.")]
 MaxRollOpt = Annotated[Optional[float], typer.Option(
-    "--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")]
+    "--max-roll-deg", help=f"Limit on the 95 % quantile of {labels.label('theta_max', plain=True)}.")]
 SweepOutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")]
 ExtraFormatOpt = Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")]
 SweepRunsOpt = Annotated[Optional[int], typer.Option("--runs", help="Runs per grid point (uncertainty section).")]
@@ -112,8 +112,8 @@ def _fmt(x, digits=4):
 def print_summary(result) -> None:
     s = result.summary
     table = Table(title=f"{result.scenario.title or 'simulation'}\nmeasured after the settle time")
-    heads = ("controller", "settle\n[s]", "max |θ|\n[deg]", "at\n[s]", "max |θ'|\n[deg/s]",
-             "peak |τ|\n[N m]", "RMS τ\n[N m]", "upright", "fell")
+    heads = ("controller", "settle\n[s]", labels.label("theta_max", sep="\n"), "at\n[s]", "max |θ'|\n[deg/s]",
+             labels.label("tau_peak", sep="\n"), labels.label("tau_rms", sep="\n"), "upright", "fell")
     for col in heads:
         table.add_column(escape(col), justify="left" if col == "controller" else "right")
     for _, r in s.iterrows():
@@ -165,7 +165,7 @@ def print_bounds(bounds) -> None:
                           "(bounds.csv)", markup=False)
     else:
         for _, r in bad.iterrows():
-            q = "|theta|" if r["quantity"] == "theta" else "|theta_dot|"
+            q = labels.label(r["quantity"], plain=True, unit=False)
             out_console.print(
                 f"VIOLATED: {r['controller']} {q} exceeds the {FAMILY_NAMES[r['family']]} bound: measured "
                 f"{r['measured']:.4g} {r['unit']} > {r['bound']:.4g} (ratio {r['ratio']:.3g})", markup=False)
@@ -196,7 +196,8 @@ def print_montecarlo(mc) -> None:
     table = Table(title=f"{mc.scenario.title or 'Monte Carlo'}: {mc.design.runs} runs "
                         f"(probabilities in per cent, with 95 % Wilson intervals)")
     heads = ("controller", "P(fall)\n[%]", "P(|θ| > paper)\n[%]", "P(|θ| > L1)\n[%]", "P(|θ| > tight)\n[%]",
-             "P(|θ'| > Lemma 1)\n[%]", "max |θ| q95\n[deg]", "peak |τ| q95\n[N m]")
+             "P(|θ'| > Lemma 1)\n[%]", labels.label("theta_max", " q95", sep="\n"),
+             labels.label("tau_peak", " q95", sep="\n"))
     for h in heads:
         table.add_column(escape(h), justify="left" if h == "controller" else "right")
 

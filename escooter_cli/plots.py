@@ -12,6 +12,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from . import labels  # noqa: E402
+from .pareto import pareto_front  # noqa: E402
+
 DEG = np.pi / 180.0
 STYLE = {
     "figure.dpi": 110,
@@ -274,7 +277,7 @@ def mc_ecdf_figure(mc):
                 if x.size:
                     ax.step(x, np.arange(1, x.size + 1) / x.size, where="post", color=colors[n], ls=ls, lw=1.2,
                             label=f"{n} {label}")
-        ax.set_xlabel("max |theta| after the settle time [deg]")
+        ax.set_xlabel(labels.label("theta_max", " after the settle time", plain=True))
         ax.set_ylabel("fraction of runs [-]")
         ax.set_title(f"ECDF over {mc.design.runs} runs: measured peak (solid), per-run paper (dashed) and tight "
                      f"(dotted) bounds")
@@ -306,7 +309,7 @@ def mc_scatter_figure(mc):
             ax.set_xlim(0, hi * 1.05)
             ax.set_ylim(0, hi * 1.05)
             ax.set_xlabel(f"{title} bound (incl. free response) [deg]")
-            ax.set_ylabel("measured max |theta| [deg]")
+            ax.set_ylabel("measured " + labels.label("theta_max", plain=True))
             ax.set_title(f"{title}: {n_viol} violation(s)")
         axes[0].legend(loc="upper left", fontsize=7)
         fig.suptitle(f"Measured peak against bound, one point per run and controller ({mc.design.runs} runs)",
@@ -344,7 +347,7 @@ def mc_convergence_figure(mc):
         for ax in (a1, a2):
             ax.set_xscale("log")
             ax.set_xlabel("number of runs [-]")
-        a1.set_ylabel("running mean of max |theta| [deg]")
+        a1.set_ylabel("running mean of " + labels.label("theta_max", plain=True))
         a1.set_title("Running mean with 95 % interval (s / sqrt n)")
         a2.set_ylabel("running probability [-]")
         a2.set_title("Running probabilities with 95 % Wilson intervals")
@@ -364,7 +367,9 @@ def mc_sensitivity_figure(mc):
         n_in = max(sens.groupby("controller")["input"].nunique())
         fig, axes = plt.subplots(len(names), 2, figsize=(12, 0.45 * n_in * len(names) + 1.6), squeeze=False)
         for row, n in zip(axes, names):
-            for ax, out, label in zip(row, ("theta_max_rad", "tau_peak_Nm"), ("max |theta|", "peak |tau|")):
+            for ax, out, label in zip(row, ("theta_max_rad", "tau_peak_Nm"),
+                                         (labels.label("theta_max", plain=True, unit=False),
+                                          labels.label("tau_peak", plain=True, unit=False))):
                 s = sens[(sens["controller"] == n) & (sens["output"] == out)].copy()
                 s = s.assign(order=s["spearman"].abs().fillna(0)).sort_values("order")
                 y = np.arange(len(s))
@@ -419,11 +424,11 @@ def _is_log(v: np.ndarray) -> bool:
 
 
 GAIN_PANELS = (
-    ("theta_max_q95_rad", DEG, "measured max |theta|, 95 % quantile [deg]", "viridis"),
+    ("theta_max_q95_rad", DEG, "measured " + labels.label("theta_max", ", 95 % quantile", plain=True), "viridis"),
     ("theta_paper_bound_q95_rad", DEG, "paper's |theta|max (Theorem 1) [deg]", "viridis"),
     ("theta_tight_bound_q95_rad", DEG, "tight bound on |theta| [deg]", "viridis"),
     ("ratio_measured_paper_q95", 1.0, "measured / paper bound, 95 % quantile [-]", "coolwarm"),
-    ("tau_peak_q95_Nm", 1.0, "peak |tau|, 95 % quantile [N m]", "magma"),
+    ("tau_peak_q95_Nm", 1.0, labels.label("tau_peak", ", 95 % quantile", plain=True), "magma"),
     ("theta_paper_violation_rate", 1.0, "share of runs exceeding the paper's bound [-]", "Reds"),
 )
 
@@ -479,24 +484,13 @@ def sweep_gain_figure(result, controller: str):
                 ax.set_yscale("log")
             ax.set_xlim(ex[0], ex[-1])
             ax.set_ylim(ey[0], ey[-1])
-            ax.set_xlabel("K_p [N m/rad]")
-            ax.set_ylabel("K_d [N m s/rad]")
+            ax.set_xlabel(labels.label("kp", plain=True))
+            ax.set_ylabel(labels.label("kd", plain=True))
             ax.set_title(label)
         axes[0, 0].legend(loc="upper left", fontsize=7)
         runs = f"{result.runs} runs per point" if result.runs > 1 else "one deterministic run per point"
         fig.suptitle(f"{controller}: gain map ({runs}); hatched: upright unstable in the linearised loop", fontsize=11)
     return fig
-
-
-def pareto_front(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Indices of the non-dominated points when both x and y are to be small."""
-    order = np.lexsort((y, x))
-    front, best = [], np.inf
-    for i in order:
-        if y[i] < best:
-            front.append(i)
-            best = y[i]
-    return np.array(front, dtype=int)
 
 
 def sweep_pareto_figure(result):
@@ -521,8 +515,8 @@ def sweep_pareto_figure(result):
                        else f"{g[list(result.axes)[0]].iloc[i]:.4g}")
                 ax.annotate(lab, (x[i], y[i]), textcoords="offset points", xytext=(4, 3), fontsize=7,
                             color=colors[n])
-        ax.set_xlabel("peak |tau|, 95 % quantile over runs [N m]")
-        ax.set_ylabel("max |theta| after the settle time, 95 % quantile [deg]")
+        ax.set_xlabel(labels.label("tau_peak", ", 95 % quantile over runs", plain=True))
+        ax.set_ylabel(labels.label("theta_max", " after the settle time, 95 % quantile", plain=True))
         what = "K_p/K_d" if result.kind == "gains" else result.key
         ax.set_title(f"Roll against torque over the sweep (labels: {what})")
         ax.legend(loc="upper right")
@@ -543,12 +537,14 @@ def sweep_param_figure(result, controller: str):
         a.plot(x, t["theta_max_max_rad"] / DEG, "k:", lw=1, label="measured, max over runs")
         for fam, ls in (("paper", "--"), ("l1", "-."), ("tight", ":")):
             a.plot(x, t[f"theta_{fam}_bound_q95_rad"] / DEG, ls, lw=1.4, label=f"{fam} bound (95 % quantile)")
-        a.set_ylabel("max |theta| [deg]")
+        a.set_ylabel(labels.label("theta_max", plain=True))
         a.set_title("Roll angle after the settle time")
         a.legend(fontsize=7)
         b = axes[0, 1]
-        b.plot(x, t["tau_peak_q95_Nm"], "-o", ms=3, label="peak |tau|, 95 % quantile")
-        b.plot(x, t["tau_rms_q95_Nm"], "-s", ms=3, label="RMS tau, 95 % quantile")
+        b.plot(x, t["tau_peak_q95_Nm"], "-o", ms=3,
+               label=labels.label("tau_peak", ", 95 % quantile", plain=True, unit=False))
+        b.plot(x, t["tau_rms_q95_Nm"], "-s", ms=3,
+               label=labels.label("tau_rms", ", 95 % quantile", plain=True, unit=False))
         b.set_ylabel("torque [N m]")
         b.set_title("Balancing torque" + (" and wheel speed use" if "wheel_speed_use_q95" in t else ""))
         b.legend(fontsize=7, loc="upper left")

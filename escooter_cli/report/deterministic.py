@@ -7,6 +7,7 @@ import math
 
 import pandas as pd
 
+from .. import labels
 from .common import _figure, _lean_controllers
 from .document import Br, Builder, Cell, Details, Inline, P, Strong, Table, Tag, cell
 from .formatting import (
@@ -32,9 +33,10 @@ def _poles(r: pd.Series) -> str:
 
 def summary_table(st: Study, nominal: bool) -> Table:
     s = st.tables["summary.csv"]
-    heads = ["controller", "law", "K_p\n[N m/rad]", "K_d\n[N m s/rad]", "K_eff\n[N m/rad]", "ζ\n[-]",
-             "poles\n[1/s]", "settle\ntime [s]", "max |θ|\n[deg]", "at t\n[s]", "max |dθ/dt|\n[deg/s]",
-             "peak |τ|\n[N m]", "RMS τ\n[N m]", "upright", "fell\n(at t)"]
+    heads = ["controller", "law"] + [labels.label(q, sep="\n") for q in ("kp", "kd", "k_eff")] + [
+        "ζ\n[-]", "poles\n[1/s]", "settle\ntime [s]", labels.label("theta_max", sep="\n"), "at t\n[s]",
+        labels.label("theta_dot_max", sep="\n"), labels.label("tau_peak", sep="\n"), labels.label("tau_rms", sep="\n"),
+        "upright", "fell\n(at t)"]
     rows = []
     for _, r in s.iterrows():
         stable = as_bool(r.get("upright_stable"))

@@ -10,6 +10,8 @@ from typing import Any
 
 import pandas as pd
 
+from .. import labels
+
 
 DEG = math.pi / 180.0
 
@@ -119,7 +121,7 @@ LAW = {"pd": "PD", "pd_fl": "FL-PD"}
 FAMILY = {"paper": "paper", "l1": "L1 worst case", "tight": "tight"}
 
 
-QUANTITY = {"theta": "|θ|", "theta_dot": "|dθ/dt|"}
+QUANTITY = {q: labels.label(q, unit=False) for q in ("theta", "theta_dot")}  # what the bounds are on
 
 
 def signal_label(signal: Any, quantity: Any) -> str:
@@ -236,13 +238,13 @@ def metric_label(metric: str) -> tuple[str, float, str]:
     elif unit == "rad/s":
         scale, unit = DEG, "deg/s"
     known = {
-        "theta_max": "max |θ| after the settle time",
-        "theta_max_time": "time of max |θ|",
-        "theta_dot_max": "max |dθ/dt| after the settle time",
-        "tau_peak": "peak |τ|",
-        "tau_rms": "RMS τ",
+        "theta_max": labels.label("theta_max", " after the settle time", unit=False),
+        "theta_max_time": f"time of {labels.label('theta_max', unit=False)}",
+        "theta_dot_max": labels.label("theta_dot_max", " after the settle time", unit=False),
+        "tau_peak": labels.label("tau_peak", unit=False),
+        "tau_rms": labels.label("tau_rms", unit=False),
         "settle_time": "settle time",
-        "k_eff": "K_eff",
+        "k_eff": labels.label("k_eff", unit=False),
         "e_max": "max |θ − θ_ref| after the settle time",
         "e_max_time": "time of max |θ − θ_ref|",
         "e_dot_max": "max |dθ/dt − dθ_ref/dt| after the settle time",

@@ -8,6 +8,7 @@ from typing import Iterable
 
 import pandas as pd
 
+from .. import labels
 from .common import _controllers, _figure, _lean_controllers, _notes
 from .document import Builder, Details, Inline, P, Strong, Table, cell
 from .formatting import DASH, DEG, _float, as_bool, event_label, fdeg, fint, fnum, fpct, input_label, metric_label
@@ -154,7 +155,7 @@ def worst_runs_tables(st: Study, top: int = 5) -> list[Table]:
         g = r[r["controller"] == n].sort_values("theta_max_rad", ascending=False, kind="stable").head(top)
         own = [c for c in sampled if not c.startswith("controllers.") or c.startswith(f"controllers.{n}.")]
         own = [c for c in own if g[c].notna().any()]
-        heads = ["run", "max |θ|\n[deg]", "peak |τ|\n[N m]", "fell"]
+        heads = ["run", labels.label("theta_max", sep="\n"), labels.label("tau_peak", sep="\n"), "fell"]
         for c in own:
             lab = input_label(c, n)
             heads.append(lab.replace(" [", "\n[", 1) if " [" in lab else lab)
@@ -188,8 +189,8 @@ def _glance_mc(st: Study) -> list[list[Inline]]:
             r = rows[(n, metric)]
             if _float(r.get("n")):
                 parts.append(f"{label} {fpct(r['mean'])} [{fpct(r.get('ci_low'))}, {fpct(r.get('ci_high'))}]")
-        for metric, label, scale, unit in (("theta_max_rad", "max |θ|", DEG, "°"), ("tau_peak_Nm", "peak |τ|", 1.0,
-                                                                                  " N m")):
+        for metric, label, scale, unit in (("theta_max_rad", labels.label("theta_max", unit=False), DEG, "°"),
+                                           ("tau_peak_Nm", labels.label("tau_peak", unit=False), 1.0, " N m")):
             q = _float(rows[(n, metric)].get("q95"))
             if q is not None:
                 parts.append(f"95 % quantile of {label} {fnum(q / scale)}{unit}")

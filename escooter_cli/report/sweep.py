@@ -7,6 +7,8 @@ import math
 
 import pandas as pd
 
+from .. import labels
+from ..pareto import pareto_front
 from .common import _controllers, _figure, _notes
 from .document import Builder, Bullets, Inline, P, Strong, Table, Tag, cell
 from .formatting import DASH, _float, _key_unit, as_bool, fdeg, fint, fnum, fpct
@@ -95,8 +97,8 @@ def recommendation_table(st: Study) -> Table | None:
             rows.append([cell(Strong(str(r["controller"]))), cell("; ".join(lim) or "none"),
                          cell("none found", "bad"), cell(DASH, "na"), cell(DASH, "na"),
                          cell(str(r.get("reason", "")))])
-    return Table(["controller", "limits\n(95 % quantiles)", "recommended", "peak |τ| q95\n[N m]",
-                  "max |θ| q95\n[deg]", "reason"], rows,
+    return Table(["controller", "limits\n(95 % quantiles)", "recommended", labels.label("tau_peak", " q95", sep="\n"),
+                  labels.label("theta_max", " q95", sep="\n"), "reason"], rows,
                  "Recommendation per controller: the stable, settling, fall-free grid point "
                  "meeting the limits with the least peak torque",
                  [["Quantiles are over the runs of a point (one run: its value)."]])
@@ -138,16 +140,9 @@ def pareto_table(st: Study, limit: int = 12) -> Table | None:
         g = t[(t["controller"] == n)]
         g = g[[as_bool(x) is True for x in g["upright_stable"]]]
         g = g[pd.to_numeric(g["fall_rate"], errors="coerce").fillna(1) == 0]
-        g = g.dropna(subset=["tau_peak_q95_Nm", "theta_max_q95_rad"])
-        if g.empty:
-            continue
-        g = g.sort_values(["tau_peak_q95_Nm", "theta_max_q95_rad"])
-        best = math.inf
-        front = []
-        for _, r in g.iterrows():
-            if r["theta_max_q95_rad"] < best:
-                front.append(r)
-                best = r["theta_max_q95_rad"]
+        # by increasing torque; a point lacking either value is never on the front
+        front = [g.iloc[i] for i in pareto_front(g["tau_peak_q95_Nm"].to_numpy(float),
+                                                 g["theta_max_q95_rad"].to_numpy(float))]
         for r in front[:limit]:
             rows.append([cell(Strong(n)), cell(_point_label(st, r)), cell(fnum(r["tau_peak_q95_Nm"]), num=True),
                          cell(fdeg(r["theta_max_q95_rad"]), num=True),
@@ -158,9 +153,10 @@ def pareto_table(st: Study, limit: int = 12) -> Table | None:
                          cell(""), cell(""), cell("")])
     if not rows:
         return None
-    grid = "grid point\n(K_p [N m/rad], K_d [N m s/rad])" if _sweep_axis(st)[0] == "gains" else "grid point"
-    return Table(["controller", grid, "peak |τ| q95\n[N m]", "max |θ| q95\n[deg]",
-                  "measured / paper\nbound, q95 [-]", "verdict"], rows,
+    grid = (f"grid point\n({labels.label('kp')}, {labels.label('kd')})" if _sweep_axis(st)[0] == "gains"
+            else "grid point")
+    return Table(["controller", grid, labels.label("tau_peak", " q95", sep="\n"),
+                  labels.label("theta_max", " q95", sep="\n"), "measured / paper\nbound, q95 [-]", "verdict"], rows,
                  "Non-dominated grid points (no other stable, fall-free point has both less "
                  "torque and less roll), by increasing torque")
 
