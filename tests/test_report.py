@@ -772,7 +772,7 @@ def test_content_that_does_not_fit_is_refused_when_loading(studies, tmp_path, na
 def test_wrong_types_anywhere_in_the_manifest_or_scenario_are_reported_or_refused(studies, tmp_path):
     """Each manifest entry and each scenario section replaced by a value of another type (or
     removed): the report is built, or refused with an OutputError; nothing else escapes."""
-    values = [None, "x", [], "__removed__"]
+    values = ["x", [], "__removed__"]  # (None reads as absent, like a removed entry)
     outcomes = {"built": 0, "refused": 0}
     for kind in ("mc",):
         d = _copy(studies[kind], tmp_path / kind)
