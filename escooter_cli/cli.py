@@ -276,6 +276,7 @@ def simulate(
 
         started = time.perf_counter()
         sc = load_scenario(scenario)
+        refuse_plant(sc, "simulate")
         target = out if out is not None else Path("out") / scenario.stem
         outputs.check_output_dir(target, force)
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
@@ -346,6 +347,7 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
 
     started = time.perf_counter()
     sc = load_scenario(scenario)
+    refuse_plant(sc, f"sweep {kind}")
     target = out if out is not None else Path("out") / f"{scenario.stem}_sweep_{kind}"
     outputs.check_output_dir(target, force)
     if sc.uncertainty is None and (runs is not None or seed is not None):
@@ -505,6 +507,70 @@ def sweep_param_cmd(
                                       controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name,
                                       max_fall_probability))
 
+
+
+def refuse_plant(sc, command: str) -> None:
+    """The engine runs the paper's plant only, for now: refuse the others with one line."""
+    if sc.plant.type != "paper":
+        fail(f"plant.type: {sc.plant.type} is not yet supported by `escooter {command}` (only paper is); "
+             f"`escooter stability` analyses a whipple plant")
+
+
+@app.command()
+def stability(
+    scenario: ScenarioArg,
+    speeds: Annotated[str, typer.Option("--speeds", help="Forward speeds [m/s]: start:stop:count or a,b,c.")] = "0:10:101",
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>_stability).")] = None,
+    force: ForceOpt = False,
+    fmt: ExtraFormatOpt = [],  # noqa: B006
+):
+    """Eigenvalues of the free-steer whipple plant of SCENARIO against speed; weave and capsize speeds."""
+
+    def body():
+        from . import outputs
+        from .plants import stability as stab
+        from .plants.params import parameter_vector
+        from .scenario import dump_scenario, load_scenario
+        from .sweep import parse_spec
+
+        started = time.perf_counter()
+        sc = load_scenario(scenario)
+        if sc.plant.type != "whipple":
+            fail(f"{scenario}: plant.type: stability needs a whipple plant (the free-steer eigenvalues), "
+                 f"this scenario has {sc.plant.type!r}")
+        v = parse_spec(speeds, "--speeds")
+        if (v < 0).any():
+            fail(f"--speeds {speeds!r}: speeds must be >= 0 m/s, got {v.min():g}")
+        target = out if out is not None else Path("out") / f"{scenario.stem}_stability"
+        outputs.check_output_dir(target, force)
+        st = stab.analyse(parameter_vector(sc.plant, sc.gravity), v)
+        formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        with outputs.output_dir(target, force) as od:
+            from .stability_plots import stability_figures
+
+            od.write_csv("eigenvalues.csv", stab.table(st))
+            od.write_csv("stability_summary.csv", stab.summary(st))
+            od.write_text("scenario.resolved.yaml", dump_scenario(sc))
+            stability_figures(st, od.tmp, formats, od.path, title=sc.title)
+            od.commit(outputs.base_manifest("stability", scenario, started, mode="stability", plant="whipple",
+                                            speeds=[float(x) for x in v], weave_speed_m_s=st.weave_speed,
+                                            capsize_speed_m_s=st.capsize_speed))
+
+        def speed(x, what):
+            return f"{x:.6f} m/s" if np.isfinite(x) else f"none in {v.min():g}-{v.max():g} m/s ({what})"
+
+        out_console.print(f"weave speed:   {speed(st.weave_speed, 'no weave pair falling through zero')}",
+                          markup=False)
+        out_console.print(f"capsize speed: {speed(st.capsize_speed, 'no capsize eigenvalue rising through zero')}",
+                          markup=False)
+        if np.isfinite(st.weave_speed) and np.isfinite(st.capsize_speed):
+            out_console.print(f"self-stable from {st.weave_speed:.4f} to {st.capsize_speed:.4f} m/s (every "
+                              f"eigenvalue in the left half-plane)", markup=False)
+        out_console.print(f"wrote {target}/ (eigenvalues.csv, stability_summary.csv, "
+                          f"{', '.join(f'eigenvalues.{f}' for f in formats)}, scenario.resolved.yaml, manifest.json)",
+                          markup=False)
+
+    run_guarded(body)
 
 
 @app.command()

@@ -144,3 +144,27 @@ def default_settle_time(total_inertia, kd, k_eff):
     with np.errstate(divide="ignore"):
         out = np.where(k_eff > 0, 5.0 / -np.where(k_eff > 0, slowest, -1.0), 0.0)
     return float(out) if out.ndim == 0 else out
+
+
+def karnopp_torque(pitch_inertia, yaw_inertia, psi_dot, sin_theta, cos_theta):
+    """(I_yy - I_zz) psi_dot^2 sin theta cos theta  [N m]: Karnopp's yaw-pitch inertia term.
+
+    The one-body roll equation with the body's full central inertia tensor (principal axes
+    x forward, y lateral, z up in the upright; I_xz = 0) reads, in our signs,
+    M theta_ddot = tau + C cos theta + G sin theta + (I_yy - I_zz) psi_dot^2 sin theta cos theta
+    (Karnopp 2004, "Vehicle Stability"); the paper's model drops the last term, which is exact
+    when I_yy = I_zz.
+
+    Parameters
+    ----------
+    pitch_inertia : I_yy, central moment about the lateral axis [kg m^2]
+    yaw_inertia : I_zz, central moment about the vertical axis of the upright body [kg m^2]
+    psi_dot : yaw rate [rad/s]; sin_theta, cos_theta : of the roll angle [1]
+    """
+    return (pitch_inertia - yaw_inertia) * (psi_dot * psi_dot) * (sin_theta * cos_theta)
+
+
+def karnopp_torque_bound(pitch_inertia, yaw_inertia, psi_dot):
+    """|I_yy - I_zz| psi_dot^2 / 2  [N m]: the supremum of |karnopp_torque| over theta
+    (|sin theta cos theta| <= 1/2), for the disturbance bound U of the Karnopp plant."""
+    return 0.5 * abs(pitch_inertia - yaw_inertia) * (psi_dot * psi_dot)

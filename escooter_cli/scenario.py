@@ -22,23 +22,13 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
+from pydantic import BaseModel, Field, ValidationError, ValidationInfo, model_validator
 
+from ._fields import F, StrictModel  # shared with the plant parameter models
 from .errors import ScenarioError
+from .plants.params import PaperPlant, Plant
 
 # ----------------------------------------------------------------------------- helpers
-
-
-class StrictModel(BaseModel):
-    """Base: unknown keys rejected, strict types, finite numbers, immutable."""
-
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
-
-
-def F(default: Any, unit: str, description: str, **constraints: Any) -> Any:
-    """A field with its unit recorded for the scenario reference."""
-    return Field(default, description=description, json_schema_extra={"unit": unit}, **constraints)
-
 
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=40)]
 
@@ -626,6 +616,10 @@ class Scenario(StrictModel):
         "paper-as-printed uses (v - h psi_dot sin theta); applied to plant and controllers",
     )
     scooter: Scooter = Field(default_factory=Scooter, description="the true scooter")
+    plant: Plant = Field(
+        default_factory=lambda: PaperPlant(type="paper"),
+        description="the equations of the true scooter: paper (one body, the default), karnopp (one body with "
+                    "its yaw-pitch inertia term) or whipple (multibody); `model` stays the controllers' model")
     initial: Initial = Field(default_factory=Initial, description="initial state")
     inputs: Inputs = Field(description="the planner's commands")
     analysis: Analysis = Field(default_factory=Analysis, description="analysis settings")
@@ -683,6 +677,14 @@ class Scenario(StrictModel):
                 msg = check_uncertain_key(key, names_set)
                 if msg:
                     problems.append(f"uncertainty.parameters.{key}: {msg}")
+        if self.plant.type == "karnopp":
+            from .plants.params import check_principal_moments
+
+            try:
+                check_principal_moments((self.scooter.roll_inertia, self.plant.pitch_inertia, self.plant.yaw_inertia),
+                          "scooter.roll_inertia with plant.pitch_inertia and plant.yaw_inertia")
+            except ValueError as exc:
+                problems.append(f"plant: {exc}")
         names = [c.name for c in self.controllers]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:

@@ -1,0 +1,22 @@
+"""The base of every validated model: strict, frozen, unknown keys refused, units recorded.
+
+Shared by the scenario models (:mod:`escooter_cli.scenario`) and the plant parameter
+models (:mod:`escooter_cli.plants.params`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class StrictModel(BaseModel):
+    """Base: unknown keys rejected, strict types, finite numbers, immutable."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
+
+
+def F(default: Any, unit: str, description: str, **constraints: Any) -> Any:
+    """A field with its unit recorded for the scenario reference."""
+    return Field(default, description=description, json_schema_extra={"unit": unit}, **constraints)

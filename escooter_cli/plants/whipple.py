@@ -1,0 +1,256 @@
+"""The Whipple-Carvallo plant: the multibody bicycle (or scooter) with prescribed steering and speed.
+
+Plain functions of floats and one parameter vector ``p`` (order :data:`PARAMETERS`), built
+on the generated equations of :mod:`escooter_cli.plants.whipple_generated` (derived with
+sympy by :mod:`escooter_cli.plants.derive_whipple`); numba compiles them as they are.
+
+Sign conventions. The generated equations use the benchmark's axes (Meijaard et al. 2007:
+x forward, y right, z down; roll phi > 0 leans right, steer delta_b > 0 steers right, yaw
+psi_b > 0 turns right). The project's (README "Sign conventions", :mod:`escooter_cli.model`)
+are theta > 0 leaning the centre of mass to the right of the heading, delta > 0 steering
+left and psi counter-clockwise seen from above. So theta = phi, delta = -delta_b,
+psi = -psi_b, the roll torque is the same and the steer torque changes sign. The constants
+below are the only place where this conversion is written.
+
+The roll equation. With the handlebar angle delta(t) and the rear contact's speed v(t)
+prescribed, roll is the one degree of freedom left:
+
+    M11(q) theta'' = tau - M12(q) delta'' - M13(q) v' - F(q, theta', delta', v),
+
+and the steer torque the servo must supply to follow delta(t) is the second row of the
+same constrained equations. ``tau`` acts on the rear frame about the horizontal heading
+axis (the roll axis), so its generalised force is exactly tau. The pitch of the rear frame
+follows from the front contact: it is solved by Newton's method at each evaluation.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+from . import whipple_generated as gen
+
+PARAMETERS = gen.PARAMETERS
+N_PARAMS = len(PARAMETERS)
+P = {name: i for i, name in enumerate(PARAMETERS)}
+
+# ----------------------------------------------------------------------------- signs (the only place)
+
+#: project theta = ROLL_SIGN * benchmark phi; the roll torque converts with the same sign
+ROLL_SIGN = 1.0
+#: project delta = STEER_SIGN * benchmark delta; the steer torque converts with the same sign
+STEER_SIGN = -1.0
+#: project psi = YAW_SIGN * benchmark psi
+YAW_SIGN = -1.0
+
+#: Newton iterations of the pitch solve: at most this many, stopping when the step is
+#: below PITCH_TOL [rad]. From the previous pitch it converges in two or three.
+PITCH_ITERATIONS = 12
+PITCH_TOL = 1e-13
+
+
+def build(jit=None):
+    """The plant's functions, compiled with ``jit`` (e.g. ``numba.njit(nogil=True)``) or, with
+    None, plain Python. Returns a namespace with solve_pitch, roll_dynamics and
+    free_steer_dynamics (and the generated pitch_residual, constraint_terms, dynamics_terms).
+    One implementation serves both: numba compiles these very functions.
+    """
+    if jit is None:
+        def jit(fn):
+            return fn
+    pitch_residual = jit(gen.pitch_residual)
+    constraint_terms = jit(gen.constraint_terms)
+    dynamics_terms = jit(gen.dynamics_terms)
+
+    def solve_pitch(sphi, cphi, sdel, cdel, guess, p):
+        """Pitch theta_p [rad] of the rear frame that puts the front wheel on the ground.
+
+        Newton's method on the front contact height f(phi, theta_p, delta) = 0 from ``guess``
+        (0, or the previous solution). Returns nan when it does not converge (no contact).
+        """
+        th = guess
+        for _ in range(PITCH_ITERATIONS):
+            f, df = pitch_residual(sphi, cphi, math.sin(th), math.cos(th), sdel, cdel, p)
+            step = f / df
+            th = th - step
+            if abs(step) < PITCH_TOL:
+                return th
+        return math.nan
+
+
+    def _constrained_terms(phi, phid, delb, delbd, v, pitch_guess, p):
+        """Everything the constrained equations need at one state (benchmark signs).
+
+        Returns the pitch, the five speeds (u_psi, u_phi, u_th, u_del, v), the columns w_phi,
+        w_del, w_v of the 5 x 3 partial-speed matrix (as 15 numbers: B_psiphi, B_thphi,
+        B_psidel, B_thdel, B_psiv), the velocity parts a0_psi, a0_th of the dependent
+        accelerations and the output of dynamics_terms (Mhat, N).
+        """
+        sphi, cphi = math.sin(phi), math.cos(phi)
+        sdel, cdel = math.sin(delb), math.cos(delb)
+        th = solve_pitch(sphi, cphi, sdel, cdel, pitch_guess, p)
+        sth, cth = math.sin(th), math.cos(th)
+        (fphi, fth, fdel, fpp, fpt, fpd, ftt, ftd, fdd,
+         Lpsi, Lphi, Lth, Ldel, Lv,
+         dLpsi_p, dLpsi_t, dLpsi_d, dLphi_p, dLphi_t, dLphi_d, dLth_p, dLth_t, dLth_d,
+         dLdel_p, dLdel_t, dLdel_d, dLv_p, dLv_t, dLv_d) = constraint_terms(sphi, cphi, sth, cth, sdel, cdel, p)
+        # holonomic: theta' = B_thphi phi' + B_thdel delta'
+        b_thphi = -fphi / fth
+        b_thdel = -fdel / fth
+        u_th = b_thphi * phid + b_thdel * delbd
+        # lateral rolling of the front wheel: u_psi = B_psiphi phi' + B_psidel delta' + B_psiv v
+        b_psiphi = -(Lphi + Lth * b_thphi) / Lpsi
+        b_psidel = -(Ldel + Lth * b_thdel) / Lpsi
+        b_psiv = -Lv / Lpsi
+        u_psi = b_psiphi * phid + b_psidel * delbd + b_psiv * v
+        # velocity parts of the dependent accelerations (second time derivatives of the constraints)
+        hq = (fpp * phid * phid + ftt * u_th * u_th + fdd * delbd * delbd
+              + 2.0 * (fpt * phid * u_th + fpd * phid * delbd + ftd * u_th * delbd))
+        a0_th = -hq / fth
+        d = ((dLpsi_p * phid + dLpsi_t * u_th + dLpsi_d * delbd) * u_psi
+             + (dLphi_p * phid + dLphi_t * u_th + dLphi_d * delbd) * phid
+             + (dLth_p * phid + dLth_t * u_th + dLth_d * delbd) * u_th
+             + (dLdel_p * phid + dLdel_t * u_th + dLdel_d * delbd) * delbd
+             + (dLv_p * phid + dLv_t * u_th + dLv_d * delbd) * v)
+        a0_psi = -(Lth * a0_th + d) / Lpsi
+        dyn = dynamics_terms(sphi, cphi, sth, cth, sdel, cdel, u_psi, phid, u_th, delbd, v, p)
+        return th, u_psi, b_psiphi, b_thphi, b_psidel, b_thdel, b_psiv, Ldel, Lpsi, Lv, Lphi, Lth, a0_psi, a0_th, dyn
+
+
+    def _mhat_times(m, x0, x1, x2, x3, x4):
+        """Rows psi, phi, th, del of Mhat x, from m: the 14 entries of dynamics_terms (upper
+        triangle of the symmetric Mhat without its v-v entry, row by row)."""
+        m00, m01, m02, m03, m04, m11, m12, m13, m14, m22, m23, m24, m33, m34 = m[0:14]
+        return (m00 * x0 + m01 * x1 + m02 * x2 + m03 * x3 + m04 * x4,
+                m01 * x0 + m11 * x1 + m12 * x2 + m13 * x3 + m14 * x4,
+                m02 * x0 + m12 * x1 + m22 * x2 + m23 * x3 + m24 * x4,
+                m03 * x0 + m13 * x1 + m23 * x2 + m33 * x3 + m34 * x4)
+
+
+    def _equations(phi, phid, delb, delbd, v, pitch_guess, p):
+        """Rows of the constrained roll and steer equations (benchmark signs):
+
+        E_phi = mpp a_phi + mpd a_del + mpv v' + n_phi,  E_del = mpd a_phi + mdd a_del + mdv v' + n_del.
+        Returns (mpp, mpd, mpv, n_phi, mdd, mdv, n_del, pitch, u_psi).
+        """
+        (th, u_psi, b_psiphi, b_thphi, b_psidel, b_thdel, b_psiv, _Ldel, _Lpsi, _Lv, _Lphi, _Lth,
+         a0_psi, a0_th, dyn) = _constrained_terms(phi, phid, delb, delbd, v, pitch_guess, p)
+        n_psi, n_phi, n_th, n_del = dyn[14], dyn[15], dyn[16], dyn[17]
+        # columns of the partial-speed matrix: speeds (psi, phi, th, del, v) per unit phi', del', v
+        mw_phi = _mhat_times(dyn, b_psiphi, 1.0, b_thphi, 0.0, 0.0)
+        mw_del = _mhat_times(dyn, b_psidel, 0.0, b_thdel, 1.0, 0.0)
+        mw_v = _mhat_times(dyn, b_psiv, 0.0, 0.0, 0.0, 1.0)
+        ma0 = _mhat_times(dyn, a0_psi, 0.0, a0_th, 0.0, 0.0)
+        # w^T (Mhat a0 + N) for the roll and steer columns
+        n_r = b_psiphi * (ma0[0] + n_psi) + (ma0[1] + n_phi) + b_thphi * (ma0[2] + n_th)
+        n_s = b_psidel * (ma0[0] + n_psi) + b_thdel * (ma0[2] + n_th) + (ma0[3] + n_del)
+        mpp = b_psiphi * mw_phi[0] + mw_phi[1] + b_thphi * mw_phi[2]
+        mpd = b_psiphi * mw_del[0] + mw_del[1] + b_thphi * mw_del[2]
+        mpv = b_psiphi * mw_v[0] + mw_v[1] + b_thphi * mw_v[2]
+        mdd = b_psidel * mw_del[0] + b_thdel * mw_del[2] + mw_del[3]
+        mdv = b_psidel * mw_v[0] + b_thdel * mw_v[2] + mw_v[3]
+        return mpp, mpd, mpv, n_r, mdd, mdv, n_s, th, u_psi
+
+
+    def roll_dynamics(theta, theta_dot, delta, delta_dot, delta_ddot, v, v_dot, tau, pitch_guess, p):
+        """Roll acceleration with the handlebar angle and the rear contact's speed prescribed.
+
+        Parameters
+        ----------
+        theta [rad], theta_dot [rad/s] : roll and its rate (theta > 0 leans right)
+        delta [rad], delta_dot [rad/s], delta_ddot [rad/s^2] : handlebar angle about the steer
+            axis and its rates (delta > 0 steers left)
+        v [m/s], v_dot [m/s^2] : forward speed of the rear contact point and its rate
+        tau [N m] : torque on the rear frame about the roll axis (theta > 0 direction)
+        pitch_guess [rad] : start of the pitch solve (0, or the previous pitch)
+        p : parameter vector (order PARAMETERS)
+
+        Returns
+        -------
+        theta_ddot [rad/s^2], steer_torque [N m] (the torque the steer servo applies to the
+        front assembly, positive turning it left), psi_dot [rad/s] (yaw rate, counter-clockwise
+        positive), pitch [rad] (of the rear frame; nan when the front wheel cannot touch).
+        """
+        phi, phid = ROLL_SIGN * theta, ROLL_SIGN * theta_dot
+        delb, delbd, delbdd = STEER_SIGN * delta, STEER_SIGN * delta_dot, STEER_SIGN * delta_ddot
+        mpp, mpd, mpv, n_r, mdd, mdv, n_s, th, u_psi = _equations(phi, phid, delb, delbd, v, pitch_guess, p)
+        a_phi = (ROLL_SIGN * tau - mpd * delbdd - mpv * v_dot - n_r) / mpp
+        t_del = mpd * a_phi + mdd * delbdd + mdv * v_dot + n_s
+        return ROLL_SIGN * a_phi, STEER_SIGN * t_del, YAW_SIGN * u_psi, th
+
+
+    def free_steer_dynamics(theta, theta_dot, delta, delta_dot, v, tau, steer_torque, pitch_guess, p):
+        """Roll and steer accelerations with the steer free under a given steer torque, v constant.
+
+        Arguments as :func:`roll_dynamics` (project signs); returns theta_ddot [rad/s^2],
+        delta_ddot [rad/s^2], psi_dot [rad/s], pitch [rad]. The speed is held constant by
+        whatever drive force that takes (as in the benchmark's linearisation).
+        """
+        phi, phid = ROLL_SIGN * theta, ROLL_SIGN * theta_dot
+        delb, delbd = STEER_SIGN * delta, STEER_SIGN * delta_dot
+        mpp, mpd, mpv, n_r, mdd, mdv, n_s, th, u_psi = _equations(phi, phid, delb, delbd, v, pitch_guess, p)
+        r1 = ROLL_SIGN * tau - n_r
+        r2 = STEER_SIGN * steer_torque - n_s
+        det = mpp * mdd - mpd * mpd
+        a_phi = (mdd * r1 - mpd * r2) / det
+        a_del = (mpp * r2 - mpd * r1) / det
+        return ROLL_SIGN * a_phi, STEER_SIGN * a_del, YAW_SIGN * u_psi, th
+
+    solve_pitch = jit(solve_pitch)
+    _constrained_terms = jit(_constrained_terms)
+    _mhat_times = jit(_mhat_times)
+    _equations = jit(_equations)
+    roll_dynamics = jit(roll_dynamics)
+    free_steer_dynamics = jit(free_steer_dynamics)
+    return SimpleNamespace(pitch_residual=pitch_residual, constraint_terms=constraint_terms,
+                           dynamics_terms=dynamics_terms, solve_pitch=solve_pitch, roll_dynamics=roll_dynamics,
+                           free_steer_dynamics=free_steer_dynamics)
+
+
+_PLAIN = build()
+solve_pitch = _PLAIN.solve_pitch
+roll_dynamics = _PLAIN.roll_dynamics
+free_steer_dynamics = _PLAIN.free_steer_dynamics
+
+
+# ----------------------------------------------------------------------------- linearisation
+
+
+def linear_matrices(p):
+    """M, C1, K0, K2 [SI] of M q'' + v C1 q' + (g K0 + v^2 K2) q = f about upright straight
+    running, in the benchmark's signs: q = (roll, steer to the right), f = (roll torque,
+    steer torque to the right). Derived from the nonlinear equations (see derive_whipple).
+    """
+    x = gen.linear_matrices(p)
+    return tuple(np.array([[x[4 * k], x[4 * k + 1]], [x[4 * k + 2], x[4 * k + 3]]]) for k in range(4))
+
+
+def to_project_signs(matrix):
+    """A 2 x 2 matrix of the benchmark's (roll, steer) coordinates in the project's signs.
+
+    With q_project = S q_benchmark, S = diag(ROLL_SIGN, STEER_SIGN), and the forces converting
+    alike, a matrix A of A q = f becomes S A S.
+    """
+    s = np.diag([ROLL_SIGN, STEER_SIGN])
+    return s @ np.asarray(matrix, float) @ s
+
+
+# ----------------------------------------------------------------------------- geometry check
+
+
+def front_contact_problem(p, steer_range_deg=60.0, samples=121):
+    """None when the front wheel touches the ground at every handlebar angle up to
+    ``steer_range_deg`` upright (the pitch solve converges, continued from straight ahead,
+    to a pitch below 45 degrees with a nonzero slope), else what fails, in words."""
+    for sign in (1.0, -1.0):
+        th = 0.0
+        for d_deg in np.linspace(0.0, sign * steer_range_deg, samples):
+            d = math.radians(d_deg)
+            th_new = solve_pitch(0.0, 1.0, math.sin(d), math.cos(d), th, p)
+            if not math.isfinite(th_new) or abs(th_new) > math.radians(45.0):
+                return (f"no front-contact solution at a handlebar angle of {d_deg:.3g} deg (the front wheel "
+                        f"reaches the ground only with the rear frame pitched by more than 45 deg, or not at all)")
+            th = th_new
+    return None
