@@ -557,7 +557,7 @@ def stability(
                                             capsize_speed_m_s=st.capsize_speed))
 
         def speed(x, what):
-            return f"{x:.6f} m/s" if np.isfinite(x) else f"none in {v.min():g}-{v.max():g} m/s ({what})"
+            return f"{x:.7f} m/s" if np.isfinite(x) else f"none in {v.min():g}-{v.max():g} m/s ({what})"
 
         out_console.print(f"weave speed:   {speed(st.weave_speed, 'no weave pair falling through zero')}",
                           markup=False)

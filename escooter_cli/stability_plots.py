@@ -38,9 +38,6 @@ def eigenvalue_figure(st, title: str = ""):
             for speed, name in ((st.weave_speed, "weave"), (st.capsize_speed, "capsize")):
                 if np.isfinite(speed):
                     ax.axvline(speed, color=MODE_STYLE[name][0], lw=0.8, ls="--")
-        lo = np.nanmin(st.eigenvalues.real) if st.eigenvalues.size else -1.0
-        hi = np.nanmax(st.eigenvalues.real) if st.eigenvalues.size else 1.0
-        ax_re.set_ylim(max(lo, -4.0 * max(hi, 1.0)) * 1.05, max(hi, 0.5) * 1.15)
         ax_re.set_ylabel("real part [1/s]")
         ax_im.set_ylabel("imaginary part [rad/s]")
         ax_im.set_xlabel("forward speed v [m/s]")
