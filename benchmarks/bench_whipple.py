@@ -1,0 +1,177 @@
+"""Cost of the Whipple plant's equations per RK4 stage, against the paper's one-body plant.
+
+    python benchmarks/bench_whipple.py [--runs 200] [--duration 10]
+
+Both plants are compiled with numba and integrated by the same scalar RK4 loop (PD roll
+torque, a sinusoidal handlebar angle and speed, 1 ms steps), so the ratio of their stage
+rates is the ratio of the equations' costs; the engine's batched kernel, which vectorises
+the paper plant across runs, is not what is timed here. Also printed: the operation counts
+of the generated functions (static: arithmetic operators in their source) and the time of
+one evaluation of each part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import inspect
+import math
+import platform
+import re
+import time
+
+import numba
+import numpy as np
+
+from escooter_cli import engine, model  # noqa: F401  (engine: compiles model.fma as one fused multiply-add)
+from escooter_cli.plants import whipple, whipple_generated
+from escooter_cli.plants.params import WhipplePlant, parameter_vector
+
+JIT = numba.njit(nogil=True, error_model="numpy")
+
+
+def op_counts():
+    out = {}
+    for name in ("pitch_residual", "constraint_terms", "dynamics_terms"):
+        src = inspect.getsource(getattr(whipple_generated, name))
+        body = src.split('"""', 2)[2]
+        out[name] = (len(re.findall(r"[-+*/]", body)), body.count("math.sqrt"))
+    return out
+
+
+def build_loops():
+    W = whipple.build(JIT)
+    roll = W.roll_dynamics
+    cent, racc, yaw = JIT(model.centrifugal_torque), JIT(model.roll_acceleration), JIT(model.yaw_rates)
+
+    @JIT
+    def inputs(t):
+        # handlebar 0.1 sin(0.5 t) [rad] and its rates; speed 4 + sin(0.3 t) [m/s]
+        return (0.1 * math.sin(0.5 * t), 0.05 * math.cos(0.5 * t), -0.025 * math.sin(0.5 * t),
+                4.0 + math.sin(0.3 * t), 0.3 * math.cos(0.3 * t))
+
+    @JIT
+    def whipple_run(p, theta0, n, h, kp, kd):
+        th, om, pitch, peak = theta0, 0.0, 0.0, 0.0
+        for k in range(n):
+            t = k * h
+            d0, dd0, ddd0, v0, vd0 = inputs(t)
+            a1, _, _, pitch = roll(th, om, d0, dd0, ddd0, v0, vd0, -kp * th - kd * om, pitch, p)
+            d1, dd1, ddd1, v1, vd1 = inputs(t + 0.5 * h)
+            th2, om2 = th + 0.5 * h * om, om + 0.5 * h * a1
+            a2, _, _, pitch = roll(th2, om2, d1, dd1, ddd1, v1, vd1, -kp * th2 - kd * om2, pitch, p)
+            th3, om3 = th + 0.5 * h * om2, om + 0.5 * h * a2
+            a3, _, _, pitch = roll(th3, om3, d1, dd1, ddd1, v1, vd1, -kp * th3 - kd * om3, pitch, p)
+            d2, dd2, ddd2, v2, vd2 = inputs(t + h)
+            th4, om4 = th + h * om3, om + h * a3
+            a4, _, _, pitch = roll(th4, om4, d2, dd2, ddd2, v2, vd2, -kp * th4 - kd * om4, pitch, p)
+            th += h / 6.0 * (om + 2.0 * om2 + 2.0 * om3 + om4)
+            om += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            peak = max(peak, abs(th))
+        return peak
+
+    @JIT
+    def paper_stage(th, om, d, dd, v, vd, tau, m, hh, r, wb, M, G):
+        td = math.tan(d)
+        psid, psidd = yaw(v, vd, td / wb, dd * (1.0 + td * td) / wb)
+        c = cent(m, hh, r, psid, psidd, v, math.sin(th), 1.0)
+        return racc(math.cos(th), math.sin(th), tau, M, c, G)
+
+    @JIT
+    def paper_run(theta0, n, h, kp, kd, m, hh, r, wb, M, G):
+        th, om, peak = theta0, 0.0, 0.0
+        for k in range(n):
+            t = k * h
+            d0, dd0, _, v0, vd0 = inputs(t)
+            a1 = paper_stage(th, om, d0, dd0, v0, vd0, -kp * th - kd * om, m, hh, r, wb, M, G)
+            d1, dd1, _, v1, vd1 = inputs(t + 0.5 * h)
+            th2, om2 = th + 0.5 * h * om, om + 0.5 * h * a1
+            a2 = paper_stage(th2, om2, d1, dd1, v1, vd1, -kp * th2 - kd * om2, m, hh, r, wb, M, G)
+            th3, om3 = th + 0.5 * h * om2, om + 0.5 * h * a2
+            a3 = paper_stage(th3, om3, d1, dd1, v1, vd1, -kp * th3 - kd * om3, m, hh, r, wb, M, G)
+            d2, dd2, _, v2, vd2 = inputs(t + h)
+            th4, om4 = th + h * om3, om + h * a3
+            a4 = paper_stage(th4, om4, d2, dd2, v2, vd2, -kp * th4 - kd * om4, m, hh, r, wb, M, G)
+            th += h / 6.0 * (om + 2.0 * om2 + 2.0 * om3 + om4)
+            om += h / 6.0 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            peak = max(peak, abs(th))
+        return peak
+
+    return W, whipple_run, paper_run
+
+
+def best_of(fn, repeat=3):
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=100, help="runs per timing")
+    ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}, {platform.processor() or platform.platform()}; numba {numba.__version__}")
+    for name, (ops, sq) in op_counts().items():
+        print(f"[ops] {name}: {ops} arithmetic operators, {sq} square root(s)")
+
+    p = parameter_vector(WhipplePlant(type="whipple"), 9.81)
+    t0 = time.perf_counter()
+    W, whipple_run, paper_run = build_loops()
+    h, n = 0.001, int(round(args.duration / 0.001))
+    kp, kd = 2000.0, 300.0          # stabilises the benchmark bicycle's roll (M11 = 80.8 kg m^2)
+    m, hh, r, wb = 14.0, 0.34, 0.63, 0.84
+    M, G = model.total_roll_inertia(0.54, m, hh), model.gravity_torque(m, hh, 9.81)
+    whipple_run(p, 0.01, 10, h, kp, kd)
+    paper_run(0.01, 10, h, 300.0, 80.0, m, hh, r, wb, M, G)
+    print(f"[compile] both plants' loops: {time.perf_counter() - t0:.1f} s")
+
+    th0 = np.linspace(0.01, 0.2, args.runs)
+
+    def run_whipple():
+        for x in th0:
+            whipple_run(p, x, n, h, kp, kd)
+
+    def run_paper():
+        for x in th0:
+            paper_run(x, n, h, 300.0, 80.0, m, hh, r, wb, M, G)
+
+    tw, tp = best_of(run_whipple), best_of(run_paper)
+    stages = 4 * n * args.runs
+    print(f"[stages] {args.runs} runs x {n} steps x 4 stages, best of 3 (one core, scalar loop):")
+    print(f"  paper plant:   {stages / tp / 1e6:8.2f} M stages/s ({tp / stages * 1e9:7.1f} ns a stage)")
+    print(f"  whipple plant: {stages / tw / 1e6:8.2f} M stages/s ({tw / stages * 1e9:7.1f} ns a stage)")
+    print(f"  whipple / paper stage rate: {tp / tw:.3f} (target of the engine: >= 0.1 of the paper plant's runs/s)")
+
+    # the parts of one evaluation
+    sphi, cphi, sdel, cdel = math.sin(0.1), math.cos(0.1), math.sin(-0.05), math.cos(-0.05)
+    solve, cons, dyn, roll = W.solve_pitch, W.constraint_terms, W.dynamics_terms, W.roll_dynamics
+    parts = {
+        "pitch solve (from the previous pitch)": JIT(lambda q: (solve(sphi, cphi, sdel, cdel, -1e-4, q),)),
+        "constraint_terms": JIT(lambda q: cons(sphi, cphi, 0.0, 1.0, sdel, cdel, q)),
+        "dynamics_terms": JIT(lambda q: dyn(sphi, cphi, 0.0, 1.0, sdel, cdel, 0.1, 0.2, 0.0, 0.3,
+                                                         4.0, q)),
+        "roll_dynamics (one stage)": JIT(lambda q: roll(0.1, 0.2, 0.05, 0.3, 0.1, 4.0, 0.5, 1.0, 0.0,
+                                                                   q)),
+    }
+
+    for name, fn in parts.items():
+        @JIT
+        def many(q, k, f=fn):
+            s = 0.0
+            for i in range(k):
+                q[0] += 1e-18 * i   # keeps the call in the loop
+                s += f(q)[0]
+            return s
+
+        q = p.copy()
+        many(q, 10)
+        k = 200_000
+        dt = best_of(lambda: many(q, k))
+        print(f"[part] {name}: {dt / k * 1e9:.1f} ns")
+
+
+if __name__ == "__main__":
+    main()
