@@ -677,6 +677,10 @@ class Scenario(StrictModel):
                 msg = check_uncertain_key(key, names_set)
                 if msg:
                     problems.append(f"uncertainty.parameters.{key}: {msg}")
+        if self.plant.type == "whipple" and isinstance(self.inputs.steering, TriangleSteering):
+            problems.append("inputs.steering: a triangle wave is not twice differentiable (its rate jumps), and the "
+                            "whipple plant's roll equation contains the steer acceleration; use sine, chirp, a table "
+                            "or a path")
         if self.plant.type == "karnopp":
             from .plants.params import check_principal_moments
 

@@ -75,3 +75,16 @@ def test_the_default_plant_is_the_papers_and_the_karnopp_moments_are_checked():
     with pytest.raises(ScenarioError) as err:
         scenario_from_dict(data)
     assert err.value.lines() == ["plant.trail: Input should be a valid number, got 'x'"]
+
+
+def test_the_whipple_plant_refuses_triangle_steering():
+    """Its roll equation contains delta''; a triangle wave's rate jumps. Smooth profiles pass."""
+    data = study_dict("benchmark_bicycle")
+    data["inputs"] = {"steering": {"type": "triangle", "amplitude_deg": 3.0, "period": 2.0},
+                      "speed": {"type": "constant", "speed": 5.0}}
+    with pytest.raises(ScenarioError) as err:
+        scenario_from_dict(data)
+    assert len(err.value.lines()) == 1 and err.value.lines()[0].startswith("inputs.steering: a triangle wave")
+    for smooth in ({"type": "sine", "amplitude_deg": 3.0}, {"type": "step", "angle_deg": 3.0}):
+        data["inputs"]["steering"] = smooth
+        assert scenario_from_dict(data).plant.type == "whipple"

@@ -14,6 +14,8 @@ description: >
 duration: 10.0
 time_step: 0.001
 gravity: 9.81
+# scooter: omitted, so the paper's Table I: the one-body model that the controllers' estimates
+# default to (the plant below is the truth).
 
 plant:
   type: whipple
