@@ -325,7 +325,7 @@ def _function(name, args, doc, exprs, params_used_from):
     """Source of one function: unpack p, CSE, return a flat tuple."""
     pr = _Printer({"fully_qualified_modules": True})
     exprs = [_trig_symbols(e) for e in exprs]
-    reps, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("x"), optimizations="basic")
+    reps, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("x"))
     used = {str(x) for e in exprs for x in e.free_symbols}
     lines = [f"def {name}({', '.join(args)}):", f'    """{doc}"""']
     for i, pname in enumerate(params_used_from):

@@ -19,17 +19,20 @@ def pitch_residual(sphi, cphi, sth, cth, sdel, cdel, p):
     clam = p[3]
     rR = p[5]
     rF = p[6]
-    x0 = c + w
-    x1 = clam*sth + cth*slam
-    x2 = cphi*x1
-    x3 = cdel*sphi + sdel*x2
-    x4 = math.sqrt(1.0 - x3*x3)
-    x5 = clam*cth - slam*sth
-    x6 = cphi*x5
-    x7 = -cdel*x2 + sdel*sphi
+    x0 = cphi*rR
+    x1 = c + w
+    x2 = cphi*sth
+    x3 = cphi*cth
+    x4 = -clam*x2 - slam*x3
+    x5 = cdel*sphi - sdel*x4
+    x6 = math.sqrt(1.0 - x5*x5)
+    x7 = clam*x3 - slam*x2
+    x8 = cdel*x4 + sdel*sphi
+    x9 = -x7
+    x10 = cdel*x9
     return (
-        -c*(clam*x7 + slam*x6) + cphi*cth*rR - cphi*rR - cphi*sth*x0 + rF*x4 - rF*(clam*x6 - slam*x7),
-        cphi*(c*(cdel*clam*x5 + slam*x1) - cth*x0 - rF*sdel*x3*x5/x4 + rF*(-cdel*slam*x5 + clam*x1) - rR*sth),
+        -c*(clam*x8 + slam*x7) + cphi*cth*rR + rF*x6 - rF*(clam*x7 - slam*x8) - x0 - x1*x2,
+        -c*(clam*x10 + slam*x4) + rF*sdel*x5*x9/x6 - rF*(clam*x4 - slam*x10) - sth*x0 - x1*x3,
     )
 
 
@@ -43,112 +46,136 @@ def constraint_terms(sphi, cphi, sth, cth, sdel, cdel, p):
     rF = p[6]
     x0 = rR*sphi
     x1 = c + w
-    x2 = clam*cth - slam*sth
-    x3 = slam*x2
-    x4 = cphi*sdel
-    x5 = clam*sth
-    x6 = cth*slam
-    x7 = x5 + x6
-    x8 = cdel*sphi
-    x9 = x4 + x7*x8
-    x10 = clam*x2
-    x11 = x4*x7 + x8
-    x12 = cdel*cphi
-    x13 = sdel*sphi
-    x14 = x12 - x13*x7
-    x15 = x11*x11
+    x2 = clam*cth
+    x3 = -slam*sphi*sth + sphi*x2
+    x4 = -x3
+    x5 = cphi*sdel
+    x6 = clam*sth
+    x7 = cth*slam
+    x8 = sphi*x6 + sphi*x7
+    x9 = cdel*x8
+    x10 = x5 + x9
+    x11 = cdel*sphi
+    x12 = cphi*x6 + cphi*x7
+    x13 = -x12
+    x14 = -sdel*x13 + x11
+    x15 = x14*x14
     x16 = 1.0 - x15
     x17 = 1.0/math.sqrt(x16)
     x18 = rF*x17
     x19 = x14*x18
-    x20 = slam*x7
-    x21 = cdel*x10 + x20
-    x22 = clam*x7
-    x23 = -x2
-    x24 = sdel*x2
-    x25 = x11*x18
-    x26 = cth*x1
-    x27 = rR*sth + x26
-    x28 = rF*slam
-    x29 = c*clam
-    x30 = -sdel*sphi + x12*x7
-    x31 = -x30
-    x32 = x18*x31
-    x33 = x14*x14
-    x34 = -rF*x15*x17
-    x35 = x16**(-1.5)
-    x36 = rF*x35
-    x37 = x15*x36
-    x38 = cdel*x3 - x22
-    x39 = x2*x4
-    x40 = x31*x37
-    x41 = cdel*x22 - x3
-    x42 = cdel*x20
-    x43 = x2*x2
-    x44 = sdel*sdel
-    x45 = x43*x44
-    x46 = cphi*rF
-    x47 = cth*rR - sth*x1
-    x48 = cphi*x2
-    x49 = x31*x31
-    x50 = clam*x0
-    x51 = slam*x1
-    x52 = cdel - 1.0
-    x53 = slam*x5
-    x54 = clam*clam
-    x55 = slam*slam
-    x56 = cdel*x55 + x54
-    x57 = clam*x6
-    x58 = cdel*x54 + x55
-    x59 = sth*x58 + x52*x57
-    x60 = cdel*rR
-    x61 = clam*rR
-    x62 = x13*x43
-    x63 = -x52
-    x64 = x53*x63
-    x65 = sdel*x7
-    x66 = cdel*x2
-    x67 = c*slam
-    x68 = clam*rF
-    x69 = 1.0/(x16)
-    x70 = x33*x69
-    x71 = x11*x14
-    x72 = x69*x71
-    x73 = x4*x43
-    x74 = x11*x69
-    x75 = x18*x2
-    x76 = x11*x7
-    x77 = x14*x7*x74
+    x20 = cdel*cphi
+    x21 = sdel*x8
+    x22 = 2.0*x20 - 2.0*x21
+    x23 = (0.5)*x22
+    x24 = cphi*slam*sth - cphi*x2
+    x25 = clam*x24
+    x26 = slam*x24
+    x27 = cphi*rR
+    x28 = cth*x1
+    x29 = cphi*x28 + sth*x27
+    x30 = c*clam
+    x31 = sdel*sphi
+    x32 = cdel*x13
+    x33 = -2.0*x31 - 2.0*x32
+    x34 = (0.5)*x19
+    x35 = cdel*x12
+    x36 = -x31 + x35
+    x37 = x20 - x21
+    x38 = x17*x37
+    x39 = rF*x38
+    x40 = 2.0*x11
+    x41 = sdel*x12
+    x42 = x16**(-1.5)
+    x43 = rF*x42
+    x44 = x15*x43
+    x45 = (0.25)*x44
+    x46 = -cphi*sth*x1 + cth*x27
+    x47 = cdel*x3
+    x48 = sdel*x3
+    x49 = x18*x48
+    x50 = sdel*x24
+    x51 = rF*sdel
+    x52 = x24*x51
+    x53 = x15*x42*x52
+    x54 = sphi*x28 + sth*x0
+    x55 = -x31 - x32
+    x56 = x18*x55
+    x57 = sdel*sdel
+    x58 = x24*x24*x57
+    x59 = (0.5)*x33
+    x60 = clam*x0
+    x61 = slam*x31
+    x62 = sdel*slam*sth - sdel*x2
+    x63 = clam*clam
+    x64 = slam*slam
+    x65 = cdel*x64 + x63
+    x66 = clam*slam
+    x67 = -cdel*x66 + clam*slam
+    x68 = sth*x67
+    x69 = cth*x65 - x68
+    x70 = cth*x67
+    x71 = cdel*x63 + x64
+    x72 = -sth*x71 + x70
+    x73 = cdel*rR
+    x74 = -cth*rR + sth*x1
+    x75 = x6 + x7
+    x76 = -slam*sth + x2
+    x77 = slam*x76
+    x78 = rR*sdel
+    x79 = x18*x76
+    x80 = sdel*x76
+    x81 = x17*x80
+    x82 = clam*x5
+    x83 = slam*x5
+    x84 = slam*x11
+    x85 = cth*sdel
+    x86 = sdel*sth
+    x87 = -x11 - x41
+    x88 = x14*x37
+    x89 = x43*x88
+    x90 = -x75
+    x91 = cdel*x90
+    x92 = x42*x88
+    x93 = -x10
+    x94 = x14*x76
+    x95 = x43*x5*x94
+    x96 = x24*x57*x94
+    x97 = x17*x75
+    x98 = x4*x42
+    x99 = x14*x80*x98
+    x100 = x75*x92
+    x101 = cdel*x76
     return (
-        -c*(clam*x9 - sphi*x3) - cth*x0 + rF*(slam*x9 + sphi*x10) + rR*sphi + sphi*sth*x1 - x11*x19,
-        cphi*(c*x21 + rF*(cdel*slam*x23 + x22) - x24*x25 - x27),
-        x11*(x28 - x29 + x32),
-        -c*(clam*x30 - cphi*x3) - cphi*cth*rR + cphi*rR + cphi*sth*x1 + rF*(cphi*x10 + slam*x30) - x18*x33 - x33*x37 - x34,
-        -c*sphi*x21 + rF*sphi*x38 + sphi*x26 + sth*x0 + x13*x2*x25 - x14*x37*x39 - x19*x39,
-        x11*x18*x9 + x14*x28 - x14*x29 + x14*x32 + x14*x40,
-        cphi*(-c*x41 - cphi*x18*x45 + rF*sdel*x11*x17*x7 + rF*(-clam*x23 + x42) - x15*x35*x45*x46 - x47),
-        x48*(-cdel*x25 + sdel*x28 - sdel*x29 + sdel*x32 + sdel*x40),
-        c*clam*x31 - x18*x49 - x28*x31 - x34 - x37*x49,
-        -c*(cphi*(cth*x56 + x52*x53) - slam*x13) + cdel*cphi*x27 + rF*(clam*x13 - cphi*x59) + rR*sdel*sphi*x2 - sdel*x50 - x13*x51,
-        c*x38 - cdel*x47 + rF*x21 - x19 + x60,
-        sdel*(c*slam + clam*rF - x18*x48 - x51 - x61),
-        rF*slam - x18*(x14*x7 - x62) - x29,
-        -x24,
-        c*(slam*x4 + sphi*(cth*x56 - x64)) + rF*(clam*x4 + sphi*x59) + rR*x39 - x27*x8 - x4*x51 - x4*x61,
-        c*cphi*(sth*x56 + x57*x63) - x0*x65 + x12*x47 - x46*(cth*x58 + x64),
-        -cdel*x50 + x0*x66 + x11*x67 + x11*x68 - x27*x4 - x51*x8,
-        x25*(1.0 - x70),
-        -c*(x10 + x42) + cdel*x27 + rF*sdel*sphi*x17*x2 - rF*x41 - x36*x39*x71,
-        -c*sdel*x3 + rF*x11*x14*x31*x35 + rF*x17*x9 - rR*sdel + sdel*x47 - x24*x68,
-        x18*x24*(-cphi*x72 + sphi),
-        x18*x4*(x7 - x73*x74),
-        -cdel*x51 + cdel*x67 + cdel*x68 - clam*x60 + x11*x31*x36*x39 - x12*x75,
-        x18*(x62*x72 - x70*x76 + x73 + x76),
-        x75*(cphi*sphi*x11*x43*x44*x69 - x12 - x4*x77),
-        x18*(-x31*x62*x74 + x31*x77 + x43*x8 + x7*x9),
+        -c*(clam*x10 + slam*x4) - cth*x0 - rF*(clam*x4 - slam*x10) + rR*sphi + sphi*sth*x1 - x19*x23,
+        -c*(cdel*x25 + slam*x13) + rF*sdel*x14*x17*x24 - rF*(-cdel*x26 + clam*x13) - x29,
+        rF*slam*x14 - x14*x30 - x33*x34,
+        -c*(clam*x36 + x26) + cphi*rR - rF*(-slam*x36 + x25) - x22*x22*x45 - x23*x39 - x34*(-x40 - 2.0*x41) - x46,
+        -c*(clam*x47 + slam*x8) - rF*(clam*x8 - slam*x47) + x14*x49 + x18*x23*x50 + x23*x53 + x54,
+        rF*slam*x37 - x22*x33*x45 - x23*x56 - x30*x37 - x34*(-2.0*x5 - 2.0*x9),
+        -c*(clam*x35 + x26) + rF*sdel*x12*x14*x17 - rF*(clam*x24 - slam*x35) - x18*x58 - x44*x58 - x46,
+        c*sdel*x25 + cdel*x19*x24 - x26*x51 + x50*x56 + x53*x59,
+        rF*slam*x55 - x30*x55 - x33*x33*x45 - x34*(2.0*sdel*x13 - x40) - x56*x59,
+        -c*(cphi*x69 - x61) + cdel*x29 + rF*(clam*x31 + cphi*x72) - sdel*x60 - x0*x62 - x1*x61,
+        -c*(-cdel*x77 + clam*x75) + cdel*x74 + rF*(cdel*clam*x76 + slam*x75) - x39 + x73,
+        c*sdel*slam + clam*rF*sdel - clam*x78 - sdel*slam*x1 - x5*x79,
+        rF*slam - rF*(x38*x75 + x4*x81) - x30,
+        -x80,
+        -c*(-sphi*x69 - x83) - cdel*x54 + rF*(-sphi*x72 + x82) - rR*x82 - x1*x83 - x27*x62,
+        -c*cphi*(-sth*x65 - x70) + cdel*x46 + cphi*rF*(-cth*x71 - x68) - x0*(sdel*x6 + sdel*x7),
+        -c*(cphi*(-x64*x85 - x66*x86) - x84) - cdel*x60 + rF*(clam*x11 + cphi*(x63*x86 + x66*x85)) - sdel*x29 - x0*(cdel*slam*sth - cdel*x2) - x1*x84,
+        -x18*x87 - x23*x89,
+        -c*(clam*x76 - slam*x91) + cdel*(rR*sth + x28) + rF*(clam*x91 + x77) + x49 + x52*x92,
+        -c*slam*x80 - clam*rF*x80 - sdel*x74 - x18*x93 - x59*x89 - x78,
+        rF*sdel*sphi*x17*x76 - x23*x95,
+        cphi*rF*x42*x96 - x18*x5*x90,
+        c*cdel*slam + cdel*clam*rF - cdel*slam*x1 - clam*x73 - x20*x79 - x59*x95,
+        -rF*(x100*x23 + x23*x99 + x24*x81 + x87*x97),
+        -rF*(sdel*x17*x4*x90 + sdel*x17*x76*x8 - x100*x50 + x17*x37*x76 - x48*x97 - x96*x98),
+        -rF*(x100*x59 + x101*x17*x4 + x59*x99 + x93*x97),
         0.0,
-        x65,
-        -x66,
+        -sdel*x90,
+        -x101,
     )
 
 
@@ -185,473 +212,369 @@ def dynamics_terms(sphi, cphi, sth, cth, sdel, cdel, u_psi, u_phi, u_th, u_del, 
     x1 = rR*rR
     x2 = kR*x1
     x3 = mR*x1
-    x4 = cphi*cphi
-    x5 = IBxz*cth
-    x6 = IBxz*sth
+    x4 = IBxz*sth
+    x5 = cphi*cth
+    x6 = cphi*sth
     x7 = cdel*sphi
     x8 = clam*sth
-    x9 = cth*slam
-    x10 = x8 + x9
-    x11 = cphi*sdel
-    x12 = x10*x11
-    x13 = x12 + x7
-    x14 = x13*x13
-    x15 = x14 - 1.0
-    x16 = cth*xB
+    x9 = sdel*x8
+    x10 = cth*slam
+    x11 = sdel*x10
+    x12 = x11 + x9
+    x13 = cphi*x12
+    x14 = x13 + x7
+    x15 = cth*xB
+    x16 = cphi*x15
     x17 = rR + zB
     x18 = sth*x17
-    x19 = x16 + x18
-    x20 = x19*x19
-    x21 = sth*xB
-    x22 = cth*x17
-    x23 = rR + x21 - x22
-    x24 = x23*x23
-    x25 = sdel*sphi
-    x26 = clam*x25
-    x27 = cdel - 1.0
-    x28 = clam*x9
-    x29 = x27*x28
-    x30 = slam*slam
-    x31 = clam*clam
-    x32 = cdel*x31 + x30
-    x33 = sth*x32
-    x34 = x29 + x33
-    x35 = -cphi*x34 + x26
-    x36 = -slam*x25
-    x37 = slam*x8
-    x38 = x27*x37
-    x39 = cdel*x30 + x31
-    x40 = cth*x39
-    x41 = x38 + x40
-    x42 = cphi*x41 + x36
-    x43 = cdel*cphi
-    x44 = x10*x25
-    x45 = x43 - x44
-    x46 = rR*sphi
-    x47 = x45*x46
-    x48 = clam*cth
-    x49 = slam*sth
-    x50 = x48 - x49
-    x51 = rR*sth
-    x52 = c + w
-    x53 = cth*x52
-    x54 = x51 + x53
-    x55 = x25*x50
-    x56 = sth*x55
-    x57 = cth*x45
-    x58 = x56 + x57
-    x59 = cth*x55
-    x60 = sth*x45
-    x61 = x59 - x60
-    x62 = clam*x10
-    x63 = cdel*x50
-    x64 = slam*x63 - x62
-    x65 = x45*x64
-    x66 = sphi*x50
-    x67 = x10*x7
-    x68 = x11 + x67
-    x69 = slam*x68
-    x70 = clam*x66 + x69
-    x71 = sdel*x50
-    x72 = x70*x71
-    x73 = c*(x65 + x72)
-    x74 = slam*x10
-    x75 = clam*x63 + x74
-    x76 = x45*x75
-    x77 = clam*x68
-    x78 = -slam*x66 + x77
-    x79 = x71*x78
-    x80 = rF*(x76 + x79)
-    x81 = rR*sphi*x58 + sdel*x4*x50*x54 + sphi*x52*x61 - x13*x73 - x13*x80 - x47
-    x82 = -x15
-    x83 = 1.0/(x82)
-    x84 = kF*x83
-    x85 = cphi*x51
-    x86 = cphi*x53
-    x87 = c*slam
-    x88 = sdel*x13
-    x89 = clam*rF
-    x90 = -x27
-    x91 = x37*x90
-    x92 = cth*x39 - x91
-    x93 = cphi*x92 + x36
-    x94 = x28*x90
-    x95 = -x33 + x94
-    x96 = cphi*x95 + x26
-    x97 = c*x93 - rF*x96
-    x98 = cdel*x97 - x85 - x86 + x87*x88 + x88*x89
-    x99 = sdel*x10
-    x100 = x13*x41
-    x101 = x13*x34
-    x102 = sphi*x53 + sth*x46
-    x103 = -c*x100 - rF*x101 + x102 + x97*x99
-    x104 = sth*x52
-    x105 = sphi*x104
-    x106 = sth*x39
-    x107 = -x106 + x29
-    x108 = cth*x32 - x38
-    x109 = rF*x108
-    x110 = x109*x13
-    x111 = -c*x107*x13 + cth*rR*sphi + sdel*x50*(c*x42 - rF*x35) - x105 - x110 - x46
-    x112 = x52 - xH
-    x113 = x112*x42 + x35*zH
-    x114 = clam*zH
-    x115 = slam*x112
-    x116 = x114*x88 - x115*x88 + x85 + x86
-    x117 = -cdel*x113 + x116
-    x118 = -x112
-    x119 = -x118*x93 + x96*zH
-    x120 = -x100*x112 + x101*zH + x102 + x119*x99
-    x121 = x107*x112
-    x122 = x108*zH
-    x123 = cth*x46 - x105 - x46
-    x124 = x122*x13 + x123
-    x125 = x113*x71 - x121*x13 + x124
-    x126 = IBzz*sth + x5
-    x127 = cphi*cth
-    x128 = IBxx*cth + x6
-    x129 = cphi*sth
-    x130 = cphi*x19
-    x131 = x13*x71
-    x132 = IHxx*x75 - IHxz*x64
-    x133 = IHxz*x75 - IHzz*x64
-    x134 = cphi*rR
-    x135 = cth*rR
-    x136 = -x104 + x135
-    x137 = -cphi*x136 + x134 + x73 + x80
-    x138 = x81*x84
-    x139 = rF*x75
-    x140 = c*x64 + x139
-    x141 = sdel*sdel
-    x142 = x141*x50
-    x143 = x104 - x135
-    x144 = rR + x142*x87 + x142*x89 + x143
-    x145 = cdel*x140 + x144
-    x146 = c*x107 + rF*x108 - x140
-    x147 = x111*x71
-    x148 = x41*x50
-    x149 = x34*x50
-    x150 = -x64
-    x151 = c*x150 - x139
-    x152 = c*x148 + rF*x149 + x10*x151
-    x153 = sdel*x152
-    x154 = x75*zH
-    x155 = x118*x150
-    x156 = x154 - x155
-    x157 = cdel*x156 - rR + x114*x142 - x115*x142 + x136
-    x158 = -x107
-    x159 = x112*x158
-    x160 = x122 - x154 + x155 + x159
-    x161 = x10*x156 + x112*x148 - x149*zH
-    x162 = cdel*x13
-    x163 = IHxz*slam
-    x164 = IHxx*clam - x163
-    x165 = IHxz*clam
-    x166 = -IHzz*slam + x165
-    x167 = -x21 + x22
-    x168 = mB*sphi
-    x169 = x141*(x87 + x89)
-    x170 = x10*x169
-    x171 = cdel*x41
-    x172 = cdel*x34
-    x173 = -c*x171 + cth*x52 - rF*x172 + rR*sth - x170
-    x174 = c*x158
-    x175 = cdel*x109 - cdel*x174 + x143 + x169*x50
-    x176 = -cdel*x73 - cdel*x80 + rR*x58 + x52*x61
-    x177 = x176*x84
-    x178 = slam*x118
-    x179 = x115 + x178
-    x180 = sdel*x179
-    x181 = x114 + x178
-    x182 = x10*x141
-    x183 = x181*x182 + x54
-    x184 = -x112*x171 + x172*zH + x183
-    x185 = cdel*x122 + x136
-    x186 = -cdel*x121 + x142*(x114 - x115) + x185
-    x187 = IHxx*slam + x165
-    x188 = IHzz*clam + x163
-    x189 = c*clam - rF*slam
-    x190 = mF*x189
-    x191 = -cdel*x119 + x116
-    x192 = x119*x71 + x124 + x13*x159
-    x193 = x118*x92
-    x194 = x95*zH
-    x195 = x102 + x119*x99 + x13*x193 - x13*x194
-    x196 = clam*x112 + slam*zH
-    x197 = mH*x196
-    x198 = mR*x46
-    x199 = x168*x23
-    x200 = -x110 + x123 + x13*x174 + x71*x97
-    x201 = -x52*x61
-    x202 = -x50
-    x203 = sphi*x202
-    x204 = slam*x203 + x77
-    x205 = x204*x71
-    x206 = rF*(x205 + x76)
-    x207 = x150*x45
-    x208 = clam*x203 - x69
-    x209 = x208*x71
-    x210 = c*(x207 + x209)
-    x211 = x45*x84
-    x212 = x141*x50*x50
-    x213 = -x175
-    x214 = x109 + x151 - x174
-    x215 = rF*x95
-    x216 = c*x92
-    x217 = cdel*x215 - cdel*x216 - x170 + x54
-    x218 = cdel*x157
-    x219 = -cdel*x151 + x144
-    x220 = cdel*cdel
-    x221 = -x179
-    x222 = cdel*x193 - cdel*x194 + x183
-    x223 = x10*x10*x141 + x212 + x220
-    x224 = sphi*u_psi
-    x225 = cphi*u_phi
-    x226 = x224*x225
-    x227 = 2.0*x226
-    x228 = u_psi*x46
-    x229 = x134*(-v + x228)
-    x230 = kR*x229
-    x231 = sth*u_phi
-    x232 = u_psi*x127
-    x233 = x231 + x232
-    x234 = cth*u_phi
-    x235 = u_psi*x129
-    x236 = -x234 + x235
-    x237 = IBxx*x236 - IBxz*x233
-    x238 = x233*x237
-    x239 = IBxz*x236 - IBzz*x233
-    x240 = x236*x239
-    x241 = u_th + x224
-    x242 = IByy*x241
-    x243 = u_th*x231 + u_th*x232 - x224*x231
-    x244 = -u_th*x234 + u_th*x235 + x224*x234
-    x245 = IBxx*x243 + IBxz*x244 + x233*x242 + x239*x241
-    x246 = IBxz*x243 + IBzz*x244 + x236*x242 - x237*x241
-    x247 = -x98
-    x248 = x102 + x13*x215 - x13*x216 + x97*x99
-    x249 = g*mF
-    x250 = x19*x241
-    x251 = x22*x241
-    x252 = x21*x241
-    x253 = v - x228
-    x254 = x251 - x252 + x253
-    x255 = cphi*u_psi
-    x256 = u_phi*x250 + x17*x243 - x244*xB + x254*x255
-    x257 = u_phi*u_psi
-    x258 = x134*x257
-    x259 = u_phi*x255
-    x260 = u_th*x241
-    x261 = rR*u_phi
-    x262 = x17*x236 + x233*xB + x261
-    x263 = x16*x260 + x18*x260 + x21*x259 - x22*x259 + x224*x250 + x255*x262 + x258
-    x264 = x19*(-u_phi*x262 + u_th*x251 - u_th*x252 + x16*x259 + x18*x259 + x224*x254)
-    x265 = g*mH
-    x266 = u_phi*u_th
-    x267 = u_del*x241
-    x268 = sdel*u_del
-    x269 = x241*x268
-    x270 = x10*x255
-    x271 = u_phi*x50
-    x272 = x270 - x271
-    x273 = -x272
-    x274 = u_del*x273
-    x275 = x266*x99
-    x276 = u_psi*x13
-    x277 = u_th*x50
-    x278 = cdel*u_th
-    x279 = sdel*x271
-    x280 = x276 + x278 - x279
-    x281 = slam*u_del
-    x282 = sdel*u_th
-    x283 = clam*x282 + u_phi*x75 + x281
-    x284 = u_psi*x35 + x283
-    x285 = x284*x42
-    x286 = clam*u_del
-    x287 = -slam*x282 + x286
-    x288 = -u_phi*x64 + u_psi*x42 + x287
-    x289 = x288*x35
-    x290 = -x275
-    x291 = x257*x45
-    x292 = cdel*x274
-    x293 = IHxz*x284 + IHzz*x288
-    x294 = IHxx*x284 + IHxz*x288
-    x295 = IHyy*(u_psi*u_th*x11*x202 + x269 + x290 - x291 + x292) + x284*x293 - x288*x294
-    x296 = cdel*x241
-    x297 = x266*x34
-    x298 = u_th*x255
-    x299 = x108*x298
-    x300 = sdel*x272
-    x301 = x257*x78 + x286*x296 + x286*x300 - x297 - x299
-    x302 = -u_phi*u_th*x41 + x257*x70 + x281*x296
-    x303 = cphi*u_psi*u_th*x107 - x281*x300 - x302
-    x304 = IHyy*x280
-    x305 = -x280*x294 + x284*x304
-    x306 = IHxz*x301 + IHzz*x303 + x305
-    x307 = x280*x293 - x288*x304
-    x308 = IHxx*x301 + IHxz*x303 + x307
-    x309 = u_psi*x47
-    x310 = -rR*x236
-    x311 = x233*x52
-    x312 = x310 - x311
-    x313 = x11*x50
-    x314 = x312*x313
-    x315 = 1.0/math.sqrt(x82)
-    x316 = kF*rF*x315*(cphi*rR*sdel*u_phi*x50 + rR*x241*x58 + v*x45 + x241*x52*x61 - x280*x73 - x280*x80 - x309 - x314)
-    x317 = cdel*u_del
-    x318 = x282*x48 - x282*x49 + x317*x8 + x317*x9
-    x319 = -u_del*x25 + u_phi*x43
-    x320 = u_del*x282 - u_psi*(cphi*x318 - u_phi*x44 + x319) + x271*x317 + x290
-    x321 = sphi*u_th
-    x322 = x225*x8 + x225*x9 + x321*x48 - x321*x49
-    x323 = sdel*x322 + u_del*x11 + u_del*x67 + u_phi*x7
-    x324 = u_th*x99
-    x325 = u_del*x63
-    x326 = sphi*u_phi
-    x327 = cphi*u_th
-    x328 = u_del*x43
-    x329 = -sdel*(x326*x8 + x326*x9 - x327*x48 + x327*x49) + x10*x328 + x319
-    x330 = -x329
-    x331 = x13*x83
-    x332 = x330*x331
-    x333 = clam*x277 + x278*x74 + x281*x71
-    x334 = -x225*x48 + x225*x49 + x321*x8 + x321*x9
-    x335 = cdel*x322 - u_del*x44 - u_phi*x25 + x328
-    x336 = x333*x45 + x71*(clam*x334 - slam*x335)
-    x337 = c*x280
-    x338 = u_th*x44
-    x339 = sth*x338
-    x340 = u_th*x60
-    x341 = cth*x323
-    x342 = rR*x241
-    x343 = u_del*x50*x7
-    x344 = x25*x277
-    x345 = x329*x331
-    x346 = -cth*x338 + cth*x343 + sth*x323 - sth*x344 - u_th*x57 + x234*x313 + x345*x59 - x345*x60
-    x347 = x241*x52
-    x348 = slam*u_th*x50 - x278*x62 - x286*x71
-    x349 = x323*x75
-    x350 = clam*x335 + slam*x334
-    x351 = rF*x280
-    x352 = -rR*x243 + x244*x52
-    x353 = u_th*x12
-    x354 = x25*x271
-    x355 = x328*x50
-    x356 = v*x45
-    x357 = x276*x47*x83
-    x358 = x261*x313
-    x359 = -u_phi*u_phi*x46*x71 - v*x323 - x134*x291 + x228*x323 + x258*x58 - x261*x353 + x261*x355
-    x360 = x259*x52*x61 + x312*x353 + x312*x354 - x312*x355 - x313*x352 + x314*x332 + x320*x73 + x320*x80 + x330*x357 - x332*x356 - x332*x358 + x337*(x323*x64 + x324*x70 - x325*x70 + x332*x65 + x332*x72 + x336) + x342*(cdel*sphi*sth*u_del*x50 + cphi*sdel*sth*u_phi*x50 + cth*sdel*sphi*u_th*x50 - x332*x56 - x332*x57 - x339 - x340 - x341) + x346*x347 - x351*(cdel*u_del*x50*x78 + sdel*x350*x50 - x324*x78 - x332*x76 - x332*x79 + x348*x45 - x349) + x359
-    x361 = u_psi*x96 + x283
-    x362 = u_phi*x150 + u_psi*x93 + x287
-    x363 = c*x362 - rF*x361
-    x364 = -x363
-    x365 = x241*x53
-    x366 = x241*x51
-    x367 = x365 + x366
-    x368 = c*x280*x92 + sdel*x10*x364 - x215*x280 - x367
-    x369 = u_phi*x11
-    x370 = sdel*x281*x8
-    x371 = x268*x30
-    x372 = u_th*x94
-    x373 = cth*x371 + u_th*x106 + x370 + x372
-    x374 = u_phi*x333 - u_psi*(cphi*x373 + slam*x369 + x281*x7 + x326*x92) - x278*x281
-    x375 = cth*x32
-    x376 = x268*x31
-    x377 = sth*x376 - u_th*x375
-    x378 = sdel*x286*x9
-    x379 = -u_th*x91 + x378
-    x380 = x377 + x379
-    x381 = clam*x369 + x286*x7
-    x382 = u_phi*x348 + x278*x286
-    x383 = u_psi*(cphi*x380 - x326*x95 + x381) + x382
-    x384 = c*x374 - rF*x383
-    x385 = -x384
-    x386 = sdel*x202
-    x387 = x106 + x94
-    x388 = x375 + x91
-    x389 = x135*x241
-    x390 = x104*x241
-    x391 = x253 + x389 - x390
-    x392 = -x320
-    x393 = sdel*x392
-    x394 = x280*x317
-    x395 = -cdel*x385 + u_phi*x368 - x255*(x337*x387 - x351*x388 + x364*x386 + x391) + x268*x364 + x352 + x393*x87 + x393*x89 + x394*x87 + x394*x89
-    x396 = sdel*x280
-    x397 = -cdel*x364 - x261 + x312 + x396*x87 + x396*x89
-    x398 = u_th*x38 + x378
-    x399 = x377 + x398
-    x400 = u_th*x389
-    x401 = u_th*x390
-    x402 = x257*x86
-    x403 = x257*x85
-    x404 = x400 - x401 + x402 + x403
-    x405 = -c*x320*x41 - rF*x320*x34 - u_phi*x397 - x224*(-x109*x280 + x174*x280 + x363*x71 + x391) - x318*x363 - x337*x373 - x351*x399 - x384*x99 - x404
-    x406 = x282*x8 + x282*x9 - x317*x48 + x317*x49
-    x407 = x388*x392
-    x408 = cth*x376 + u_th*x33 - x370 - x372
-    x409 = -x408
-    x410 = x387*x392
-    x411 = -sth*x371 + u_th*x40
-    x412 = x379 + x411
-    x413 = u_th*x365 + u_th*x366 + x104*x259 - x135*x259 + x258
-    x414 = -c*x410 + rF*x407 - x224*x368 - x255*x397 - x337*x412 + x351*x409 - x364*x406 - x385*x386 + x413
-    x415 = -x118*x362 + x361*zH
-    x416 = x34*zH
-    x417 = x112*x41
-    x418 = x112*x288 + x284*zH
-    x419 = x122*x280 + x391
-    x420 = sdel*x320
-    x421 = rR*x243 + x114*x394 - x114*x420 - x115*x394 + x115*x420 - x244*x52
-    x422 = -cdel*(x112*x374 + zH*(u_psi*(cphi*x399 + x326*x34 + x381) + x382)) + u_phi*(x280*x416 - x280*x417 + x367 + x415*x99) + x255*(-x121*x280 + x418*x71 + x419) + x268*x418 + x421
-    x423 = x114*x396 + x261 + x311
-    x424 = -cdel*x415 + rR*x236 - x115*x396 + x423
-    x425 = -x118*x374 + x383*zH
-    x426 = x159*x280 + x415*x71 + x419
-    x427 = x112*x280
-    x428 = x280*zH
-    x429 = -u_phi*x424 + x224*x426 + x318*x415 - x320*x416 + x320*x417 + x373*x427 - x399*x428 + x404 + x425*x99
-    x430 = -x415
-    x431 = x193*x280 - x194*x280 + x367 - x430*x99
-    x432 = x122*x320 + x159*x320 + x224*x431 + x255*x424 + x406*x415 + x408*x428 + x413 - x425*x71 - x427*(x398 + x411)
-    x433 = -x157
-    x434 = -x161
-    x435 = u_th*x271
-    x436 = -x280
-    x437 = x362*x75
-    x438 = cdel*clam*u_del*x241 - sdel*x273*x286 + u_phi*u_psi*x78 - x297 - x299
-    x439 = sdel*slam*u_del*x273 - x158*x298 - x302
-    x440 = -x312
-    x441 = x313*x440
-    x442 = x414*x71
-    x443 = cdel*x430 + x178*x396 - x310 + x423
-    x444 = x118*x280
-    x445 = -x425
-    x446 = slam*x284
-    x447 = clam*sdel
-    x448 = cdel*x422
-    x449 = g*x13
-    x450 = clam*x284
-    x451 = slam*x288
+    x19 = cphi*x18
+    x20 = x16 + x19
+    x21 = -sphi*x15 - sphi*x18
+    x22 = rR*sphi
+    x23 = sth*xB
+    x24 = cth*sphi*x17 - sphi*x23 - x22
+    x25 = -x14
+    x26 = sdel*sphi
+    x27 = -cdel*clam*slam + clam*slam
+    x28 = cth*x27
+    x29 = slam*slam
+    x30 = clam*clam
+    x31 = cdel*x30 + x29
+    x32 = sth*x31
+    x33 = x28 - x32
+    x34 = clam*x26 + cphi*x33
+    x35 = cdel*x29 + x30
+    x36 = cth*x35
+    x37 = sth*x27
+    x38 = x36 - x37
+    x39 = cphi*x38 - slam*x26
+    x40 = -c*x39 + rF*x34
+    x41 = c*x14
+    x42 = sdel*slam
+    x43 = rF*x14
+    x44 = clam*sdel
+    x45 = rR*sth
+    x46 = cphi*x45
+    x47 = c + w
+    x48 = cth*x47
+    x49 = cphi*x48
+    x50 = x46 + x49
+    x51 = cdel*x40 - x41*x42 - x43*x44 + x50
+    x52 = sphi*x48 + sth*x22
+    x53 = c*x14*x38 + x12*x40 - x33*x43 - x52
+    x54 = clam*cth
+    x55 = sdel*x54
+    x56 = sdel*slam*sth - x55
+    x57 = sth*x35
+    x58 = x28 + x57
+    x59 = cth*x31
+    x60 = x37 + x59
+    x61 = sth*x47
+    x62 = cth*x22 - sphi*x61 - x22
+    x63 = x40*x56 + x41*x58 - x43*x60 + x62
+    x64 = -x47 + xH
+    x65 = -x34*zH + x39*x64
+    x66 = x14*zH
+    x67 = x14*x64
+    x68 = cdel*x65 + x42*x67 + x44*x66 + x50
+    x69 = x12*x65 + x14*x33*zH - x38*x67 - x52
+    x70 = x56*x65 - x58*x67 + x60*x66 + x62
+    x71 = cdel*cphi
+    x72 = sphi*x8
+    x73 = sphi*x10
+    x74 = x72 + x73
+    x75 = sdel*x74
+    x76 = x71 - x75
+    x77 = cphi*x8
+    x78 = cphi*x10
+    x79 = -x77 - x78
+    x80 = -sdel*x79 + x7
+    x81 = 1.0 - x80*x80
+    x82 = 1.0/math.sqrt(x81)
+    x83 = cphi*sdel
+    x84 = slam*sth
+    x85 = x54 - x84
+    x86 = x82*x85
+    x87 = x83*x86
+    x88 = x26*x86
+    x89 = x76*x82
+    x90 = cth*x89 + sth*x88
+    x91 = cth*x88
+    x92 = sth*x76*x82 - x91
+    x93 = x10 + x8
+    x94 = cdel*x85
+    x95 = clam*x94 + slam*x93
+    x96 = sphi*x54
+    x97 = slam*sphi*sth - x96
+    x98 = cdel*x74
+    x99 = x83 + x98
+    x100 = clam*x99 + slam*x97
+    x101 = sdel*x85
+    x102 = x101*x82
+    x103 = x100*x102 + x89*x95
+    x104 = clam*x93 - slam*x94
+    x105 = clam*x97 - slam*x99
+    x106 = x102*x105 + x104*x89
+    x107 = rF*x103*x14 + rR*sphi*x76*x82 + sphi*x47*x92 - x106*x41 - x22*x90 - x50*x87
+    x108 = IBxz*cth + IBzz*sth
+    x109 = IBxx*cth + x4
+    x110 = cth*x17
+    x111 = rR - x110 + x23
+    x112 = mB*x111
+    x113 = IFxx*x85
+    x114 = IHxx*x95 + IHxz*x104
+    x115 = IHxz*x95 + IHzz*x104
+    x116 = -c*x104 + rF*x95
+    x117 = sdel*sdel
+    x118 = x117*x85
+    x119 = slam*x118
+    x120 = clam*x118
+    x121 = cth*rR
+    x122 = rR - x121 + x61
+    x123 = c*x119 + cdel*x116 + rF*x120 + x122
+    x124 = rF*x101
+    x125 = c*x101
+    x126 = x116*x12 + x124*x33 - x125*x38
+    x127 = x116*x56 + x124*x60 - x125*x58
+    x128 = x104*x64 - x95*zH
+    x129 = cdel*x128 - x119*x64 - x120*zH + x122
+    x130 = x101*zH
+    x131 = x101*x64
+    x132 = x12*x128 - x130*x33 + x131*x38
+    x133 = x128*x56 - x130*x60 + x131*x58
+    x134 = x121 - x61
+    x135 = c*sdel*x106*x85 - rR*x87 - x103*x124 + x134*x87
+    x136 = kF*x107
+    x137 = cdel*x14
+    x138 = IHxz*slam
+    x139 = IHxx*x44 - sdel*x138
+    x140 = IHxz*clam
+    x141 = -IHzz*x42 + sdel*x140
+    x142 = -x15 - x18
+    x143 = x110 - x23
+    x144 = c*x42
+    x145 = rF*x44
+    x146 = x144 + x145
+    x147 = -cdel*x144 - cdel*x145 + cdel*x146
+    x148 = cdel*rF
+    x149 = x45 + x48
+    x150 = c*cdel*x38 + x12*x146 - x148*x33 - x149
+    x151 = c*cdel
+    x152 = x134 + x146*x56 - x148*x60 + x151*x58
+    x153 = x44*zH
+    x154 = x42*x64
+    x155 = -x153 - x154
+    x156 = cdel*x153 + cdel*x154 + cdel*x155
+    x157 = cdel*zH
+    x158 = cdel*x64
+    x159 = x134 + x155*x56 + x157*x60 - x158*x58
+    x160 = cdel*x33*zH + x12*x155 - x149 - x158*x38
+    x161 = rR*x90
+    x162 = cdel*rF*x103 - x106*x151 - x161 + x47*x92
+    x163 = IHxx*slam + x140
+    x164 = IHzz*clam + x138
+    x165 = -c*clam + rF*slam
+    x166 = cdel*x165
+    x167 = x12*x165
+    x168 = x165*x56
+    x169 = clam*x64 - slam*zH
+    x170 = cdel*x169
+    x171 = x12*x169
+    x172 = x169*x56
+    x173 = mR*x22
+    x174 = x117*x85*x85
+    x175 = sdel*x94
+    x176 = kF*x135
+    x177 = cdel*cdel
+    x178 = kF*x162
+    x179 = x165*x165
+    x180 = x12*x12
+    x181 = x56*x56
+    x182 = x169*x169
+    x183 = sphi*u_psi
+    x184 = cphi*u_phi
+    x185 = x183*x184
+    x186 = 2.0*x185
+    x187 = rR*u_phi
+    x188 = u_psi*x22
+    x189 = -v + x188
+    x190 = kR*x189
+    x191 = g*mB
+    x192 = cphi*u_psi
+    x193 = u_phi*x192
+    x194 = sth*u_phi
+    x195 = u_psi*x5
+    x196 = x194 + x195
+    x197 = u_psi*x6
+    x198 = cth*u_phi - x197
+    x199 = IBxx*x198 + IBxz*x196
+    x200 = IBxz*x198 + IBzz*x196
+    x201 = IByy*x193 + x196*x199 - x198*x200
+    x202 = u_th + x183
+    x203 = IByy*x202
+    x204 = sphi*sth*u_phi*u_psi - u_th*x194 - u_th*x195
+    x205 = cth*u_phi
+    x206 = cth*u_phi*u_th - u_th*x197 - x183*x205
+    x207 = IBxz*x204 + IBzz*x206 + x198*x203 - x199*x202
+    x208 = IBxx*x204 + IBxz*x206 - x196*x203 + x200*x202
+    x209 = g*mF
+    x210 = g*mH
+    x211 = x15*x202
+    x212 = x18*x202
+    x213 = -x211 - x212
+    x214 = x110*x202
+    x215 = v - x188
+    x216 = -x202*x23 + x214 + x215
+    x217 = -u_phi*x213 - x17*x204 + x192*x216 + x206*xB
+    x218 = u_phi*u_psi
+    x219 = -x17*x198 + x187 + x196*xB
+    x220 = sth*u_th*x202*xB + u_phi*x219 - u_th*x214 - x16*x218 - x183*x216 - x19*x218
+    x221 = x187*x192
+    x222 = cphi*cth*u_phi*u_psi*x17 + sphi*u_psi*x213 - u_th*x211 - u_th*x212 - x192*x219 - x193*x23 - x221
+    x223 = sdel*u_del
+    x224 = x202*x223
+    x225 = u_th*x192
+    x226 = x225*x56
+    x227 = u_phi*x85
+    x228 = -x93
+    x229 = x192*x228 + x227
+    x230 = u_del*x229
+    x231 = cdel*x230
+    x232 = slam*u_del
+    x233 = u_phi*x95 + u_psi*x34 + u_th*x44 + x232
+    x234 = clam*u_del
+    x235 = u_phi*x104 + u_psi*x39 - u_th*x42 + x234
+    x236 = IHxz*x233 + IHzz*x235
+    x237 = IHxx*x233 + IHxz*x235
+    x238 = IHyy*(u_phi*u_psi*x76 + u_phi*u_th*x12 - x224 - x226 - x231) - x233*x236 + x235*x237
+    x239 = cdel*u_th
+    x240 = -sdel*u_phi*x85 + u_psi*x14 + x239
+    x241 = IHyy*x240
+    x242 = cdel*x202
+    x243 = u_phi*u_th
+    x244 = sdel*x229
+    x245 = x100*x218 - x225*x60 + x234*x242 - x234*x244 + x243*x33
+    x246 = x105*x218 - x225*x58 - x232*x242 + x232*x244 + x243*x38
+    x247 = IHxz*x245 + IHzz*x246 + x233*x241 - x237*x240
+    x248 = IHxx*x245 + IHxz*x246 - x235*x241 + x236*x240
+    x249 = u_del*x202
+    x250 = x218*x76
+    x251 = cdel*u_del
+    x252 = -u_th*x10 - u_th*x8
+    x253 = sdel*x252
+    x254 = u_del*x26
+    x255 = sphi*u_phi
+    x256 = sdel*x84
+    x257 = -u_th*x256 + u_th*x55 + x10*x251 + x251*x8
+    x258 = u_phi*x253 - u_psi*(cphi*x257 + u_phi*x71 - x12*x255 - x254) + u_th*x223 + x227*x251
+    x259 = -x240
+    x260 = x233*x39
+    x261 = x235*x259
+    x262 = -x235
+    x263 = rR*x227*x82
+    x264 = rR*x198
+    x265 = -x196*x47 + x264
+    x266 = -x265
+    x267 = c*x240
+    x268 = kF*rF*(rF*x103*x240 + rR*sphi*u_psi*x76*x82 - v*x89 - x106*x267 - x161*x202 + x202*x47*x92 - x263*x83 - x266*x87)
+    x269 = -c*x235 + rF*x233
+    x270 = rF*x240
+    x271 = x202*x48
+    x272 = x202*x45
+    x273 = x271 + x272
+    x274 = c*x240*x38 + x12*x269 - x270*x33 - x273
+    x275 = u_th*x54
+    x276 = u_th*x84
+    x277 = x275 - x276
+    x278 = cdel*x252
+    x279 = clam*x278 + slam*x277 - x101*x234
+    x280 = u_phi*x83
+    x281 = sth*x223
+    x282 = -u_th*x37 + x232*x55
+    x283 = -u_th*x59 + x281*x30 + x282
+    x284 = u_phi*x279 + u_psi*(clam*x280 + cphi*x283 + x234*x7 - x255*x33) + x234*x239
+    x285 = clam*x277 - slam*x278 + x101*x232
+    x286 = x234*x256
+    x287 = cth*x223
+    x288 = u_th*x28
+    x289 = -u_th*x57 - x286 - x287*x29 - x288
+    x290 = u_phi*x285 + u_psi*(cphi*x289 - slam*x280 - x232*x7 - x255*x38) - x232*x239
+    x291 = -c*x290 + rF*x284
+    x292 = x121*x202
+    x293 = x202*x61
+    x294 = x215 + x292 - x293
+    x295 = x267*x58 + x269*x56 - x270*x60 + x294
+    x296 = -x258
+    x297 = x232*x240
+    x298 = x234*x240
+    x299 = rR*x204
+    x300 = -x206*x47 + x299
+    x301 = cdel*x291 + cphi*u_psi*x295 - u_phi*x274 - x144*x296 - x145*x296 - x148*x298 - x151*x297 - x223*x269 - x300
+    x302 = x218*x46
+    x303 = x218*x49
+    x304 = u_th*x292
+    x305 = c*x296
+    x306 = rF*x296
+    x307 = cdel*x269 + rR*u_phi - x144*x240 - x145*x240 - x265
+    x308 = u_phi*x307 + u_th*x293 + x12*x291 - x183*x295 + x257*x269 + x267*x289 - x270*x283 - x302 - x303 - x304 + x305*x38 - x306*x33
+    x309 = u_th*x11 + u_th*x9 - x251*x54 + x251*x84
+    x310 = -u_th*x32 + x286 - x287*x30 + x288
+    x311 = u_th*x36 - x281*x29 + x282
+    x312 = -cphi*cth*rR*u_phi*u_psi + u_th*x271 + u_th*x272 + x193*x61 + x221
+    x313 = c*x240*x311 + c*x296*x58 + sphi*u_psi*x274 - x192*x307 + x269*x309 - x270*x310 + x291*x56 - x306*x60 - x312
+    x314 = u_del*x71
+    x315 = x252*x82
+    x316 = x315*x83
+    x317 = -sphi*u_th*x84 + u_phi*x77 + u_phi*x78 + u_th*x96
+    x318 = -sdel*x317 - u_del*x83 - u_del*x98 - u_phi*x7
+    x319 = x318*x82
+    x320 = x81**(-1.5)
+    x321 = 2.0*cdel*cphi*u_phi - 2.0*sdel*(-cphi*x275 + cphi*x276 + u_phi*x72 + u_phi*x73) - 2.0*x251*x79 - 2.0*x254
+    x322 = (0.5)*x320*x321*x80
+    x323 = x322*x76
+    x324 = x83*x85
+    x325 = u_del*x7*x86
+    x326 = sth*x26
+    x327 = x322*x85
+    x328 = cth*x26
+    x329 = u_del*x82*x94
+    x330 = x253*x82
+    x331 = u_th*x72 + u_th*x73 - x184*x54 + x184*x84
+    x332 = cdel*x317 - u_del*x75 - u_phi*x26 + x314
+    x333 = x101*x322
+    x334 = cphi*rR*u_phi*u_psi*x76*x82 + cphi*u_phi*u_psi*x47*x92 + rF*x103*x296 + rF*x240*(x100*x329 + x100*x330 + x100*x333 + x102*(clam*x332 + slam*x331) + x279*x89 + x319*x95 + x323*x95) + rR*sdel*sphi*u_phi*u_phi*x82*x85 + rR*sphi*u_psi*x318*x82 + (0.5)*rR*sphi*u_psi*x320*x321*x76*x80 - rR*x202*(cth*x319 + cth*x323 - sth*u_th*x89 + sth*x325 + u_th*x91 + x194*x87 + x315*x326 + x326*x327) - rR*x227*x322*x83 + sdel*sphi*u_phi*x266*x82*x85 - v*x319 - v*x323 - x106*x305 - x161*x193 - x187*x316 + x202*x47*(cth*u_th*x76*x82 - cth*x325 + sdel*sphi*sth*u_th*x82*x85 + sth*x318*x82 + (0.5)*sth*x320*x321*x76*x80 - x205*x87 - x315*x328 - x327*x328) - x263*x314 - x266*x314*x86 - x266*x316 - x266*x322*x324 - x267*(x102*(clam*x331 - slam*x332) + x104*x319 + x104*x323 + x105*x329 + x105*x330 + x105*x333 + x285*x89) + x300*x87
+    x335 = -x233*zH + x235*x64
+    x336 = -x284*zH + x290*x64
+    x337 = x240*x64
+    x338 = x12*x335 + x240*x33*zH - x273 - x337*x38
+    x339 = x240*x60*zH + x294 + x335*x56 - x337*x58
+    x340 = cdel*x336 - u_phi*x338 + x153*x296 + x154*x296 + x157*x298 + x158*x297 + x192*x339 + x206*x47 - x223*x335 - x299
+    x341 = x296*x64
+    x342 = cdel*x335 + x153*x240 + x154*x240 + x187 + x196*x47 - x264
+    x343 = sth*u_th*x202*x47 + u_phi*x342 + x12*x336 - x183*x339 + x240*x283*zH + x257*x335 - x289*x337 + x296*x33*zH - x302 - x303 - x304 - x341*x38
+    x344 = sphi*u_psi*x338 - x192*x342 + x240*x310*zH + x296*x60*zH + x309*x335 - x311*x337 - x312 + x336*x56 - x341*x58
+    x345 = rR*x192
+    x346 = x233*x42
+    x347 = clam*x233
     return (
-        IByy*x0 - IFxx*x15 + IHyy*x14 - IRxx*(x0 - 1.0) - cth*x4*(-IBzz*cth + x6) + mB*(x0*x20 + x0*x24 + x20*x4) + mF*(x103*x103 + x111*x111 + x98*x98) + mH*(x117*x117 + x120*x120 + x125*x125) + sth*x4*(IBxx*sth - x5) + x0*x2 + x0*x3 + x35*(IHxx*x35 + IHxz*x42) + x42*(IHxz*x35 + IHzz*x42) + x81*x81*x84,
-        IFxx*x131 - IHyy*x131 + mB*x130*x23 + mF*(x103*x153 - x145*x98 + x146*x147) + mH*(sdel*x120*x161 - x117*x157 - x125*x160*x71) + x126*x127 - x128*x129 + x132*x35 + x133*x42 + x137*x138*x71,
-        IByy*sphi - IFxx*(-sphi + x162) + IHyy*x162 + mF*(x103*x173 - x111*x175) + mH*(-cdel*x117*x180 + x120*x184 + x125*x186) + sdel*x164*x35 + sdel*x166*x42 + x168*(-x167*x23 + x20) + x177*x81,
-        IFxx*cphi*x50 + x187*x35 + x188*x42 + x190*(cdel*x98 + x103*x99 + x147) - x197*(cdel*x191 - x192*x71 - x195*x99),
-        -kR*x46 + mF*x200 + mH*x192 - x198 - x199 + x211*(-sphi*x201 - x13*x206 + x13*x210 + x4*x54*x71 + x46*x58 - x47),
-        -IFxx*(x212 - 1.0) + IHyy*x212 + IRxx + cth*x128 + mB*x24 + mF*(x141*x152*x152 + x145*x145 + x146*x146*x212) + mH*(x141*x161*x161 + x157*x157 + x160*x160*x212) + sth*x126 + x132*x75 - x133*x64 + x137*x137*x212*x84 + x3,
-        sdel*(IFxx*x63 - IHyy*x63 + mF*(x152*x217 + x213*x214*x50) + mH*(-x160*x186*x50 + x161*x184 + x179*x218) + x137*x177*x50 + x164*x75 - x166*x64),
-        IFxx*x10 + x187*x75 - x188*x64 - x190*(cdel*x219 - x152*x182 - x212*x214) + x197*(-x160*x212 + x161*x182 + x218),
-        x71*(mF*x146 - mH*x160 + x137*x211),
-        IByy - IFxx*(x220 - 1.0) + IHyy*x220 + clam*x141*x164 + mB*(x167*x167 + x20) + mF*(x173*x173 + x175*x175) + mH*(x141*x179*x179*x220 + x184*x184 + x186*x186) - slam*x141*x166 + x176*x176*x84,
-        sdel*(clam*x187 - slam*x188 + x190*(x10*x173 - x175*x50) - x197*(-x10*x222 + x220*x221 - x50*(cdel*x159 + x142*x181 + x185))),
-        mB*x167 - mF*x175 + mH*x186 + x177*x45,
-        IFxx + clam*x188 + mF*x189*x189*x223 + mH*x196*x196*x223 + slam*x187,
-        x71*(x190 + x197),
-        -IFxx*(cphi*x10*x267 - cphi*x266 + sphi*x274 + u_phi*x276*x45 + x11*x276*x277 - x13*x269 + x13*x275 - x162*x274 + x280*x285 - x280*x289) - IRxx*x227 + mB*(sphi*x23*x263 + sphi*x264 + x130*x256) - mF*(x200*x414 + x247*x395 + x248*x405) + mH*(x117*x422 + x120*x429 - x125*x432) + sphi*(IByy*cphi*u_phi*u_psi - x238 - x240) + u_phi*x230 - x127*x246 + x129*x245 - x13*x295 + x138*x360 + x2*x226 + x227*x3 + x249*(cphi*x248 - sphi*x247) + x265*(cphi*x195 - sphi*x191) + x306*x42 + x308*x35 - x316*(x285 - x289),
-        -IFxx*(-u_psi*x279*x45 + x142*x202*x298 + x142*x267 - x150*x361*x436 - x182*x435 - x267*x50 + x292*x71 + x298 + x436*x437) + IRxx*cphi*sphi*u_psi*u_psi - cth*x245 - g*x198 - g*x199 + kF*rF*x315*(x284*x64 + x437)*(rR*x241*x58 - x201*x241 - x206*x280 + x210*x280 - x309 + x356 + x358 + x441) + kF*sdel*x50*x83*(-cphi*x136 + x134 + x206 - x210)*(-x201*x259 - x206*x392 + x210*x392 - x313*x352 - x329*x357 + x337*(-x150*x323 + x207*x345 - x208*x324 + x208*x325 + x209*x345 + x336) + x342*(cth*x344 + sth*x343 + x231*x313 - x339 - x340 - x341 + x345*x56 + x345*x57) + x345*x356 + x345*x358 + x345*x441 + x346*x347 - x351*(-x204*x324 + x204*x325 + x205*x345 + x345*x76 + x348*x45 - x349 + x350*x71) - x353*x440 - x354*x440 + x355*x440 + x359) + mB*x23*x256 - mF*(x153*x405 + x214*x442 + x219*x395) + mH*(-sdel*x434*(sphi*u_psi*(x386*x430 - x387*x444 + x388*x428 + x391) - u_phi*x443 + x118*x392*x92 - x194*x392 - x318*x430 - x373*x444 - x380*x428 + x400 - x401 + x402 + x403 - x445*x99) + x160*x71*(x118*x410 + x224*x431 + x255*x443 - x386*x445 - x406*x430 - x407*zH - x409*x428 + x412*x444 + x413) + x433*(-cdel*x425 + u_phi*x431 + x255*x426 + x268*x415 + x421)) - mR*u_psi*x229 - sth*x246 - u_psi*x230 - x249*(sphi*x219 - x11*x152) - x265*(sphi*x433 + x11*x434) + x295*x71 - x64*(IHxz*x438 + IHzz*x439 + x305) + x75*(IHxx*x438 + IHxz*x439 + x307),
-        IByy*x259 - IFxx*(cdel*cphi*sdel*u_psi*u_th*x50 + cdel*sdel*u_phi*u_th*x10 + cdel*u_phi*u_psi*x45 - cdel*x269 + u_del*x273 - x220*x274 - x259 - x280*x288*x447 - x396*x446) - cdel*x295 + cphi*x217*x249 + g*mB*x130 + mB*(-x167*x263 + x264) - mF*(x213*x414 + x217*x405) + mH*(-x180*x448 + x184*x429 - x186*x432) - sdel*slam*x306 + sdel*x316*(clam*x362 + x446) + x177*x360 - x238 - x240 + x265*(cphi*x222 - sdel*x221*x7) + x308*x447,
-        -IFxx*(u_th*x270 + x224*x271 + x280*x450 - x280*x451 - x435) + clam*x306 + slam*x308 + x190*x449 - x190*(-cdel*x395 + x405*x99 + x442) + x197*x449 + x197*(sdel*x10*x429 - x432*x71 - x448) - x316*(x450 - x451),
+        IByy*x0 + IFxx*(2.0*x14*x25 + x25*x25 + 1.0) + IHyy*x14*x14 + IRxx*(1.0 - x0) + kF*x107*x107 + mB*(x20*x20 + x21*x21 + x24*x24) + mF*(x51*x51 + x53*x53 + x63*x63) + mH*(x68*x68 + x69*x69 + x70*x70) + x0*x2 + x0*x3 + x34*(IHxx*x34 + IHxz*x39) + x39*(IHxz*x34 + IHzz*x39) + x5*(IBzz*cphi*cth - cphi*x4) - x6*(-IBxx*x6 + IBxz*cphi*cth),
+        -IHyy*x101*x14 + mF*(x123*x51 + x126*x53 + x127*x63) + mH*(x129*x68 + x132*x69 + x133*x70) + sdel*x113*x14 + x108*x5 - x109*x6 + x112*x20 + x114*x34 + x115*x39 + x135*x136,
+        IByy*sphi + IFxx*(sphi - x137) + IHyy*x137 + mB*(x142*x21 + x143*x24) + mF*(x147*x51 + x150*x53 + x152*x63) + mH*(x156*x68 + x159*x70 + x160*x69) + x136*x162 + x139*x34 + x141*x39,
+        cphi*x113 + mF*(x166*x51 + x167*x53 + x168*x63) + mH*(x170*x68 + x171*x69 + x172*x70) + x163*x34 + x164*x39,
+        -kR*x22 + mB*x24 + mF*x63 + mH*x70 - x136*x89 - x173,
+        IFxx*(1.0 - x174) + IHyy*x174 + IRxx + cth*x109 + kF*x135*x135 + mB*x111*x111 + mF*(x123*x123 + x126*x126 + x127*x127) + mH*(x129*x129 + x132*x132 + x133*x133) + sth*x108 + x104*x115 + x114*x95 + x3,
+        IFxx*x175 - IHyy*x175 + mF*(x123*x147 + x126*x150 + x127*x152) + mH*(x129*x156 + x132*x160 + x133*x159) + x104*x141 + x139*x95 + x162*x176,
+        IFxx*x93 + mF*(x123*x166 + x126*x167 + x127*x168) + mH*(x129*x170 + x132*x171 + x133*x172) + x104*x164 + x163*x95,
+        mF*x127 + mH*x133 - x176*x89,
+        IByy + IFxx*(1.0 - x177) + IHyy*x177 + kF*x162*x162 + mB*(x142*x142 + x143*x143) + mF*(x147*x147 + x150*x150 + x152*x152) + mH*(x156*x156 + x159*x159 + x160*x160) + x139*x44 - x141*x42,
+        mF*(x147*x166 + x150*x167 + x152*x168) + mH*(x156*x170 + x159*x172 + x160*x171) + x163*x44 - x164*x42,
+        mB*x143 + mF*x152 + mH*x159 - x178*x89,
+        IFxx + clam*x164 + mF*(x177*x179 + x179*x180 + x179*x181) + mH*(x177*x182 + x180*x182 + x181*x182) + slam*x163,
+        mF*x168 + mH*x172,
+        IFxx*(cphi*x228*x249 + cphi*x243 - sphi*x230 + x12*x243*x25 + x14*x258 - x224*x25 - x226*x25 - x231*x25 + x25*x250 + x25*x258 + x259*x260 - x261*x34) - IRxx*x186 + cphi*x187*x190 + mB*(x20*x217 + x21*x220 + x222*x24) + mF*(x301*x51 + x308*x53 + x313*x63) + mH*(x340*x68 + x343*x69 + x344*x70) + sphi*x201 + x136*x334 + x14*x238 + x185*x2 + x186*x3 - x191*(cphi*x21 + sphi*x20) + x207*x5 - x208*x6 - x209*(cphi*x53 + sphi*x51) - x210*(cphi*x69 + sphi*x68) + x247*x39 + x248*x34 + x268*(x260 + x262*x34),
+        IFxx*(sdel*u_phi*u_psi*x76*x85 + sdel*u_phi*u_th*x12*x85 + u_del*x202*x85 - u_psi*u_th*x324*x56 + x104*x233*x259 - x117*x249*x85 - x175*x230 - x225 - x261*x95) + IRxx*cphi*sphi*u_psi*u_psi + cth*x208 - g*sphi*x112 - g*x173 + mF*(x123*x301 + x126*x308 + x127*x313) + mH*(x129*x340 + x132*x343 + x133*x344) - mR*x189*x345 + sth*x207 - x101*x238 + x104*x247 + x112*x217 + x176*x334 - x190*x345 - x209*(cphi*x126 + sphi*x123) - x210*(cphi*x132 + sphi*x129) + x248*x95 + x268*(x104*x233 + x262*x95),
+        IFxx*(cdel*cphi*u_psi*u_th*x56 + cdel*sdel*u_del*x202 - cdel*x250 + cphi*u_phi*u_psi + u_del*x177*x229 - u_phi*x12*x239 - x230 - x259*x346 - x261*x44) + cdel*x238 - cphi*x142*x191 + mB*(x142*x220 + x143*x222) + mF*(x147*x301 + x150*x308 + x152*x313) + mH*(x156*x340 + x159*x344 + x160*x343) + x178*x334 + x201 - x209*(cphi*x150 + sphi*x147) - x210*(cphi*x160 + sphi*x156) - x247*x42 + x248*x44 + x268*(x262*x44 - x346),
+        IFxx*(-slam*x261 + u_th*x227 + x218*x97 - x225*x93 + x259*x347) + clam*x247 + mF*(x166*x301 + x167*x308 + x168*x313) + mH*(x170*x340 + x171*x343 + x172*x344) + slam*x248 - x209*(x13*x165 + x165*x7) - x210*(x13*x169 + x169*x7) + x268*(slam*x262 + x347),
     )
 
 
@@ -688,72 +611,70 @@ def linear_matrices(p):
     x4 = 1.0/(x3)
     x5 = x0*x0
     x6 = IFxx + IRxx
-    x7 = x0 - 1.0
-    x8 = mB*zB
-    x9 = mF*x2
-    x10 = rF*x0
-    x11 = x1 - xH
-    x12 = -x0*x11 + x1
-    x13 = mH*x12
-    x14 = x0*zH
-    x15 = IBxz + IHxz*x5 + x10*x9 - x13*x14 - x8*xB
-    x16 = IBzz + IHzz*x5 + mB*xB*xB + mF*x3 + mH*x12*x12 + x6
-    x17 = rF*x7
-    x18 = x15*x2
-    x19 = x16*x17 - x18
+    x7 = mB*zB
+    x8 = mF*x2
+    x9 = rF*x0
+    x10 = x1 - xH
+    x11 = -x0*x10 + x1
+    x12 = mH*x11
+    x13 = x0*zH
+    x14 = IBxz + IHxz*x5 - x12*x13 - x7*xB + x8*x9
+    x15 = x14*x2
+    x16 = x0 - 1.0
+    x17 = rF*x16
+    x18 = IBzz + IHzz*x5 + mB*xB*xB + mF*x3 + mH*x11*x11 + x6
+    x19 = x14*x2 - x17*x18
     x20 = IHxx*slam
     x21 = IHxz*clam
     x22 = x20 + x21
-    x23 = clam*x11 + slam*zH
+    x23 = clam*x10 + slam*zH
     x24 = mH*x23
     x25 = c*clam
     x26 = rF*slam
     x27 = x25 - x26
     x28 = mF*x27
-    x29 = IFxx*slam - x10*x28 + x14*x24
+    x29 = IFxx*slam + x13*x24 - x28*x9
     x30 = IHxz*slam
     x31 = IHzz*clam
     x32 = x30 + x31
-    x33 = IFxx*clam - x13*x23 - x27*x9
-    x34 = x16*x25 + x2*(x0*x32 + x33)
+    x33 = IFxx*clam - x12*x23 - x27*x8
+    x34 = x18*x25 + x2*(x0*x32 + x33)
     x35 = x0*x30 + x0*x31 + x33
     x36 = x2*x35
     x37 = mR*rR
-    x38 = mF*x10
-    x39 = mH*x14
+    x38 = mF*x9
+    x39 = mH*x13
     x40 = kF*rF
     x41 = kR*rR + x40*x5
-    x42 = x37 + x38 - x39 + x41 - x8
+    x42 = x37 + x38 - x39 + x41 - x7
     x43 = -x2*x42
-    x44 = mB*xB + x13 + x9
+    x44 = mB*xB + x12 + x8
     x45 = x17*x44
     x46 = x2*x41 + x45
     x47 = clam*x0*x3*x40
     x48 = kF*x0*x26
     x49 = x25*x44
-    x50 = clam*x16 - x2*x48 + x49
+    x50 = clam*x18 - x2*x48 + x49
     x51 = x24 + x28
     x52 = -x48 + x51
-    x53 = x2*x52
-    x54 = clam*x4
-    x55 = 1.0/(x2)
-    x56 = x2*x51
-    x57 = x55*(x49 - x56)
+    x53 = clam*x4
+    x54 = 1.0/(x2)
+    x55 = x54*(x2*x51 - x49)
     return (
-        -x4*(rF*x15*x2*x7 - x17*x19 - x3*(IBxx + IHxx*x5 + mB*zB*zB + mF*rF*rF*x5 + mH*x5*zH*zH + mR*rR*rR + x6)),
-        x4*(-x17*x34 + x18*x25 + x3*(x0*x22 + x29)),
-        -x4*(x17*x36 + x19*x25 - x3*(x0*x20 + x0*x21 + x29)),
+        x4*(-x15*x17 - x17*x19 + x3*(IBxx + IHxx*x5 + mB*zB*zB + mF*rF*rF*x5 + mH*x5*zH*zH + mR*rR*rR + x6)),
+        x4*(x15*x25 - x17*x34 + x3*(x0*x22 + x29)),
+        x4*(-x17*x36 + x19*x25 + x3*(x0*x20 + x0*x21 + x29)),
         x4*(x25*x34 + x25*x36 + x3*(IFxx + clam*x32 + mF*x27*x27 + mH*x23*x23 + slam*x22)),
         x17*x4*(x43 + x46),
-        x4*(clam*x2*(c*x42 + x15) - x17*x50 + x47),
-        -x4*(-x17*x53 + x25*x46 + x47),
-        x54*(c*x50 + x2*(-c*x52 + x35)),
-        x55*(x2*(-x37 - x38 + x39 + x8) + x45),
-        -x55*(-x0*x56 + x49),
-        -x57,
-        -slam*x57,
+        x4*(clam*x2*(c*x42 + x14) - x17*x50 + x47),
+        x4*(rF*x16*x2*x52 - x25*x46 - x47),
+        x53*(c*x50 + x2*(-c*x52 + x35)),
+        x54*(x2*(-x37 - x38 + x39 + x7) + x45),
+        x54*(x0*x2*x51 - x49),
+        x55,
+        slam*x55,
         0.0,
-        -x54*(x43 + x45),
+        -x53*(x43 + x45),
         0.0,
-        x54*(x49 - x53),
+        x53*(-x2*x52 + x49),
     )
