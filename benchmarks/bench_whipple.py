@@ -149,7 +149,7 @@ def main() -> None:
     sphi, cphi, sdel, cdel = math.sin(0.1), math.cos(0.1), math.sin(-0.05), math.cos(-0.05)
     solve, cons, dyn, roll = W.solve_pitch, W.constraint_terms, W.dynamics_terms, W.roll_dynamics
     parts = {
-        "pitch solve (from the previous pitch)": JIT(lambda q: (solve(sphi, cphi, sdel, cdel, -1e-4, q),)),
+        "pitch solve (from the previous pitch)": JIT(lambda q: solve(sphi, cphi, sdel, cdel, -1e-4, q)),
         "constraint_terms": JIT(lambda q: cons(sphi, cphi, 0.0, 1.0, sdel, cdel, q)),
         "dynamics_terms": JIT(lambda q: dyn(sphi, cphi, 0.0, 1.0, sdel, cdel, 0.1, 0.2, 0.0, 0.3,
                                                          4.0, q)),

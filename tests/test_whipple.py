@@ -151,6 +151,29 @@ def test_free_steer_nonlinear_equations_linearise_to_the_benchmark(bench):
         np.testing.assert_allclose(acc, want, rtol=1e-7, atol=1e-8)
 
 
+def test_pitch_solve_against_bisection(bench):
+    """From straight ahead, the fixed Newton steps find the root that Brent's method brackets."""
+    from scipy.optimize import brentq
+
+    from escooter_cli.plants import whipple_generated as gen
+
+    rng = np.random.default_rng(8)
+    for _ in range(200):
+        phi, de = rng.uniform(-1.0, 1.0), rng.uniform(-0.8, 0.8)
+        args = (math.sin(phi), math.cos(phi), math.sin(de), math.cos(de))
+
+        def f(th):
+            return gen.pitch_residual(args[0], args[1], math.sin(th), math.cos(th), args[2], args[3], bench)[0]
+
+        root = brentq(f, -0.3, 0.3, xtol=1e-15)
+        th, s, c = whipple.solve_pitch(*args, 0.0, bench)
+        assert th == pytest.approx(root, abs=1e-13) and abs(f(th)) < 1e-14
+        assert s == pytest.approx(math.sin(th), abs=1e-15) and c == pytest.approx(math.cos(th), abs=1e-15)
+    # from a guess near the overturned branch (front wheel on the ground at a pitch of 3.04 rad):
+    # nan, not that configuration
+    assert math.isnan(whipple.solve_pitch(0.0, 1.0, 0.0, 1.0, 3.0, bench)[0])
+
+
 # ----------------------------------------------------------------------------- signs
 
 

@@ -45,11 +45,16 @@ STEER_SIGN = -1.0
 #: project psi = YAW_SIGN * benchmark psi
 YAW_SIGN = -1.0
 
-#: Newton iterations of the pitch solve: at most this many, stopping when the step is
-#: below PITCH_TOL [rad]. From the previous pitch it converges in two or three.
-PITCH_ITERATIONS = 12
+#: Newton steps of the pitch solve: at most this many, stopping at a step below PITCH_TOL
+#: (in t = tan(pitch / 2)). From the previous stage's pitch it stops after two; from
+#: straight ahead (pitch 0) it converges within five for pitches up to 0.3 rad
+#: (tests/test_whipple.py). A kernel that evaluates runs in lock-step may prefer a fixed
+#: count (three from the previous stage's pitch).
+PITCH_ITERATIONS = 8
 PITCH_TOL = 1e-13
-
+#: a solution pitched further than this [rad] is another branch (the vehicle overturned
+#: with its front wheel on the ground), not the one continued from the upright: nan
+PITCH_MAX = math.pi / 4
 
 def build(jit=None):
     """The plant's functions, compiled with ``jit`` (e.g. ``numba.njit(nogil=True)``) or, with
@@ -65,20 +70,28 @@ def build(jit=None):
     dynamics_terms = jit(gen.dynamics_terms)
 
     def solve_pitch(sphi, cphi, sdel, cdel, guess, p):
-        """Pitch theta_p [rad] of the rear frame that puts the front wheel on the ground.
+        """Pitch [rad] of the rear frame that puts the front wheel on the ground, and its sine
+        and cosine.
 
-        Newton's method on the front contact height f(phi, theta_p, delta) = 0 from ``guess``
-        (0, or the previous solution). Returns nan when it does not converge (no contact).
+        Newton's method on the front contact height f(phi, pitch, delta) = 0 in
+        t = tan(pitch / 2), so that sin = 2 t / (1 + t^2) and cos = (1 - t^2) / (1 + t^2)
+        need no trigonometric call, from ``guess`` [rad] (0, or the previous solution).
+        Returns (nan, nan, nan) when it does not converge in PITCH_ITERATIONS steps, or
+        converges beyond PITCH_MAX (no front contact near the guess).
         """
-        th = guess
+        t = math.tan(0.5 * guess)
         for _ in range(PITCH_ITERATIONS):
-            f, df = pitch_residual(sphi, cphi, math.sin(th), math.cos(th), sdel, cdel, p)
-            step = f / df
-            th = th - step
+            q = 1.0 / (1.0 + t * t)
+            f, df = pitch_residual(sphi, cphi, 2.0 * t * q, (1.0 - t * t) * q, sdel, cdel, p)
+            step = f / (2.0 * q * df)       # d pitch / dt = 2 / (1 + t^2)
+            t = t - step
             if abs(step) < PITCH_TOL:
-                return th
-        return math.nan
-
+                th = 2.0 * math.atan(t)
+                if not abs(th) <= PITCH_MAX:
+                    break
+                q = 1.0 / (1.0 + t * t)
+                return th, 2.0 * t * q, (1.0 - t * t) * q
+        return math.nan, math.nan, math.nan
 
     def _constrained_terms(phi, phid, delb, delbd, v, pitch_guess, p):
         """Everything the constrained equations need at one state (benchmark signs).
@@ -90,8 +103,7 @@ def build(jit=None):
         """
         sphi, cphi = math.sin(phi), math.cos(phi)
         sdel, cdel = math.sin(delb), math.cos(delb)
-        th = solve_pitch(sphi, cphi, sdel, cdel, pitch_guess, p)
-        sth, cth = math.sin(th), math.cos(th)
+        th, sth, cth = solve_pitch(sphi, cphi, sdel, cdel, pitch_guess, p)
         (fphi, fth, fdel, fpp, fpt, fpd, ftt, ftd, fdd,
          Lpsi, Lphi, Lth, Ldel, Lv,
          dLpsi_p, dLpsi_t, dLpsi_d, dLphi_p, dLphi_t, dLphi_d, dLth_p, dLth_t, dLth_d,
@@ -248,8 +260,8 @@ def front_contact_problem(p, steer_range_deg=60.0, samples=121):
         th = 0.0
         for d_deg in np.linspace(0.0, sign * steer_range_deg, samples):
             d = math.radians(d_deg)
-            th_new = solve_pitch(0.0, 1.0, math.sin(d), math.cos(d), th, p)
-            if not math.isfinite(th_new) or abs(th_new) > math.radians(45.0):
+            th_new = solve_pitch(0.0, 1.0, math.sin(d), math.cos(d), th, p)[0]
+            if not math.isfinite(th_new):
                 return (f"no front-contact solution at a handlebar angle of {d_deg:.3g} deg (the front wheel "
                         f"reaches the ground only with the rear frame pitched by more than 45 deg, or not at all)")
             th = th_new
