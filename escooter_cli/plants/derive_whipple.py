@@ -37,7 +37,8 @@ The module written is plain arithmetic on floats (math.sqrt only), compilable by
 * ``constraint_terms(sphi, cphi, sth, cth, sdel, cdel, p)`` -> the first and second partial
   derivatives of f and the coefficients of L with their partial derivatives;
 * ``dynamics_terms(sphi, cphi, sth, cth, sdel, cdel, u_psi, u_phi, u_th, u_del, v, p)`` ->
-  the 15 entries of the symmetric Mhat and the 5 entries of N;
+  the rows psi, phi, th, del of the symmetric Mhat from the diagonal on (14 entries) and
+  N_psi, N_phi, N_th, N_del (the v row, the drive force, is not needed with v prescribed);
 * ``linear_matrices(p)`` -> M, C1, K0, K2 of the linearisation about upright straight
   running (the benchmark's form M q'' + v C1 q' + (g K0 + v^2 K2) q = f).
 

@@ -96,10 +96,11 @@ def build(jit=None):
     def _constrained_terms(phi, phid, delb, delbd, v, pitch_guess, p):
         """Everything the constrained equations need at one state (benchmark signs).
 
-        Returns the pitch, the five speeds (u_psi, u_phi, u_th, u_del, v), the columns w_phi,
-        w_del, w_v of the 5 x 3 partial-speed matrix (as 15 numbers: B_psiphi, B_thphi,
-        B_psidel, B_thdel, B_psiv), the velocity parts a0_psi, a0_th of the dependent
-        accelerations and the output of dynamics_terms (Mhat, N).
+        Returns the pitch, the yaw rate u_psi, the non-trivial entries of the columns w_phi,
+        w_del, w_v of the 5 x 3 partial-speed matrix (B_psiphi, B_thphi, B_psidel, B_thdel,
+        B_psiv), the front constraint's coefficients L_del, L_psi, L_v, L_phi, L_th, the
+        velocity parts a0_psi, a0_th of the dependent accelerations and the output of
+        dynamics_terms (Mhat, N).
         """
         sphi, cphi = math.sin(phi), math.cos(phi)
         sdel, cdel = math.sin(delb), math.cos(delb)
