@@ -41,7 +41,7 @@ from urllib.parse import quote
 import pandas as pd
 import yaml
 
-from . import __version__
+from . import __version__, readers
 from .errors import OutputError
 from .outputs import FORMAT_VERSION, MANIFEST, TOOL, temp_sibling
 
@@ -330,7 +330,7 @@ def _read_manifest(d: Path) -> dict:
     if not p.is_file():
         raise _fail(d, f"not an escooter study output (no {MANIFEST})")
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
+        data = readers.read_json_file(p)
     except (OSError, UnicodeDecodeError) as exc:
         raise _fail(p, f"cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
     except ValueError as exc:
@@ -456,7 +456,7 @@ def load_study(d: Path) -> Study:
     p = d / "scenario.resolved.yaml"
     if p.is_file():
         try:
-            data = yaml.safe_load(p.read_text(encoding="utf-8"))
+            data = readers.read_yaml_file(p)
         except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
             raise _fail(p, f"unreadable ({first})") from None

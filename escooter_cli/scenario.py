@@ -15,7 +15,10 @@ The reference printed by ``escooter schema`` is generated from these models
 from __future__ import annotations
 
 import csv
+import io
 import math
+import re
+import reprlib
 import types
 import typing
 from pathlib import Path
@@ -24,6 +27,7 @@ from typing import Annotated, Any, Literal, Union
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
 
+from . import readers
 from .errors import ScenarioError
 
 # ----------------------------------------------------------------------------- helpers
@@ -43,30 +47,74 @@ def F(default: Any, unit: str, description: str, **constraints: Any) -> Any:
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=40)]
 
 
+#: most rows a table (CSV file or inline list) may have; a resolved scenario holds them inline
+MAX_TABLE_ROWS = 200_000
+#: most runs of a Monte Carlo study (and grid points x runs of a sweep): every run's
+#: summary and parameters are held in memory until the tables are written
+MAX_RUNS = 1_000_000
+#: most integration steps of a run (duration / time_step): the input series and the
+#: recorded time series are held in memory
+MAX_STEPS = 10_000_000
+
+
+def _quote(text: str, limit: int = 40) -> str:
+    """A short, printable rendering of text taken from a user's file."""
+    text = str(text)
+    if text.isprintable() and len(text) <= limit:
+        return text
+    return repr(text[:limit]) + ("..." if len(text) > limit else "")
+
+
+def _short_repr(text: str, limit: int = 20) -> str:
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + "..."
+
+
 def _read_csv_columns(path: Path, columns: tuple[str, ...]) -> dict[str, list[float]]:
-    """Read named numeric columns of a CSV file (header row required)."""
+    """Read named numeric columns of a CSV table (header row required).
+
+    Only a regular file of at most :data:`readers.MAX_CSV_BYTES` is read (a FIFO or a device
+    would block), UTF-8 with or without a byte-order mark. Nothing of a file that is not a
+    table (a header of at least two fields, every row as long) is quoted in a message.
+    """
+    need = ", ".join(columns)
     try:
-        with path.open(newline="") as fh:
-            reader = csv.DictReader(fh)
-            header = reader.fieldnames or []
-            missing = [c for c in columns if c not in header]
-            if missing:
-                raise ValueError(
-                    f"CSV file {path} lacks column(s) {', '.join(missing)}; "
-                    f"it has {', '.join(header) or 'no header'}"
-                )
-            out: dict[str, list[float]] = {c: [] for c in columns}
-            for lineno, row in enumerate(reader, start=2):
-                for c in columns:
-                    try:
-                        value = float(row[c])
-                    except (TypeError, ValueError):
-                        raise ValueError(f"CSV file {path} line {lineno}: {c}={row[c]!r} is not a number") from None
-                    if not math.isfinite(value):
-                        raise ValueError(f"CSV file {path} line {lineno}: {c}={row[c]!r} is not finite")
-                    out[c].append(value)
+        text = readers.read_text(path, readers.MAX_CSV_BYTES)
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"CSV file {path} is not UTF-8 text (at byte {exc.start}); need a table with columns "
+                         f"{need}") from None
     except OSError as exc:
         raise ValueError(f"cannot read CSV file {path}: {exc.strerror or exc}") from None
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""), skipinitialspace=True)
+        rows, lines = [], []
+        for r in reader:
+            if r:
+                rows.append(r)
+                lines.append(reader.line_num)
+    except csv.Error as exc:
+        raise ValueError(f"CSV file {path} is not a CSV table ({exc}); need columns {need}") from None
+    header = [h.strip() for h in rows[0]] if rows else []
+    if len(header) < 2 or any(len(r) != len(header) for r in rows[1:]):
+        raise ValueError(f"CSV file {path} is not a CSV table (a header row naming the columns, then rows "
+                         f"with as many comma-separated fields); need columns {need}")
+    missing = [c for c in columns if c not in header]
+    if missing:
+        shown = ", ".join(_quote(h) for h in header[:12]) + (f" and {len(header) - 12} more" if len(header) > 12 else "")
+        raise ValueError(f"CSV file {path} lacks column(s) {', '.join(missing)}; it has {shown}")
+    if len(rows) - 1 > MAX_TABLE_ROWS:
+        raise ValueError(f"CSV file {path} has {len(rows) - 1:,} rows; at most {MAX_TABLE_ROWS:,} are allowed")
+    index = [header.index(c) for c in columns]
+    out: dict[str, list[float]] = {c: [] for c in columns}
+    for lineno, row in zip(lines[1:], rows[1:]):
+        for c, i in zip(columns, index):
+            try:
+                value = float(row[i])
+            except ValueError:
+                raise ValueError(f"CSV file {path} line {lineno}: {c}={_short_repr(row[i])} is not a number") \
+                    from None
+            if not math.isfinite(value):
+                raise ValueError(f"CSV file {path} line {lineno}: {c}={_short_repr(row[i])} is not finite")
+            out[c].append(value)
     return out
 
 
@@ -278,8 +326,9 @@ class TableSpeed(StrictModel):
     """Speed from a table (cubic spline; its derivative gives dv/dt). CSV columns time_s, speed_m_s."""
 
     type: Literal["table"] = Field(description="selects this kind: table")
-    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]")
-    speed_m_s: list[float] = F(..., "m/s", "speeds at the sample times")
+    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]",
+                            max_length=MAX_TABLE_ROWS)
+    speed_m_s: list[float] = F(..., "m/s", "speeds at the sample times", max_length=MAX_TABLE_ROWS)
 
     @model_validator(mode="before")
     @classmethod
@@ -344,8 +393,8 @@ class WaypointsPath(StrictModel):
     """
 
     type: Literal["waypoints"] = Field(description="selects this kind: waypoints")
-    x_m: list[float] = F(..., "m", "x coordinates")
-    y_m: list[float] = F(..., "m", "y coordinates")
+    x_m: list[float] = F(..., "m", "x coordinates", max_length=MAX_TABLE_ROWS)
+    y_m: list[float] = F(..., "m", "y coordinates", max_length=MAX_TABLE_ROWS)
     smoothing: float = F(
         0.05, "m", "allowed RMS distance of the spline from the waypoints (0: interpolate)", ge=0
     )
@@ -439,8 +488,9 @@ class TableSteering(StrictModel):
     """Steering from a table (cubic spline). CSV columns time_s, steering_deg."""
 
     type: Literal["table"] = Field(description="selects this kind: table")
-    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]")
-    steering_deg: list[float] = F(..., "deg", "steering angles at the sample times")
+    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]",
+                            max_length=MAX_TABLE_ROWS)
+    steering_deg: list[float] = F(..., "deg", "steering angles at the sample times", max_length=MAX_TABLE_ROWS)
 
     @model_validator(mode="before")
     @classmethod
@@ -580,7 +630,8 @@ class Uncertainty(StrictModel):
     factor when relative). Quantities are sampled independently.
     """
 
-    runs: int = F(1000, "1", "number of sampled runs", ge=1, le=10_000_000)
+    runs: int = F(1000, "1", "number of sampled runs (the memory a study needs is checked before it starts)",
+                  ge=1, le=MAX_RUNS)
     seed: int = F(0, "1", "seed of numpy's SeedSequence: same seed, same numbers", ge=0)
     plan: Literal["random", "latin_hypercube", "sobol"] = Field(
         "random", description="sampling plan: independent random, Latin hypercube or scrambled Sobol (scipy.stats.qmc)"
@@ -617,7 +668,7 @@ class Scenario(StrictModel):
 
     title: str = Field("", description="short title used in outputs")
     description: str = Field("", description="free text")
-    duration: float = F(30.0, "s", "simulated time", gt=0)
+    duration: float = F(30.0, "s", f"simulated time (at most {MAX_STEPS:,} time steps)", gt=0)
     time_step: float = F(0.001, "s", "integration step (fixed-step RK4)", gt=0)
     gravity: float = F(9.81, "m/s^2", "gravitational acceleration g", gt=0)
     model: Literal["corrected", "paper-as-printed"] = Field(
@@ -645,8 +696,9 @@ class Scenario(StrictModel):
                 problems.append(
                     f"duration {self.duration} s must be a whole number of time steps of {self.time_step} s"
                 )
-            elif round(n) > 50_000_000:
-                problems.append(f"duration / time_step = {round(n)} steps; at most 50,000,000 are allowed")
+            elif round(n) > MAX_STEPS:
+                problems.append(f"duration / time_step = {round(n):,} steps; at most {MAX_STEPS:,} are allowed "
+                                f"(for example {MAX_STEPS * self.time_step:g} s at a time_step of {self.time_step:g} s)")
             k = self.analysis.output_interval / self.time_step
             if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
                 problems.append(
@@ -794,61 +846,99 @@ def field_limits(field) -> list[tuple[str, float]]:
 # ----------------------------------------------------------------------------- loading
 
 
-def _loc_to_path(loc: tuple, data: Any) -> str:
+#: schema tags pydantic puts into an error location for a member of a plain union
+#: (``settle_time: auto | number`` gives ``literal['auto']`` and ``constrained-float``)
+_MEMBER_TAG = re.compile(r"^(?:constrained-)?(?:str|int|float|bool|bytes|none|(?:list|dict|set|tuple|literal|nullable"
+                         r"|union|tagged-union)\[.*\]|[A-Z][A-Za-z0-9]*)$")
+#: tags of validator wrappers (not union members)
+_WRAPPER_TAG = re.compile(r"^function-(?:after|before|wrap|plain)(?:\[.*\])?$")
+
+
+def _loc_to_path(loc: tuple, data: Any) -> tuple[str, bool]:
     """Turn a pydantic error location into a dotted field path a user can find in the file.
 
-    Discriminator tags that pydantic inserts (``inputs.path.lemniscate.a``) are dropped, and
-    list positions of controllers are shown by name when the entry has one.
+    Discriminator tags that pydantic inserts (``inputs.path.lemniscate.a``) and the schema
+    tags of union members and validators are dropped, and list positions of controllers are
+    shown by name when the entry has one. Returns the path and whether the error concerns
+    one member of a union (to be merged with its siblings into one message).
     """
     parts: list[str] = []
+    member = False
     node = data
     for item in loc:
-        if isinstance(node, dict):
-            if item in node:
-                node = node[item]
-                parts.append(str(item))
-            elif isinstance(item, str) and node.get("type") == item:
-                continue  # discriminator tag
-            else:
-                parts.append(str(item))
-                node = None
+        if isinstance(node, dict) and item in node:
+            node = node[item]
+            parts.append(str(item))
+        elif isinstance(node, dict) and isinstance(item, str) and item in (node.get("type"), node.get("distribution")):
+            continue  # discriminator tag
         elif isinstance(node, list) and isinstance(item, int) and 0 <= item < len(node):
             entry = node[item]
             name = entry.get("name") if isinstance(entry, dict) else None
             parts.append(str(name) if isinstance(name, str) and name else str(item))
             node = entry
+        elif isinstance(item, str) and _WRAPPER_TAG.match(item):
+            continue
+        elif isinstance(item, str) and _MEMBER_TAG.match(item) and not (isinstance(node, dict) and item in node):
+            member = True
         else:
-            if isinstance(item, str) and item.endswith("]") or item in ("function-after", "function-before"):
-                continue
             parts.append(str(item))
             node = None
-    return ".".join(parts)
+    return ".".join(parts), member
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring, _REPR.maxother, _REPR.maxlist, _REPR.maxdict, _REPR.maxset, _REPR.maxlevel = 40, 40, 4, 3, 4, 2
 
 
 def _describe_input(value: Any) -> str:
-    text = repr(value)
+    """A short rendering of a value from the file (never the whole of a large one)."""
+    text = _REPR.repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
 
 def format_validation_error(exc: ValidationError, data: Any) -> list[tuple[str, str]]:
-    """One ``(path, message)`` per problem, naming the value given where it helps."""
-    problems = []
+    """One ``(path, message)`` per problem, naming the value given where it helps.
+
+    The errors pydantic reports for each member of a union (``auto`` or a number) become
+    one message listing what is allowed.
+    """
+    problems: list[tuple[str, str]] = []
+    unions: dict[str, tuple[int, list[str], Any]] = {}
     for err in exc.errors(include_url=False):
-        path = _loc_to_path(tuple(err["loc"]), data)
+        path, member = _loc_to_path(tuple(err["loc"]), data)
         msg = err["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
         etype = err["type"]
+        if member:
+            if path not in unions:
+                unions[path] = (len(problems), [], err.get("input"))
+                problems.append((path, ""))
+            alt = msg[len("Input should be "):] if msg.startswith("Input should be ") else msg
+            if alt not in unions[path][1]:
+                unions[path][1].append(alt)
+            continue
         if etype == "missing":
             msg = "required key is missing"
         elif etype == "extra_forbidden":
             msg = "unknown key (see `escooter schema` for the keys allowed here)"
-        elif "input" in err and etype not in ("value_error", "union_tag_invalid", "model_type", "dict_type") \
-                and not isinstance(err["input"], (dict, list)):
-            msg = f"{msg}, got {_describe_input(err['input'])}"
-        elif etype in ("model_type", "dict_type"):
+        elif etype in ("model_type", "dict_type", "model_attributes_type"):
             msg = f"expected a mapping of keys, got {_describe_input(err.get('input'))}"
+        elif etype == "union_tag_invalid" and err.get("ctx"):
+            c = err["ctx"]
+            key = str(c.get("discriminator", "type")).strip("'")
+            msg = f"{_describe_input(c.get('tag'))} is not one of {c.get('expected_tags')}"
+            path = f"{path}.{key}" if path else key
+        elif etype == "union_tag_not_found" and err.get("ctx"):
+            key = str(err["ctx"].get("discriminator", "type")).strip("'")
+            msg = f"needs a {key} key saying which kind this is (see `escooter schema`)"
+        elif etype == "invalid_key":
+            msg = f"keys must be names (text), got {_describe_input(err.get('input'))}"
+        elif "input" in err and etype not in ("value_error", "union_tag_invalid"):
+            msg = f"{msg}, got {_describe_input(err['input'])}"
         problems.append((path, msg))
+    for path, (i, alts, value) in unions.items():
+        problems[i] = (path, f"Input should be {' or '.join(alts)}, got {_describe_input(value)}")
     return problems
 
 
@@ -869,43 +959,36 @@ def scenario_from_dict(data: Any, base_dir: str | Path = ".", source: str | None
     return scenario.resolved()
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that rejects a key given twice in one mapping (YAML would keep the last)."""
-
-
-def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    seen = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=deep)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"key {key!r} appears twice", key_node.start_mark
-            )
-        seen.add(key)
-    return loader.construct_mapping(node, deep=deep)
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-
-
 def read_yaml(path: str | Path) -> Any:
-    """Read a YAML file, turning I/O and syntax errors into :class:`ScenarioError`."""
+    """Read a YAML file, turning I/O, syntax and limit errors into :class:`ScenarioError`.
+
+    The file must be a regular file of at most :data:`readers.MAX_YAML_BYTES`; nesting,
+    aliases, keys and values are bounded as :func:`readers.load_yaml` says.
+    """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = readers.read_text(p, readers.MAX_YAML_BYTES)
     except FileNotFoundError:
         raise ScenarioError([("", "file not found")], str(p)) from None
     except IsADirectoryError:
         raise ScenarioError([("", "is a directory, not a scenario file")], str(p)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError([("", f"cannot read file: {getattr(exc, 'strerror', None) or exc}")], str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError([("", f"cannot read file: not UTF-8 text (at byte {exc.start})")], str(p)) from None
+    except OSError as exc:
+        raise ScenarioError([("", f"cannot read file: {exc.strerror or exc}")], str(p)) from None
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)
+        return readers.load_yaml(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError([("", f"YAML syntax error at {where}{problem}")], str(p)) from None
+        raise ScenarioError([("", _yaml_problem(exc))], str(p)) from None
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """One line for a YAML error: where, and what."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+    kind = "YAML limit exceeded" if isinstance(exc, readers.LimitError) else "YAML syntax error"
+    return f"{kind}{where}: {problem}"
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -932,7 +1015,16 @@ def dump_scenario(scenario: Scenario) -> str:
         "# Resolved scenario written by escooter: every default is explicit and tables are inline.\n"
         "# It loads again to the same scenario (escooter validate / simulate accept it as is).\n"
     )
-    return header + yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False, allow_unicode=True, width=100)
+    return header + yaml.dump(scenario_to_dict(scenario), Dumper=_PlainDumper, sort_keys=False, allow_unicode=True,
+                              width=100)
+
+
+class _PlainDumper(yaml.SafeDumper):
+    """SafeDumper that writes every value out (no anchors and aliases: the file must load
+    again within the alias budget of :mod:`readers`)."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
 
 
 # ----------------------------------------------------------------------------- reference
@@ -948,6 +1040,9 @@ def _constraints(field) -> str:
                 out.append(f"{sym} {v}")
         if getattr(meta, "min_length", None):
             out.append(f"at least {meta.min_length} entries")
+        if getattr(meta, "max_length", None):
+            what = "entries" if typing.get_origin(field.annotation) is list else "characters"
+            out.append(f"at most {meta.max_length:,} {what}")
         if getattr(meta, "pattern", None):
             out.append(f"matches {meta.pattern}")
     return ", ".join(out)
@@ -1068,6 +1163,14 @@ def schema_reference() -> str:
         "Unknown keys are errors. `omitted` estimates mean the true scooter's value.",
         "A `file:` key in a table or waypoints section reads the columns from a CSV file",
         "(path relative to the scenario file); the resolved scenario holds the values inline.",
+        "",
+        f"Limits: a run has at most {MAX_STEPS:,} time steps (duration / time_step), a table at most",
+        f"{MAX_TABLE_ROWS:,} rows, a Monte Carlo study at most {MAX_RUNS:,} runs (a sweep: grid points x runs);",
+        f"a scenario file is at most {readers.MAX_YAML_BYTES // 2**20} MiB, a CSV file {readers.MAX_CSV_BYTES // 2**20} "
+        f"MiB, nested at most {readers.MAX_DEPTH} levels deep.",
+        "The memory a study needs (input series, recorded series, one row per run and controller) is",
+        "estimated before it starts; a study that would not fit in the memory available is refused,",
+        "saying what it would need.",
     ]
     _document(Scenario, "top level", "", lines)
     return "\n".join(lines) + "\n"

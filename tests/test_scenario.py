@@ -126,7 +126,7 @@ BAD = [
     ("empty-controllers", "controllers", [], "controllers", "at least 1"),
     ("duplicate-names", "controllers.1.name", "PD", "", "controller names must be unique; repeated: PD"),
     ("bad-law", "controllers.0.law", "lqr", "controllers.PD.law", "'pd' or 'pd_fl'"),
-    ("bad-path-type", "inputs.path.type", "spiral", "inputs.path", "does not match any of the expected tags"),
+    ("bad-path-type", "inputs.path.type", "spiral", "inputs.path.type", "'spiral' is not one of 'lemniscate'"),
     ("missing-inputs", "inputs", _DELETE, "inputs", "required key is missing"),
     ("both-path-and-steering", "inputs.steering", {"type": "constant"}, "inputs", "exactly one of path or steering"),
     ("speed-negative-sinusoid", "inputs.speed.amplitude", 3.0, "inputs.speed", "speed would go negative"),
