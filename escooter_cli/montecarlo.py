@@ -124,6 +124,8 @@ def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk_size
                tag: int = 0, run_ids: np.ndarray | None = None) -> list[Task]:
     """The chunks of a batch: chunk_size runs each, or automatic (from the runs, the workers
     and the noise memory); each with the reservoir runs it holds."""
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1):
+        raise ScenarioError([("--chunk-size", f"must be a whole number of runs >= 1, got {chunk_size}")])
     runs = params.shape[1]
     bytes_per_run = int(sum(n * engine.N_NOISE * 8 for n, noisy in zip(plan.n_updates, plan.noisy) if noisy))
     chunk = int(chunk_size or default_chunk_size(runs, getattr(executor, "workers", 1), bytes_per_run))

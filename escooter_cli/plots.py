@@ -525,43 +525,78 @@ def sweep_pareto_figure(result):
         ax.set_ylabel("max |theta| after the settle time, 95 % quantile [deg]")
         what = "K_p/K_d" if result.kind == "gains" else result.key
         ax.set_title(f"Roll against torque over the sweep (labels: {what})")
-        ax.legend(loc="upper right")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right")
+        else:
+            ax.text(0.5, 0.5, "no grid point keeps the upright stable without falls", transform=ax.transAxes,
+                    ha="center", va="center", color="0.4")
         fig.tight_layout()
     return fig
 
 
 def sweep_param_figure(result, controller: str):
     """Measured peaks, bounds, torque, falls and violations against the swept value."""
-    t = result.table[result.table["controller"] == controller].sort_values(list(result.axes)[0])
     col = list(result.axes)[0]
+    t = result.table[result.table["controller"] == controller].sort_values(col)
+    runs = f"{result.runs} runs per value" if result.runs > 1 else "one deterministic run per value"
+    return _line_figure(t, col, f"{result.key} [scenario units]",
+                        f"{controller}: sweep of {result.key} ({runs}); grey: upright unstable")
+
+
+def sweep_gain_line_figure(result, controller: str):
+    """A gain sweep along one axis (K_p at a fixed K_d, or K_d at a fixed K_p): the
+    quantities of the gain maps as lines, the scenario's own gain marked."""
+    kp, kd = result.axes["kp_Nm_rad"], result.axes["kd_Nms_rad"]
+    along_kp = kp.size > 1 or kd.size == 1
+    col, fixed = ("kp_Nm_rad", "kd_Nms_rad") if along_kp else ("kd_Nms_rad", "kp_Nm_rad")
+    label = "K_p [N m/rad]" if along_kp else "K_d [N m s/rad]"
+    fixed_text = (f"K_d = {kd[0]:.4g} N m s/rad" if along_kp else f"K_p = {kp[0]:.4g} N m/rad")
+    t = result.table[result.table["controller"] == controller].sort_values(col)
+    own = result.scenario.controller(controller)
+    runs = f"{result.runs} runs per point" if result.runs > 1 else "one deterministic run per point"
+    return _line_figure(t, col, label, f"{controller}: {label.split(' ')[0]} sweep at {fixed_text} ({runs}); "
+                                       f"grey: upright unstable",
+                        own=own.kp if along_kp else own.kd, log=_is_log(result.axes[col]))
+
+
+def _line_figure(t, col: str, xlabel: str, title: str, own: float | None = None, log: bool = False):
+    """Four panels against one swept value: roll with the bounds, torque (and wheel speed),
+    falls with their interval, and the share of runs exceeding each bound."""
     x = t[col].to_numpy()
     stable = t["upright_stable"].to_numpy()
+    style = "-o" if x.size > 1 else "o"
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(2, 2, figsize=(12.5, 8), constrained_layout=True)
         a = axes[0, 0]
-        a.plot(x, t["theta_max_q95_rad"] / DEG, "k-o", ms=3, label="measured, 95 % quantile")
-        a.plot(x, t["theta_max_max_rad"] / DEG, "k:", lw=1, label="measured, max over runs")
+        a.plot(x, t["theta_max_q95_rad"] / DEG, "k" + style, ms=3, label="measured, 95 % quantile")
+        a.plot(x, t["theta_max_max_rad"] / DEG, "k:" if x.size > 1 else "kx", lw=1, label="measured, max over runs")
         for fam, ls in (("paper", "--"), ("l1", "-."), ("tight", ":")):
-            a.plot(x, t[f"theta_{fam}_bound_q95_rad"] / DEG, ls, lw=1.4, label=f"{fam} bound (95 % quantile)")
+            a.plot(x, t[f"theta_{fam}_bound_q95_rad"] / DEG, ls if x.size > 1 else "s", lw=1.4, ms=4,
+                   label=f"{fam} bound (95 % quantile)")
         a.set_ylabel("max |theta| [deg]")
         a.set_title("Roll angle after the settle time")
         a.legend(fontsize=7)
         b = axes[0, 1]
-        b.plot(x, t["tau_peak_q95_Nm"], "-o", ms=3, label="peak |tau|, 95 % quantile")
-        b.plot(x, t["tau_rms_q95_Nm"], "-s", ms=3, label="RMS tau, 95 % quantile")
+        b.plot(x, t["tau_peak_q95_Nm"], style, ms=3, label="peak |tau|, 95 % quantile")
+        b.plot(x, t["tau_rms_q95_Nm"], "-s" if x.size > 1 else "s", ms=3, label="RMS tau, 95 % quantile")
         b.set_ylabel("torque [N m]")
         b.set_title("Balancing torque" + (" and wheel speed use" if "wheel_speed_use_q95" in t else ""))
         b.legend(fontsize=7, loc="upper left")
         if "wheel_speed_use_q95" in t:
             b2 = b.twinx()
-            b2.plot(x, t["wheel_speed_use_q95"], "-^", ms=3, color="tab:green",
+            b2.plot(x, t["wheel_speed_use_q95"], "-^" if x.size > 1 else "^", ms=3, color="tab:green",
                     label="wheel speed / limit, 95 % quantile")
             b2.axhline(1.0, color="tab:green", ls=":", lw=0.9)
             b2.set_ylabel("wheel speed use [-]")
             b2.legend(fontsize=7, loc="upper right")
         c = axes[1, 0]
-        c.plot(x, t["fall_rate"], "-o", ms=3, color="tab:red", label="fall rate")
-        c.fill_between(x, t["fall_rate_low"], t["fall_rate_high"], color="tab:red", alpha=0.2, lw=0,
+        c.plot(x, t["fall_rate"], style, ms=3, color="tab:red", label="fall rate")
+        if x.size > 1:
+            c.fill_between(x, t["fall_rate_low"], t["fall_rate_high"], color="tab:red", alpha=0.2, lw=0,
+                           label="95 % Wilson interval")
+        else:
+            c.errorbar(x, t["fall_rate"], yerr=[t["fall_rate"] - t["fall_rate_low"], t["fall_rate_high"] -
+                                                t["fall_rate"]], fmt="none", ecolor="tab:red",
                        label="95 % Wilson interval")
         c.set_ylabel("share of runs [-]")
         c.set_ylim(-0.02, 1.02)
@@ -569,27 +604,38 @@ def sweep_param_figure(result, controller: str):
         c.legend(fontsize=7)
         d = axes[1, 1]
         for fam in ("paper", "l1", "tight"):
-            d.plot(x, t[f"theta_{fam}_violation_rate"], "-o", ms=3, label=f"{fam}")
+            d.plot(x, t[f"theta_{fam}_violation_rate"], style, ms=3, label=f"{fam}")
         d.set_ylabel("share of runs exceeding the bound [-]")
         d.set_title("Violations of the bounds on |theta|")
         d.legend(fontsize=7)
         for ax in axes.ravel():
-            ax.set_xlabel(f"{result.key} [scenario units]")
+            ax.set_xlabel(xlabel)
+            if log:
+                ax.set_xscale("log")
+            if x.size == 1:  # one value: a narrow window around it, not matplotlib's +-0.05
+                half = 0.1 * abs(x[0]) if x[0] else 0.5
+                ax.set_xlim(x[0] - half, x[0] + half)
+            if own is not None:
+                ax.axvline(own, color="0.3", ls="--", lw=0.8, label="_scenario's gain")
             for xi, s in zip(x, stable):
                 if not s:
                     ax.axvspan(xi, xi, color="0.5", alpha=0.6)
-            if (~stable).any():
+            if (~stable).any() and x.size > 1:
                 ax.fill_between(x, 0, 1, where=~stable, transform=ax.get_xaxis_transform(), color="0.5",
                                 alpha=0.25, lw=0, hatch="///")
-        runs = f"{result.runs} runs per value" if result.runs > 1 else "one deterministic run per value"
-        fig.suptitle(f"{controller}: sweep of {result.key} ({runs}); grey: upright unstable", fontsize=11)
+        fig.suptitle(title + ("; dashed: the scenario's gain" if own is not None else ""), fontsize=11)
     return fig
 
 
 def sweep_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
     files = []
     for n in dict.fromkeys(result.table["controller"]):
-        fig = sweep_gain_figure(result, n) if result.kind == "gains" else sweep_param_figure(result, n)
+        if result.kind != "gains":
+            fig = sweep_param_figure(result, n)
+        elif min(result.axes["kp_Nm_rad"].size, result.axes["kd_Nms_rad"].size) == 1:
+            fig = sweep_gain_line_figure(result, n)  # a line of gains: an ordinary sweep, not a map
+        else:
+            fig = sweep_gain_figure(result, n)
         files += save(fig, stem_dir / f"sweep_{n}", formats, register)
     files += save(sweep_pareto_figure(result), stem_dir / "pareto", formats, register)
     return files

@@ -26,46 +26,97 @@ from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
-from .scenario import Scenario, key_field, scenario_from_dict, scenario_to_dict
+from .scenario import MAX_RUNS, Scenario, key_field, scenario_from_dict, scenario_to_dict
 from .simulation import RPM, bound_inputs, build_params, final_values, prepare, tau_rms
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
 
 # ----------------------------------------------------------------------------- specs and keys
 
 
+#: most values on one axis of a sweep
+MAX_AXIS_VALUES = 10_000
+#: most grid points of a sweep (K_p values x K_d values); a sweep holds every run of every
+#: point in memory, so points x runs per point is limited to the most runs of a study
+MAX_GRID_POINTS = MAX_RUNS
+
+
 def parse_spec(text: str, option: str) -> np.ndarray:
-    """Grid values from ``start:stop:count`` (linear), ``log:start:stop:count`` or ``a,b,c``."""
+    """Grid values from ``start:stop:count`` (linear), ``log:start:stop:count`` or ``a,b,c``.
+
+    The count is checked before anything is allocated: at most :data:`MAX_AXIS_VALUES`
+    values, finite, each given once.
+    """
     t = str(text).strip()
 
     def bad(why: str):
-        raise ScenarioError([(option, f"{t!r}: {why}; use start:stop:count, log:start:stop:count or a,b,c")])
+        shown = t if len(t) <= 60 else t[:57] + "..."
+        raise ScenarioError([(option, f"{shown!r}: {why}; use start:stop:count, log:start:stop:count or a,b,c")])
+
+    def number(x: str) -> float:
+        v = float(x)
+        if not math.isfinite(v):
+            bad("values must be finite")
+        return v
+
+    def count(x: str) -> int:
+        n = int(x)
+        if n < 1:
+            bad("count must be at least 1")
+        if n > MAX_AXIS_VALUES:
+            bad(f"count {n:,} is more than the {MAX_AXIS_VALUES:,} values allowed per axis")
+        return n
 
     try:
         if t.startswith("log:"):
             parts = t[4:].split(":")
             if len(parts) != 3:
                 bad("a log spec has three fields after log:")
-            a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
+            a, b, n = number(parts[0]), number(parts[1]), count(parts[2])
             if a <= 0 or b <= 0:
                 bad("log spacing needs positive start and stop")
-            values = np.geomspace(a, b, n) if n >= 1 else bad("count must be at least 1")
+            values = np.geomspace(a, b, n)
         elif ":" in t:
             parts = t.split(":")
             if len(parts) != 3:
                 bad("a linear spec has three fields")
-            a, b, n = float(parts[0]), float(parts[1]), int(parts[2])
-            values = np.linspace(a, b, n) if n >= 1 else bad("count must be at least 1")
+            a, b, n = number(parts[0]), number(parts[1]), count(parts[2])
+            values = np.linspace(a, b, n)
         else:
-            values = np.array([float(x) for x in t.split(",") if x.strip() != ""])
+            items = t.split(",")
+            if len(items) > MAX_AXIS_VALUES:
+                bad(f"{len(items):,} values; at most {MAX_AXIS_VALUES:,} per axis")
+            values = np.array([number(x) for x in items if x.strip() != ""])
     except ValueError:
         bad("not numbers")
-    if values.size == 0:
-        bad("no values")
-    if not np.all(np.isfinite(values)):
-        bad("values must be finite")
-    if values.size > 10_000:
-        bad(f"{values.size} values; at most 10,000 per axis")
-    return np.asarray(values, dtype=float)
+    return grid_values(values, option, t)
+
+
+def grid_values(values, option: str, shown: str | None = None) -> np.ndarray:
+    """Check the values of one sweep axis (from a spec or a scenario's list): at least one,
+    at most :data:`MAX_AXIS_VALUES`, finite, each once. Returns them as floats."""
+    v = np.asarray(values, dtype=float).ravel()
+    label = f"{shown!r}: " if shown is not None else ""
+    if v.size == 0:
+        raise ScenarioError([(option, f"{label}no values")])
+    if v.size > MAX_AXIS_VALUES:
+        raise ScenarioError([(option, f"{label}{v.size:,} values; at most {MAX_AXIS_VALUES:,} per axis")])
+    if not np.all(np.isfinite(v)):
+        raise ScenarioError([(option, f"{label}values must be finite")])
+    uniq, counts = np.unique(v, return_counts=True)
+    if (counts > 1).any():
+        raise ScenarioError([(option, f"{label}the value {uniq[counts > 1][0]:g} is given more than once; "
+                                      f"give each value once")])
+    return v
+
+
+def check_grid_size(n_points: int, runs: int, what: str = "the grid") -> None:
+    """Refuse a sweep of more than :data:`MAX_GRID_POINTS` points, or more than
+    :data:`MAX_RUNS` runs in all (points x runs per point), before anything is allocated."""
+    if n_points > MAX_GRID_POINTS:
+        raise ScenarioError([(what, f"{n_points:,} grid points; at most {MAX_GRID_POINTS:,} are allowed")])
+    if n_points * runs > MAX_RUNS:
+        raise ScenarioError([(what, f"{n_points:,} grid points x {runs:,} runs = {n_points * runs:,} runs; at most "
+                                    f"{MAX_RUNS:,} are allowed (use fewer points or --runs)")])
 
 
 def set_key(data: dict, key: str, value) -> None:
@@ -344,17 +395,35 @@ def recommend(table: pd.DataFrame, max_torque_nm: float | None, max_roll_deg: fl
     return pd.DataFrame(rows)
 
 
-def check_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers: list[str] | None) -> None:
-    """Raise ScenarioError for non-positive gains or unknown controllers (before any run)."""
-    for name, vals in (("--kp", np.asarray(kp, float)), ("--kd", np.asarray(kd, float))):
-        if np.any(vals <= 0):
-            raise ScenarioError([(name, f"gains must be > 0, got {vals[vals <= 0][0]:g}")])
+def _runs_per_point(scenario: Scenario, runs: int | None) -> int:
+    if scenario.uncertainty is None:
+        return 1
+    return int(runs if runs is not None else scenario.uncertainty.runs)
+
+
+def check_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers: list[str] | None,
+                runs: int | None = None) -> None:
+    """Raise ScenarioError for gains outside the allowed range, a grid too large, or unknown
+    controllers (before any run)."""
+    from .scenario import Controller, field_limits
+
+    for name, key, vals in (("--kp", "kp", grid_values(kp, "--kp")), ("--kd", "kd", grid_values(kd, "--kd"))):
+        for op, lim in field_limits(Controller.model_fields[key]):
+            bad = {"gt": vals <= lim, "ge": vals < lim, "lt": vals >= lim, "le": vals > lim}[op]
+            if bad.any():
+                sym = {"gt": ">", "ge": ">=", "lt": "<", "le": "<="}[op]
+                raise ScenarioError([(name, f"gains must be {sym} {lim:g}, got {vals[bad][0]:g}")])
+    check_grid_size(np.size(kp) * np.size(kd), _runs_per_point(scenario, runs), "--kp x --kd")
     _selected(scenario, controllers)
 
 
-def check_param(scenario: Scenario, key: str, values: np.ndarray, controllers: list[str] | None) -> None:
-    """Raise ScenarioError for an unknown key, a value the key does not allow, or unknown controllers."""
-    for v in np.asarray(values, float):
+def check_param(scenario: Scenario, key: str, values: np.ndarray, controllers: list[str] | None,
+                runs: int | None = None) -> None:
+    """Raise ScenarioError for an unknown key, a value the key does not allow, a sweep too
+    large, or unknown controllers."""
+    values = grid_values(values, "--values")
+    check_grid_size(values.size, _runs_per_point(scenario, runs), "--values")
+    for v in values:
         with_value(scenario, key, v)
     _selected(scenario, controllers)
 
@@ -365,7 +434,7 @@ def sweep_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers:
     """Evaluate every selected controller at every (K_p, K_d) of the grid kp x kd."""
     kp = np.asarray(kp, float)
     kd = np.asarray(kd, float)
-    check_gains(scenario, kp, kd, controllers)
+    check_gains(scenario, kp, kd, controllers, runs)
     base = scenario.resolved()
     ctrl_idx = _selected(base, controllers)
     kp_pts = np.tile(kp, kd.size)
@@ -407,7 +476,8 @@ def sweep_param(scenario: Scenario, key: str, values: np.ndarray, controllers: l
     if sampled:
         raise ScenarioError([("--key", f"{key} is also sampled in the uncertainty section (as {sampled[0]}); "
                                         f"sweep another key or remove its distribution")])
-    values = np.asarray(values, float)
+    values = grid_values(values, "--values")
+    check_grid_size(values.size, _runs_per_point(base, runs), "--values")
     variants = [with_value(base, key, v) for v in values]  # validates every value first
     ctrl_idx = _selected(base, controllers)
     col = re.sub(r"[^A-Za-z0-9_.]", "_", key)
