@@ -9,6 +9,8 @@ from __future__ import annotations
 import shutil
 import sys
 import time
+import warnings
+from contextlib import contextmanager
 from enum import Enum
 from importlib import resources
 from pathlib import Path
@@ -16,6 +18,7 @@ from typing import Annotated, Optional
 
 import numpy as np
 import typer
+from typer.core import TyperGroup
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -23,7 +26,87 @@ from rich.table import Table
 from . import __version__
 from .errors import EscooterError
 
+
+def _option_name(param) -> str:
+    """How the user wrote a parameter: ``--runs``, or ``SCENARIO`` for an argument."""
+    opts = [o for o in (getattr(param, "opts", None) or []) if o.startswith("--")] or list(
+        getattr(param, "opts", None) or [])
+    if getattr(param, "param_type_name", "") == "argument" or not opts:
+        return str(getattr(param, "name", None) or "argument").upper()
+    return max(opts, key=len)
+
+
+def _as_typed(value) -> str:
+    """A command-line value as the user typed it (quoted only when that would be unclear)."""
+    text = str(value)
+    return text if text and text.strip() == text and text.isprintable() and " " not in text else repr(text)
+
+
+def usage_error_line(exc) -> str:
+    """One line for a command-line usage error (Typer's are three): the command, the option
+    or argument, the value given and what is allowed, and where to read more."""
+    ctx = getattr(exc, "ctx", None)
+    command = ctx.command_path if ctx is not None else "escooter"
+    param = getattr(exc, "param", None)
+    kind = type(exc).__name__
+    cause = exc.__cause__
+    if kind == "MissingParameter":
+        name = _option_name(param) if param is not None else "a parameter"
+        what = "argument" if getattr(param, "param_type_name", "") == "argument" else "option"
+        line = f"missing {what} {name}"
+    elif param is not None:
+        msg = exc.message
+        if cause is not None and hasattr(cause, "errors"):  # pydantic's error behind Typer's conversion
+            err = cause.errors(include_url=False)[0]
+            msg = str(err["msg"])
+            if msg.startswith("Value error, "):
+                msg = msg[len("Value error, "):]
+            msg = msg.split(", unable to parse")[0]
+            if "input" in err and not msg.startswith(repr(err["input"])):
+                msg = f"{msg}, got {_as_typed(err['input'])}"
+        line = f"{_option_name(param)}: {msg.rstrip('.')}"
+    elif kind == "NoSuchOption":
+        line = exc.format_message().replace("No such option: ", "no such option ").replace("(Possible options:", "(options:")
+    else:
+        text = exc.format_message()
+        line = text[:1].lower() + text[1:]
+    line = " ".join(line.split()).rstrip(".")
+    return f"{command}: {line} (see `{command} --help`)"
+
+
+# Typer's usage errors: its own vendored click's exceptions (recent Typer) or click's
+_USAGE_ERRORS: tuple[type, ...] = tuple(t for t in (getattr(typer, "TyperException", None),) if t is not None)
+try:
+    import click as _click
+
+    _USAGE_ERRORS += (_click.ClickException,)
+except ImportError:  # pragma: no cover - recent Typer without click installed
+    pass
+
+
+class _OneLineErrors(TyperGroup):
+    """The top-level group: usage errors (a bad value, a missing argument, an unknown
+    option) are one line, exit code 2, like every other error of the tool."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _USAGE_ERRORS as exc:
+            if type(exc).__name__ == "NoArgsIsHelpError":  # no arguments at all: the help text
+                exc.show()
+            else:
+                err_console.print(f"error: {usage_error_line(exc)}", markup=False, soft_wrap=True)
+            sys.exit(getattr(exc, "exit_code", 2))
+        except typer.Abort:
+            err_console.print("error: aborted", markup=False)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(
+    cls=_OneLineErrors,
     name="escooter",
     help="Balance of riderless e-scooters: simulate the paper's model, check its bounds, study uncertainty.",
     no_args_is_help=True,
@@ -37,8 +120,9 @@ sweep_app = typer.Typer(help="Sweeps: K_p x K_d gain maps, or any scalar scenari
 app.add_typer(sweep_app, name="sweep")
 
 _WIDTH = max(100, shutil.get_terminal_size((120, 24)).columns)
-out_console = Console(highlight=False, width=_WIDTH)
-err_console = Console(stderr=True, highlight=False, width=_WIDTH)
+# no emoji codes: ":100:" in a grid spec must print as typed
+out_console = Console(highlight=False, width=_WIDTH, emoji=False)
+err_console = Console(stderr=True, highlight=False, width=_WIDTH, emoji=False)
 
 
 def fail(lines: list[str] | str, code: int = 2) -> None:
@@ -89,14 +173,36 @@ ScenarioArg = Annotated[Path, typer.Argument(help="Scenario YAML file.")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")]
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed (overrides uncertainty.seed).")]
 WorkersOpt = Annotated[Optional[int], typer.Option("--workers", help="Worker processes (default: all cores).")]
-ChunkOpt = Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")]
+ChunkOpt = Annotated[Optional[int], typer.Option("--chunk-size", min=1,
+                                                 help="Runs per chunk, at least 1 (default: automatic).")]
 SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")]
 ExecutorOpt = Annotated[Optional[Executor], typer.Option(
     "--executor", help="local processes, or dask (a local Dask cluster without --scheduler).")]
+
+
+def _finite_in(low: float, high: float | None, low_open: bool, unit: str):
+    """A Typer callback accepting None or a finite number in the range (low, high]."""
+    import math
+
+    def check(value):
+        if value is None:
+            return value
+        above = value > low if low_open else value >= low
+        if not (math.isfinite(value) and above and (high is None or value <= high)):
+            lo = f"> {low:g}" if low_open else f">= {low:g}"
+            rng = f"{lo} and <= {high:g}" if high is not None else lo
+            raise typer.BadParameter(f"must be a finite number {rng}{unit}, got {value:g}")
+        return value
+
+    return check
+
+
 MaxTorqueOpt = Annotated[Optional[float], typer.Option(
-    "--max-torque-nm", help="Limit on the 95 % quantile of peak |tau| [N m].")]
+    "--max-torque-nm", callback=_finite_in(0.0, None, True, " [N m]"),
+    help="Limit on the 95 % quantile of peak |tau| [N m], > 0.")]
 MaxRollOpt = Annotated[Optional[float], typer.Option(
-    "--max-roll-deg", help="Limit on the 95 % quantile of max |theta| [deg].")]
+    "--max-roll-deg", callback=_finite_in(0.0, 180.0, True, " [deg]"),
+    help="Limit on the 95 % quantile of max |theta| [deg], > 0 and <= 180.")]
 SweepOutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")]
 ExtraFormatOpt = Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")]
 SweepRunsOpt = Annotated[Optional[int], typer.Option("--runs", help="Runs per grid point (uncertainty section).")]
@@ -220,6 +326,46 @@ def print_montecarlo(mc) -> None:
         out_console.print(f"note: {note}", markup=False)
 
 
+@contextmanager
+def numerical_warnings():
+    """Collect numpy's RuntimeWarnings (overflow, division by zero, invalid values) raised
+    while a study is computed, instead of letting them print as Python warnings: the list
+    yielded receives one sentence saying what happened and where, which the caller puts
+    into the tables (warnings.csv, the notes). Other warnings pass through unchanged."""
+    found: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        try:
+            yield found
+        finally:
+            kinds: dict[str, None] = {}
+            places: dict[str, None] = {}
+            for w in caught:
+                if not issubclass(w.category, RuntimeWarning):
+                    warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+                    continue
+                text = " ".join(str(w.message).split())
+                kind = ("overflow" if text.startswith("overflow") else "division by zero" if text.startswith("divide")
+                        else "invalid values (nan)" if text.startswith("invalid value") else text)
+                kinds[kind] = None
+                places[Path(w.filename).stem.lstrip("_")] = None
+            if kinds:
+                found.append(f"numerical: numpy reported {', '.join(kinds)} (in {', '.join(places)}): some "
+                             f"values of the tables (bounds, ratios, quantiles) may be inf or nan; the scenario's "
+                             f"magnitudes (gains, masses, lengths) are beyond what float64 arithmetic resolves there")
+
+
+def with_numerical_warnings(frame, messages: list[str]):
+    """A warnings table with one ``numerical`` row per message of :func:`numerical_warnings`."""
+    if not messages:
+        return frame
+    import pandas as pd
+
+    rows = pd.DataFrame({"kind": "numerical", "controller": "", "time_s": np.nan, "value": np.nan,
+                         "limit": np.nan, "message": messages})
+    return pd.concat([frame, rows], ignore_index=True) if len(frame) else rows[list(frame.columns)]
+
+
 def _progress_bar(what: str = "runs"):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
         TimeRemainingColumn
@@ -282,7 +428,10 @@ def simulate(
         if sc.uncertainty is None:
             if runs is not None or seed is not None:
                 fail("--runs and --seed need an uncertainty section in the scenario (see `escooter schema`)")
-            result = run(sc)
+            check_memory(sc, scenario, "duration")
+            with numerical_warnings() as numeric:
+                result = run(sc)
+            result.warnings = with_numerical_warnings(result.warnings, numeric)
             with outputs.output_dir(target, force) as od:
                 write_simulation(od, result, formats)
                 od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
@@ -297,11 +446,16 @@ def simulate(
         from .uncertainty import with_runs_and_seed
 
         sc = with_runs_and_seed(sc, runs, seed)  # checked before any worker starts
+        check_memory(sc, scenario, "--runs" if runs is not None else "uncertainty.runs", workers=workers,
+                     chunk_size=chunk_size, scheduler=scheduler)
 
         executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
         total = runs if runs is not None else sc.uncertainty.runs
-        mc = _run_with_progress(executor, "runs", total, lambda progress: run_montecarlo(
-            sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
+        with numerical_warnings() as numeric:
+            mc = _run_with_progress(executor, "runs", total, lambda progress: run_montecarlo(
+                sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
+        mc.nominal.warnings = with_numerical_warnings(mc.nominal.warnings, numeric)
+        mc.notes += numeric
         with outputs.output_dir(target, force) as od:
             write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
             od.write_csv("runs.csv", mc.runs)
@@ -321,6 +475,20 @@ def simulate(
                           f"manifest.json)", markup=False)
 
     run_guarded(body)
+
+
+def check_memory(sc, source, where, workers=None, chunk_size=None, scheduler=None, **study) -> None:
+    """Refuse, before it starts, a study that would need more memory than is available."""
+    from .budget import check
+    from .errors import ScenarioError
+    from .executor import default_workers
+
+    local = 0 if scheduler is not None else (workers if workers is not None else default_workers())
+    try:
+        check(sc, where, workers=local, chunk_size=chunk_size, **study)
+    except ScenarioError as exc:
+        exc.source = str(source)
+        raise
 
 
 def write_simulation(od, result, formats, timeseries=None, figures=True) -> None:
@@ -358,8 +526,10 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     call = make_grid(sc)
     executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
     formats = ["png"] + [f.value for f in fmt if f.value != "png"]
-    result = _run_with_progress(executor, "grid points", None, lambda progress: call(
-        sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r))
+    with numerical_warnings() as numeric:
+        result = _run_with_progress(executor, "grid points", None, lambda progress: call(
+            sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r))
+    result.notes += numeric
     sizing = None
     if max_fall_probability is not None:
         from .sweep import smallest_sufficient
@@ -449,16 +619,21 @@ def sweep_gains_cmd(
     """Map every controller over a K_p x K_d grid; recommend the least-torque pair within limits."""
 
     def make_grid(sc):
-        from .sweep import check_gains, parse_spec, sweep_gains
+        from .sweep import check_gains, grid_values, parse_spec, sweep_gains
 
         spec = sc.sweep
-        kp_s = kp if kp is not None else (spec.kp if spec is not None else None)
-        kd_s = kd if kd is not None else (spec.kd if spec is not None else None)
-        if kp_s is None or kd_s is None:
-            fail("give --kp and --kd (or a sweep section with kp and kd in the scenario)")
-        kp_v = parse_spec(kp_s, "--kp") if isinstance(kp_s, str) else np.asarray(kp_s, float)
-        kd_v = parse_spec(kd_s, "--kd") if isinstance(kd_s, str) else np.asarray(kd_s, float)
-        check_gains(sc, kp_v, kd_v, controller or (spec.controllers if spec is not None else None))
+        axes = []
+        for opt, given in (("kp", kp), ("kd", kd)):
+            value, where = (given, f"--{opt}") if given is not None else (
+                getattr(spec, opt) if spec is not None else None, f"sweep.{opt}")
+            if value is None:
+                fail("give --kp and --kd (or a sweep section with kp and kd in the scenario)")
+            axes.append(parse_spec(value, where) if isinstance(value, str) else grid_values(value, where))
+        kp_v, kd_v = axes
+        chosen = controller or (spec.controllers if spec is not None else None)
+        check_gains(sc, kp_v, kd_v, chosen)
+        check_memory(sc, scenario, "--kp x --kd", workers, chunk_size, scheduler, points=kp_v.size * kd_v.size,
+                     controllers=len(chosen) if chosen else None, sweep=True)
 
         def call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r):
             return sweep_gains(sc, kp_v, kd_v, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
@@ -486,7 +661,7 @@ def sweep_param_cmd(
     max_roll_deg: MaxRollOpt = None,
     scheduler: SchedulerOpt = None,
     executor_name: ExecutorOpt = None,
-    max_fall_probability: Annotated[Optional[float], typer.Option("--max-fall-probability", min=0.0, max=1.0, help="Report the smallest value (of a limit: more is better) keeping P(fall) at or below this.")] = None,
+    max_fall_probability: Annotated[Optional[float], typer.Option("--max-fall-probability", callback=_finite_in(0.0, 1.0, False, ""), help="Report the smallest value (of a limit: more is better) keeping P(fall) at or below this (0 to 1).")] = None,
 ):
     """Sweep one scalar scenario key (controllers by name) and show its effect on balance."""
 
@@ -495,6 +670,8 @@ def sweep_param_cmd(
 
         vals = parse_spec(values, "--values")
         check_param(sc, key, vals, controller)
+        check_memory(sc, scenario, "--values", workers, chunk_size, scheduler, points=vals.size,
+                     controllers=len(controller) if controller else None, sweep=True)
 
         def call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r):
             return sweep_param(sc, key, vals, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
@@ -533,6 +710,7 @@ def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file."
         from .simulation import prepare
 
         sc = load_scenario(scenario)
+        check_memory(sc, scenario, "uncertainty.runs" if sc.uncertainty is not None else "duration")
         try:
             prep = prepare(sc)
         except EscooterError as exc:

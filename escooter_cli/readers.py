@@ -191,7 +191,6 @@ class _BoundedConstructor(SafeConstructor):
             for key_node, _ in node.value:
                 if key_node.tag == "tag:yaml.org,2002:merge":
                     continue  # "<<: *base": merged keys may be overridden by the explicit ones
-
                 if not isinstance(key_node, ScalarNode):
                     raise LimitError(f"a key must be a name or a number, not a {_kind(key_node)}",
                                      key_node.start_mark)

@@ -987,7 +987,7 @@ def _yaml_problem(exc: yaml.YAMLError) -> str:
     mark = getattr(exc, "problem_mark", None)
     where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
     problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
-    kind = "YAML limit exceeded" if isinstance(exc, readers.LimitError) else "YAML syntax error"
+    kind = "YAML error" if isinstance(exc, readers.LimitError) else "YAML syntax error"
     return f"{kind}{where}: {problem}"
 
 

@@ -170,7 +170,7 @@ def with_runs_and_seed(scenario: Scenario, runs: int | None, seed: int | None) -
         try:
             type(unc).__pydantic_validator__.validate_assignment(unc.model_copy(), key, value)
         except ValidationError as exc:
-            problems.append((f"--{key}", f"{value}: {exc.errors()[0]['msg']}"))
+            problems.append((f"--{key}", f"{exc.errors()[0]['msg']}, got {value}"))
     if problems:
         raise ScenarioError(problems)
     return scenario.model_copy(update={"uncertainty": unc.model_copy(update=upd)})

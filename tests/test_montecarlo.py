@@ -336,12 +336,12 @@ def test_cli_monte_carlo_outputs(cli, tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (("simulate", "--seed", "-1"), "error: --seed: -1: Input should be greater than or equal to 0"),
-    (("simulate", "--runs", "0"), "error: --runs: 0: Input should be greater than or equal to 1"),
+    (("simulate", "--seed", "-1"), "error: --seed: Input should be greater than or equal to 0, got -1"),
+    (("simulate", "--runs", "0"), "error: --runs: Input should be greater than or equal to 1, got 0"),
     (("sweep", "gains", "--kp", "100,200", "--kd", "50,80", "--runs", "0"),
-     "error: --runs: 0: Input should be greater than or equal to 1"),
+     "error: --runs: Input should be greater than or equal to 1, got 0"),
     (("sweep", "param", "--key", "scooter.com_height", "--values", "0.3,0.4", "--seed", "-5"),
-     "error: --seed: -5: Input should be greater than or equal to 0"),
+     "error: --seed: Input should be greater than or equal to 0, got -5"),
 ])
 def test_bad_runs_or_seed_is_one_line_and_exit_2(cli, tmp_path, args, message):
     import yaml
