@@ -14,7 +14,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import json
 import math
 import struct
 import zlib
@@ -25,7 +24,7 @@ from typing import Any, Iterable
 import pandas as pd
 import yaml
 
-from .. import __version__
+from .. import __version__, readers
 from ..errors import OutputError, ScenarioError
 from ..outputs import FORMAT_VERSION, MANIFEST, TOOL
 
@@ -119,13 +118,11 @@ def _read_manifest(d: Path) -> dict:
     if not p.is_file():
         raise _fail(d, f"not an escooter study output (no {MANIFEST})")
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
+        data = readers.read_json_file(p)
     except (OSError, UnicodeDecodeError) as exc:
         raise _fail(p, f"cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
     except ValueError as exc:
         raise _fail(p, f"is not valid JSON ({exc}); not a readable escooter study output") from None
-    except RecursionError:
-        raise _fail(p, "is nested too deeply; not a readable escooter study output") from None
     if not isinstance(data, dict) or data.get("tool") != TOOL:
         tool = data.get("tool") if isinstance(data, dict) else None
         raise _fail(p, f"not written by escooter (tool: {tool!r}); not an escooter study output")
@@ -408,12 +405,10 @@ def _read_scenario(d: Path) -> dict:
     if not p.is_file():
         raise _fail(p, "missing (every study output has it); the directory is incomplete")
     try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        data = readers.read_yaml_file(p)
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise _fail(p, f"unreadable ({first})") from None
-    except RecursionError:
-        raise _fail(p, "unreadable (nested too deeply)") from None
     if not isinstance(data, dict):
         raise _fail(p, "not a scenario (expected a mapping)")
     stack = [("", data)]
