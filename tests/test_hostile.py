@@ -563,24 +563,35 @@ def test_a_csv_table_has_a_row_limit(tmp_path, monkeypatch):
         load_scenario(p)
 
 
-def test_extreme_gains_become_a_warning_in_the_tables(cli, tmp_path):
+def test_extreme_gains_are_refused_in_one_line_without_numpy_warnings(cli, tmp_path):
+    """Gains the model cannot compute with are refused before any run (the step check and
+    the derived-quantity checks), in one line, with no RuntimeWarning on the way."""
     p = write_yaml(tmp_path / "s.yaml", short())
     out = tmp_path / "g"
     res = cli("sweep", "gains", p, "--kp", "1e-300,1e300", "--kd", "1e-300,1e300", "--controller", "PD",
               "--workers", "1", "--out", out)
-    assert res.exit_code == 0, res.output
-    assert "RuntimeWarning" not in res.output
-    notes = (out / "sweep_notes.txt").read_text()
-    assert "numerical: numpy reported overflow" in notes
+    assert res.exit_code == 2 and "RuntimeWarning" not in res.output
+    assert "grid point" in res.stderr and "cannot be computed" in res.stderr
+    assert not out.exists()
     d = short()
     d["controllers"][0]["kp"] = 1e300
     res = cli("simulate", write_yaml(tmp_path / "k.yaml", d), "--out", tmp_path / "s")
-    assert res.exit_code == 0 and "RuntimeWarning" not in res.output
+    assert res.exit_code == 2 and "RuntimeWarning" not in res.output
+    assert "largest stable step" in res.stderr or "cannot be computed" in res.stderr
+    assert not (tmp_path / "s").exists()
+
+
+def test_numpy_warnings_during_a_study_become_rows_of_the_warnings_table():
+    from escooter_cli.cli import numerical_warnings, with_numerical_warnings
     import pandas as pd
 
-    w = pd.read_csv(tmp_path / "s" / "warnings.csv")
-    assert (w["kind"] == "numerical").sum() == 1
-    assert "warning: numerical:" in res.stderr
+    with numerical_warnings() as found:
+        np.float64(1e300) * np.float64(1e300)
+        np.float64(1.0) / np.float64(0.0)
+    assert len(found) == 1 and "overflow" in found[0] and "division by zero" in found[0]
+    empty = pd.DataFrame(columns=["kind", "controller", "time_s", "value", "limit", "message"])
+    table = with_numerical_warnings(empty, found)
+    assert list(table["kind"]) == ["numerical"] and table["message"].iloc[0] == found[0]
 
 
 def test_light_damping_raises_no_numpy_warning():
