@@ -45,7 +45,7 @@ def l1_norm_position(M, D, K):
     .. math:: \\|h\\|_1 = 1/K \\ (\\zeta \\ge 1), \\quad
               \\coth\\left(\\frac{\\pi\\zeta}{2\\sqrt{1-\\zeta^2}}\\right) / K \\ (\\zeta < 1),
 
-    zeta = D / (2 sqrt(K M)) (MODEL.md). [s^2 / kg m^2 * ... = rad / (N m)]
+    zeta = D / (2 sqrt(K M)) (docs/model.md, section 5.2). [s^2 / kg m^2 * ... = rad / (N m)]
     """
     M, D, K = _arr(M, D, K)
     zeta = D / (2.0 * np.sqrt(K * M))

@@ -4,7 +4,7 @@ Plain functions of floats or numpy arrays, with no state. The engine compiles th
 functions with numba, so the simulator, the reference solutions used in tests and
 benchmarks, and the post-processing share one implementation of the model.
 
-Conventions (MODEL.md): theta > 0 leans the COM to the right of the heading; delta > 0
+Conventions (docs/model.md, section 1): theta > 0 leans the COM to the right of the heading; delta > 0
 turns left; a left turn pushes the COM outward, C > 0.
 
 .. math::

@@ -62,7 +62,7 @@ def test_l1_norms_against_quadrature(zeta):
 
 
 def test_known_values_at_the_papers_gains():
-    """MODEL.md: ||h_theta_dot||_1 = 0.0208 against 1/K_d = 0.0125 at K_p = 300, K_d = 80."""
+    """docs/model.md, section 5.2: ||h_theta_dot||_1 = 0.0208 against 1/K_d = 0.0125 at K_p = 300, K_d = 80."""
     assert bnd.l1_norm_rate(M_PAPER, 80.0, 300.0) == pytest.approx(0.0208, abs=5e-5)
     assert bnd.l1_norm_position(M_PAPER, 80.0, 300.0) == pytest.approx(1 / 300)  # overdamped
     th, om = bnd.paper_bounds(1.0, M_PAPER, 300.0, 80.0)

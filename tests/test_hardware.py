@@ -164,7 +164,7 @@ def test_lean_reference_brings_the_steady_torque_to_zero():
         tau = late[late.controller == name]["tau_Nm"].abs().max()
         assert tau < 1e-9, (name, tau)
         th = late[late.controller == name]["theta_rad"].iloc[-1]
-        # the scooter leans where C(theta) cos theta + G sin theta = 0 (MODEL.md), inward (theta < 0)
+        # the scooter leans where C(theta) cos theta + G sin theta = 0 (docs/model.md, section 6), inward (theta < 0)
         m, h, rr, g = 14.0, 0.34, 0.63, 9.81
         psid = 4.0 / 8.0
         f = lambda x: model.centrifugal_torque(m, h, rr, psid, 0.0, 4.0, np.sin(x), 1.0) * np.cos(x) \

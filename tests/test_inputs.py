@@ -1,4 +1,4 @@
-"""Input pipeline: MODEL.md check values, curvature against symbolic geometry, profiles."""
+"""Input pipeline: the check values of docs/model.md (section 2), curvature against symbolic geometry, profiles."""
 
 from __future__ import annotations
 

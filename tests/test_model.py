@@ -97,7 +97,7 @@ def test_karnopp_roll_model_with_zero_yaw_pitch_inertia_term():
 
 
 def test_paper_check_values():
-    """MODEL.md: M = 2.1584 kg m^2, G = 46.696 N m for Table I."""
+    """docs/model.md, section 4: M = 2.1584 kg m^2, G = 46.696 N m for Table I."""
     assert model.total_roll_inertia(0.54, 14.0, 0.34) == pytest.approx(2.1584, abs=5e-5)
     assert model.gravity_torque(14.0, 0.34, 9.81) == pytest.approx(46.696, abs=5e-4)
 

@@ -4,9 +4,9 @@
 # cancel) but believes the COM sits over the rear contact point (r^ = 0). What is left
 # is C~ = m h r psi_ddot: with a triangle-wave steering command, delta_dot is a square
 # wave, and so is the disturbance. Timed at the loop's damped period it switches sign
-# exactly when the impulse response does: the worst case of MODEL.md ("a disturbance that
-# switches sign at the right times exceeds Lemma 1's bound; for zeta < 0.268 it exceeds
-# Theorem 1's as well").
+# exactly when the impulse response does: the worst case of docs/model.md, section 5.2
+# (a disturbance that switches sign at the right times exceeds Lemma 1's bound; for
+# zeta < 0.268 it exceeds Theorem 1's as well).
 #
 #   LIGHT: K_d = 8 N m s/rad, zeta = 0.157. Lemma 1 and Theorem 1 are exceeded; the L1
 #          and tight bounds (worst case for |d| <= U~) hold.

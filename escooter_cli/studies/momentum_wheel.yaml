@@ -7,7 +7,7 @@
 # to 6,000 rpm, driven with up to 20 N m: it can store 0.04 x 628 = 25 N m s of angular
 # momentum. Holding the scooter upright through a lobe of the paper's lemniscate takes of
 # the order of 100 N m s, so the upright controller saturates the wheel and falls; leaning
-# into the turns (theta_d from the controller's estimates, MODEL.md) leaves the wheel
+# into the turns (theta_d from the controller's estimates, docs/model.md section 6) leaves the wheel
 # almost idle.
 #
 # The deck touches the ground long before 90 deg: the fall angle is set to 30 deg. Lean
