@@ -34,8 +34,18 @@ def fma(a, b, c):
 
 
 def model_sign(variant: str) -> float:
-    """sigma for a scenario's ``model`` key."""
-    return CORRECTED if variant == "corrected" else PAPER_AS_PRINTED
+    """sigma for a scenario's ``model`` key: +1 for ``corrected``, -1 for ``paper-as-printed``.
+
+    Raises
+    ------
+    ValueError
+        For any other name (an unknown variant is never taken for one of the two).
+    """
+    signs = {"corrected": CORRECTED, "paper-as-printed": PAPER_AS_PRINTED}
+    try:
+        return signs[variant]
+    except KeyError:
+        raise ValueError(f"unknown model variant {variant!r}; use one of {', '.join(signs)}") from None
 
 
 def kinematic_curvature(tan_delta, wheelbase):

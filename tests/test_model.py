@@ -150,3 +150,10 @@ def test_linear_loop_helpers():
     assert model.default_settle_time(M, kd, k) == pytest.approx(-5 / p[0].real)
     assert model.default_settle_time(M, kd, -1.0) == 0.0
     assert np.isnan(model.damping_ratio(M, kd, -1.0))
+
+
+def test_model_sign_refuses_an_unknown_variant():
+    assert model.model_sign("corrected") == 1.0 and model.model_sign("paper-as-printed") == -1.0
+    for bad in ("paper", "Corrected", "", "paper as printed"):
+        with pytest.raises(ValueError, match="unknown model variant"):
+            model.model_sign(bad)
