@@ -187,6 +187,7 @@ def test_sampled_data_control_matches_a_piecewise_reference():
     psid, psidd = model.yaw_rates(3.0, 0.0, np.tan(np.arctan(wb * kappa)) / wb, 0.0)
     y = np.array([8 * DEG, 0.0])
     out = [y[0]]
+    rate = [y[1]]
     for k in range(100):
         tau = model.pd_torque(y[0], y[1], 300.0, 40.0)
 
@@ -196,9 +197,12 @@ def test_sampled_data_control_matches_a_piecewise_reference():
 
         y = solve_ivp(f, (0, 0.02), y, rtol=1e-12, atol=1e-14).y[:, -1]
         out.append(y[0])
+        rate.append(y[1])
     assert np.max(np.abs(r.timeseries["theta_rad"].to_numpy() - np.array(out))) < 1e-9
+    # the recorded torque is the one held from each update: PD on the state at that instant
     tau_rec = r.timeseries["tau_Nm"].to_numpy()
-    assert tau_rec[1] == pytest.approx(model.pd_torque(out[1], np.nan_to_num(0.0), 300.0, 0.0), rel=0.5)
+    tau_ref = model.pd_torque(np.array(out), np.array(rate), 300.0, 40.0)
+    assert np.max(np.abs(tau_rec - tau_ref)) < 1e-6 * np.max(np.abs(tau_ref))
 
 
 def test_kept_arrays_do_not_grow_with_runs_times_steps():
