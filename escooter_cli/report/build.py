@@ -8,6 +8,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .. import __version__
+from . import trust
 from ..errors import OutputError
 from .common import _figure
 from .deterministic import _glance_det, deterministic_section
@@ -19,6 +20,7 @@ from .md_render import render_md
 from .montecarlo import _glance_mc, montecarlo_section
 from .provenance import provenance_table
 from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
+from .stability import stability_glance, stability_scenario, stability_section
 from .sweep import _glance_sweep, _sweep_axis, sweep_section
 from .writing import _check_out, _check_out_of_studies, _commit
 
@@ -40,7 +42,8 @@ def other_tables(st: Study, limit: int = 40) -> list[Table]:
     return out
 
 
-KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep"}
+KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep",
+              "stability": "free-steer stability"}
 
 
 def study_section(st: Study, idx: int, b: Builder) -> None:
@@ -52,11 +55,17 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
     b.heading(2, f"{idx}. {st.title}: {words}", a)
     b.add(P("Directory ", Code(str(st.path)), f", written {fdate(st.manifest.get('created_utc'))} by ",
             Code(str(st.manifest.get("command", "escooter"))), "."))
+    alert = trust.headline(st)
+    if alert:
+        b.add(Bullets(alert, cls="alert"))
     glance = (_glance_det(st) if st.kind == "deterministic" else
-              _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else _glance_sweep(st))
+              _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else
+              stability_glance(st) if st.kind == "stability" else _glance_sweep(st))
     b.add(Bullets(glance, cls="glance"))
     b.heading(3, "Scenario", f"{a}-scenario")
-    if st.scenario is not None:
+    if st.scenario is not None and st.kind == "stability":
+        b.add(*stability_scenario(st.scenario))
+    elif st.scenario is not None:
         b.add(*scenario_sentences(st.scenario))
         b.add(parameter_table(st.scenario))
         if st.kind == "montecarlo":
@@ -68,6 +77,8 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
     elif st.kind == "montecarlo":
         montecarlo_section(st, idx, b)
         deterministic_section(st, idx, b, nominal=True)
+    elif st.kind == "stability":
+        stability_section(st, idx, b)
     else:
         sweep_section(st, idx, b)
     others = other_tables(st)
@@ -112,7 +123,13 @@ def reading_guide() -> list:
             ["Verdicts: ", Strong("held"), " (measured peak ≤ bound), ", Strong("VIOLATED"),
              " (measured peak > bound), ", Strong("assumptions not met"), " (e.g. sensor noise, sampled-data "
              "control or an unstable upright: the bound is reported but is no guarantee), ", Strong("not available"),
-             " (no finite bound exists). Margin = bound − measured."],
+             " (no finite bound exists), ", Strong("not computed"), " (the run's state became non-finite), ",
+             Strong("not judged"), " (the step check flags the time step as inaccurate). Margin = bound − "
+             "measured."],
+            ["Status of a run: ok, fell (|θ| passed the fall angle: a result), ", Strong("NOT COMPUTED"),
+             " (the state became non-finite: a numerical failure, not a fall; none of its numbers is a result, and it "
+             "is counted apart from the falls). The step check (README, \u201cNumerical trust\u201d) flags a time "
+             "step at which RK4 is stable but not accurate for the linearised loop (|λh| ≥ 1)."],
             ["Monte Carlo probabilities carry 95 % Wilson intervals; quantiles (5 %, median, 95 %, 99 %) are over "
              "the runs."],
         ]),
@@ -149,7 +166,8 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     intro: list = [Heading(1, title, "top")]
     listing = []
     for i, st in enumerate(studies, 1):
-        listing.append([Link(f"{i}. {st.title}", f"s{i}"), f" ({KIND_WORDS[st.kind]}, ", Code(str(st.path)), ")"])
+        listing.append([Link(f"{i}. {st.title}", f"s{i}"), f" ({KIND_WORDS[st.kind]}, ", Code(str(st.path)), ")"]
+                       + trust.flag(st))
     intro.append(Para([f"Generated {now} by escooter {__version__} from {len(studies)} output "
                        f"director{'y' if len(studies) == 1 else 'ies'}. Balance of riderless electric scooters "
                        "under PD and feedback-linearised PD control, with the theoretical bounds of Lin, Jafari and "

@@ -4,6 +4,7 @@ results per controller, hardware, figures, the bounds with their verdicts, and w
 from __future__ import annotations
 
 import math
+import re
 
 import pandas as pd
 
@@ -14,6 +15,7 @@ from .formatting import (
     DASH, FAMILY, LAW, SUPREMUM, _angle_unit, _float, _sentence_join, as_bool, fdeg, fnum, signal_label,
 )
 from .loading import Study
+from .trust import FELL, NOT_COMPUTED, OK, accurate_step, not_computed, status_words, verdict_prefix
 
 
 def _poles(r: pd.Series) -> str:
@@ -31,35 +33,113 @@ def _poles(r: pd.Series) -> str:
     return ", ".join(out) if out else DASH
 
 
+_POLE = re.compile(r"(-?[\d.]+(?:e[-+]?\d+)?)(?:([+-])([\d.]+(?:e[-+]?\d+)?)j)?")
+
+
+def discrete_poles_text(text: object) -> str:
+    """summary.csv's discrete_poles ('z1; z2', complex as 0.5+0.3j) as the report writes
+    numbers (−, i); text that is not a list of poles (a note) stays as it is."""
+    t = str(text or "").strip()
+    if not t or t == "nan":
+        return ""
+    out = []
+    for part in t.split("; "):
+        m = _POLE.fullmatch(part.strip())
+        if not m:
+            return t
+        re_, sign, im = m.groups()
+        out.append(fnum(float(re_), 4) + (f" {'+' if sign == '+' else '−'} {fnum(float(im), 4)}i" if im else ""))
+    return ", ".join(out)
+
+
+def _status_cell(r: pd.Series, status: str, time_step: float | None) -> Cell:
+    """ok, fell (at t) or NOT COMPUTED (non-finite at t), and a time step the step check
+    flags; the fallen column for outputs written before the status column existed."""
+    if status == NOT_COMPUTED:
+        parts: list[Inline] = [Tag("NOT COMPUTED", "bad"), Br(), "non-finite at",
+                               Br(), f"t = {fnum(r.get('nonfinite_time_s'))} s"]
+        cls = "bad"
+    elif (status == FELL) if status else as_bool(r.get("fallen")):
+        parts, cls = [Tag("fell", "bad"), Br(), f"at t = {fnum(r.get('fall_time_s'))} s"], "bad"
+    elif status and status != OK:
+        parts, cls = [Tag(status, "warn")], "warn"
+    elif status == OK or as_bool(r.get("fallen")) is False:
+        parts, cls = ["ok"], "ok"
+    else:
+        parts, cls = [DASH], "na"
+    words = str(r.get("step_check", "") or "").strip()
+    if words not in ("", "nan", OK):
+        lh = _float(r.get("step_lambda_h"))
+        need = accurate_step(r, time_step)
+        parts += [Br(), Tag(f"step {words}", "warn")]
+        if lh is not None and math.isfinite(lh):
+            parts += [Br(), f"|λh| = {fnum(lh, 3)}" + (" ≥ 1" if words == "inaccurate" else "")]
+        if need:
+            parts += [Br(), f"(h ≤ {fnum(need, 3)} s)"]
+        cls = cls if cls == "bad" else "warn"
+    return Cell(parts, "" if cls == "ok" and len(parts) > 1 else cls)
+
+
+def _upright_cell(r: pd.Series) -> Cell:
+    stable = as_bool(r.get("upright_stable"))
+    rho = _float(r.get("discrete_spectral_radius"))
+    words = "stable" if stable else ("UNSTABLE" if stable is False else DASH)
+    cls = "ok" if stable else ("bad" if stable is False else "na")
+    if rho is None or math.isnan(rho):
+        return cell(words, cls)
+    return Cell([Tag(words, cls) if cls != "ok" else words, Br(), f"ρ = {fnum(rho, 4)}"], cls)
+
+
+def _poles_cell(r: pd.Series) -> Cell:
+    z = discrete_poles_text(r.get("discrete_poles"))
+    return Cell([_poles(r)] + ([Br(), f"z: {z}"] if z else []), num=True)
+
+
 def summary_table(st: Study, nominal: bool) -> Table:
     s = st.tables["summary.csv"]
-    heads = ["controller", "law"] + [labels.label(q, sep="\n") for q in ("kp", "kd", "k_eff")] + [
-        "ζ\n[-]", "poles\n[1/s]", "settle\ntime [s]", labels.label("theta_max", sep="\n"), "at t\n[s]",
-        labels.label("theta_dot_max", sep="\n"), labels.label("tau_peak", sep="\n"), labels.label("tau_rms", sep="\n"),
-        "upright", "fell\n(at t)"]
+    status = status_words(s)
+    heads = ["controller", "status", "K_p, K_d\n[N m/rad,\nN m s/rad]", labels.label("k_eff", sep="\n")] + [
+        "ζ\n[-]", "poles\n[1/s]", "upright", "settle\ntime [s]", labels.label("theta_max", sep="\n"), "at t\n[s]",
+        labels.label("theta_dot_max", sep="\n"), labels.label("tau_peak", sep="\n"), labels.label("tau_rms", sep="\n")]
     rows = []
-    for _, r in s.iterrows():
-        stable = as_bool(r.get("upright_stable"))
-        fell = as_bool(r.get("fallen"))
+    h = _float((st.scenario or {}).get("time_step"))
+    for i, r in s.iterrows():
+        failed = status[i] == NOT_COMPUTED
+
+        def measured(text: str) -> Cell:
+            # a run not computed has no measured value: its numbers are not results
+            return cell(DASH, "na", True) if failed else cell(text, num=True)
+
         rows.append([
-            cell(Strong(str(r["controller"]))), cell(LAW.get(r.get("law"), str(r.get("law", DASH))).split(" (")[0]),
-            cell(fnum(r.get("kp_Nm_rad")), num=True), cell(fnum(r.get("kd_Nms_rad")), num=True),
+            cell([Strong(str(r["controller"])), Br(), LAW.get(r.get("law"), str(r.get("law", DASH))).split(" (")[0]]),
+            _status_cell(r, status[i], h),
+            cell(f"{fnum(r.get('kp_Nm_rad'))}, {fnum(r.get('kd_Nms_rad'))}", num=True),
             cell(fnum(r.get("k_eff_Nm_rad")), num=True), cell(fnum(r.get("damping_ratio"), 3), num=True),
-            cell(_poles(r), num=True), cell(fnum(r.get("settle_time_s"), 3), num=True),
-            cell(fdeg(r.get("theta_max_rad")), num=True), cell(fnum(r.get("theta_max_time_s")), num=True),
-            cell(fdeg(r.get("theta_dot_max_rad_s")), num=True), cell(fnum(r.get("tau_peak_Nm")), num=True),
-            cell(fnum(r.get("tau_rms_Nm")), num=True),
-            cell("stable" if stable else ("UNSTABLE" if stable is False else DASH),
-                 "ok" if stable else ("bad" if stable is False else "na")),
-            Cell([Tag("yes", "bad"), Br(), f"{fnum(r.get('fall_time_s'))} s"], "bad") if fell else
-            cell("no" if fell is False else DASH, "ok" if fell is False else "na"),
+            _poles_cell(r), _upright_cell(r), cell(fnum(r.get("settle_time_s"), 3), num=True),
+            measured(fdeg(r.get("theta_max_rad"))), measured(fnum(r.get("theta_max_time_s"))),
+            measured(fdeg(r.get("theta_dot_max_rad_s"))), measured(fnum(r.get("tau_peak_Nm"))),
+            measured(fnum(r.get("tau_rms_Nm"))),
         ])
     what = "the nominal run (sampled quantities at their nominal values)" if nominal else "each controller"
-    return Table(heads, rows, f"Results of {what}: linearised upright loop and measured peaks",
-                 [["K_eff = K_p − G + Ĝ is the effective stiffness of the linearised upright loop "
-                   "M θ̈ + K_d θ̇ + K_eff θ = d (G = m g h, Ĝ the controller's estimate of it for FL-PD, 0 for PD); "
-                   "ζ its damping ratio. Peaks of |θ| and |dθ/dt| are taken after the settle time; peak and RMS "
-                   "torque over the whole run."]])
+    notes = [["K_eff = K_p − G + Ĝ is the effective stiffness of the linearised upright loop "
+              "M θ̈ + K_d θ̇ + K_eff θ = d (G = m g h, Ĝ the controller's estimate of it for FL-PD, 0 for PD); "
+              "ζ its damping ratio. Peaks of |θ| and |dθ/dt| are taken after the settle time; peak and RMS "
+              "torque over the whole run."]]
+    if (status == NOT_COMPUTED).any():
+        notes.append([Strong("NOT COMPUTED"), ": the state became non-finite (a numerical failure, not a fall); "
+                      "such a run has no measured peaks (—) and its bounds are not computed. The loop columns come "
+                      "from the linearisation and stand."])
+    if "step_check" in s.columns:
+        notes.append(["Step check: RK4 with the fixed time step h is stable for a decaying mode λ while "
+                      "|R(λh)| ≤ 1 and accurate while |λh| < 1 (README, \u201cNumerical trust\u201d); a run flagged "
+                      "inaccurate is made, but its bounds are not judged. In brackets: the time step from which on "
+                      "|λh| < 1."])
+    if "discrete_spectral_radius" in s.columns and pd.to_numeric(s["discrete_spectral_radius"],
+                                                                  errors="coerce").notna().any():
+        notes.append(["Sampled-data control: z are the poles of the discrete closed loop at the control rate "
+                      "(zero-order hold, the delay as stored commands) and ρ their spectral radius; the upright is "
+                      "stable at its control rate when ρ < 1. That is physics, not numerics."])
+    return Table(heads, rows, f"Results of {what}: linearised upright loop, measured peaks and status", notes)
 
 
 HARDWARE_COLUMNS = (
@@ -88,11 +168,14 @@ def hardware_table(st: Study) -> Table | None:
     if not cols:
         return None
     rows = []
-    for _, r in s.iterrows():
+    failed = not_computed(s)
+    for i, r in s.iterrows():
         vals = []
         for c, _, f in cols:
             v = r.get(c)
             missing = v is None or (isinstance(v, float) and math.isnan(v))
+            # settings stand; what a run not computed measured is no result
+            missing = missing or (bool(failed[i]) and c not in ("reference", "actuator", "delay_s"))
             vals.append(cell(DASH, "na") if missing else cell(f(v), num=f in (fnum, fdeg)))
         rows.append([cell(Strong(str(r["controller"])))] + vals)
     return Table(["controller"] + [h for _, h, _ in cols], rows,
@@ -103,9 +186,16 @@ def hardware_table(st: Study) -> Table | None:
 
 
 def _verdict(r: pd.Series) -> tuple[str, str]:
-    """(words, css class) of one bound row: held, VIOLATED, assumptions not met, not available."""
+    """(words, css class) of one bound row: held, VIOLATED, assumptions not met, not available,
+    or the engine's words for a run that is no result ("not computed", "not judged").
+
+    The verdict's prefix decides first: a run not computed or not judged has neither held nor
+    violated its bound, whatever the other columns say (violated and bound are empty there).
+    """
     bound = _float(r.get("bound"))
     raw = str(r.get("verdict", "") or "")
+    if verdict_prefix(raw):
+        return raw.strip(), "warn"
     if bound is None or math.isnan(bound):
         return (raw or "not available"), "na"
     violated = as_bool(r.get("violated"))
@@ -131,12 +221,14 @@ def _bound_cell(r: pd.Series) -> Cell:
     u = f" {unit}" if unit else ""
     bound, meas = _float(r.get("bound")), _float(r.get("measured"))
     words, cls = _verdict(r)
-    if bound is None or math.isnan(bound):
+    if verdict_prefix(words) or bound is None or math.isnan(bound):
         head, _, rest = words.partition(":")
-        parts: list[Inline] = [Tag(head.strip() or "not available", "na")]
+        parts: list[Inline] = [Tag(head.strip() or "not available", cls)]
         if rest.strip():
             parts += [Br(), rest.strip()]
-        return Cell(parts, "na")
+        if bound is not None and not math.isnan(bound):
+            parts += [Br(), f"(bound {fnum(bound / scale)}{u}, not judged)"]
+        return Cell(parts, cls)
     ratio = _float(r.get("ratio"))
     if (ratio is None or math.isnan(ratio)) and bound and meas is not None:
         ratio = meas / bound
@@ -159,14 +251,24 @@ def bounds_table(b: pd.DataFrame, supremum: str, caption: str) -> Table:
         scale, unit = _angle_unit(g["unit"].iloc[0] if "unit" in g.columns else
                                   ("rad" if q == "theta" else "rad/s"))
         meas = _float(g["measured"].iloc[0])
+        shown = meas is not None and not math.isnan(meas)
         r = [cell(Strong(str(ctrl))), cell(signal_label(g["signal"].iloc[0] if "signal" in g.columns else None, q)),
-             cell(f"{fnum(meas / scale)} {unit}" if meas is not None else DASH, num=True)]
+             cell(f"{fnum(meas / scale)} {unit}" if shown else DASH, "" if shown else "na", num=True)]
         for f in fams:
             x = g[g["family"].astype(str) == f]
             r.append(_bound_cell(x.iloc[0]) if not x.empty else cell(DASH, "na"))
         rows.append(r)
     notes: list[list[Inline]] = [["Margin = bound − measured peak (negative: violated by that much); ratio = "
                                   "measured / bound (above 1: violated). Angles in degrees."]]
+    if "verdict" in sel.columns:
+        prefixes = {verdict_prefix(v) for v in sel["verdict"]}
+        if "not computed" in prefixes:
+            notes.append([Strong("not computed"), ": the run's state became non-finite (a numerical failure, not a "
+                                                  "fall); it has no measured peak, so no bound is held or violated."])
+        if "not judged" in prefixes:
+            notes.append([Strong("not judged"), ": the step check flags the run's time step as inaccurate "
+                                                "(|λh| ≥ 1): the run is made, but its peaks are not trusted "
+                                                "against a bound, held or violated."])
     if "assumptions" in sel.columns:
         unmet = sel[sel["assumptions"].astype(str) != "met"]
         for ctrl, g in unmet.groupby("controller", sort=False):
@@ -213,17 +315,22 @@ def warnings_blocks(st: Study) -> list:
                         "stable in the linearised loop.", cls="ok"))
         return blocks
     kinds = {"lateral_acceleration": "tyres would slide", "steering_limit": "steering limit",
-             "ground_strike": "ground strike", "fall": "fall", "unstable_upright": "unstable upright"}
+             "ground_strike": "ground strike", "fall": "fall", "unstable_upright": "unstable upright",
+             "not_computed": "NOT COMPUTED", "step_accuracy": "step check: inaccurate",
+             "fall_angle": "fall angle below the initial roll"}
     rows = []
     for _, r in w.iterrows():
         k = str(r.get("kind"))
         t = _float(r.get("time_s"))
-        rows.append([cell(kinds.get(k, k.replace("_", " ")), "bad" if k in ("fall", "unstable_upright") else "warn"),
-                     cell(Strong(str(r.get("controller")))),
+        rows.append([cell(kinds.get(k, k.replace("_", " ")),
+                          "bad" if k in ("fall", "unstable_upright", "not_computed") else "warn"),
+                     cell(Strong(str(r.get("controller"))) if str(r.get("controller") or "") else
+                          cell("every controller", "na")),
                      cell(f"{fnum(t)} s" if t is not None and not math.isnan(t) else DASH, num=True),
                      cell(str(r.get("message", "")))])
     blocks.append(Table(["warning", "controller", "at t", "message"], rows,
-                        "Warnings: plausibility limits exceeded, falls and unstable uprights"))
+                        "Warnings: plausibility limits exceeded, falls, unstable uprights, runs not computed and "
+                        "time steps the step check flags"))
     return blocks
 
 
@@ -232,19 +339,29 @@ def _glance_det(st: Study, nominal: bool = False) -> list[list[Inline]]:
     s, b, w = st.tables["summary.csv"], st.tables["bounds.csv"], st.tables["warnings.csv"]
     names = list(dict.fromkeys(s["controller"]))
     items.append([f"{len(names)} controller{'s' if len(names) != 1 else ''}: {', '.join(names)}."])
-    avail = b[pd.to_numeric(b["bound"], errors="coerce").notna()]
+    kinds = pd.Series([verdict_prefix(_verdict(r)[0]) for _, r in b.iterrows()], index=b.index, dtype=object)
+    untrusted = kinds != ""  # not computed, not judged: no verdict at all
+    avail = b[pd.to_numeric(b["bound"], errors="coerce").notna() & ~untrusted]
     viol = avail[[(_verdict(r)[0].lower().startswith("violated")) for _, r in avail.iterrows()]] \
         if not avail.empty else avail
-    n_na = len(b) - len(avail)
+    n_na = len(b) - len(avail) - int(untrusted.sum())
+    apart = []
+    for k in ("not computed", "not judged"):
+        sel = b[kinds == k]
+        if not sel.empty:
+            apart.append(f"{len(sel)} {k} ({', '.join(dict.fromkeys(sel['controller']))})")
+    if n_na:
+        apart.append(f"{n_na} not available")
+    rest = f"; {'; '.join(apart)}" if apart else ""
     if avail.empty:
-        why = "; ".join(dict.fromkeys(map(str, b["verdict"]))) if "verdict" in b.columns else ""
-        items.append([Tag("No bound is available", "na"), f" ({n_na} checks: {why})." if why else "."])
+        why = "; ".join(dict.fromkeys(map(str, b.loc[~untrusted, "verdict"]))) if "verdict" in b.columns else ""
+        items.append([Tag("No bound is judged" if untrusted.any() else "No bound is available", "na"),
+                      f" ({'; '.join(apart)}" + (f": {why}" if why and not untrusted.any() else "") + ")."])
     elif viol.empty:
-        n_f, n_s = b["family"].nunique(), b["supremum"].nunique()
-        items.append([Tag("Every bound held" if not n_na else "Every available bound held", "ok"),
+        n_f, n_s = avail["family"].nunique(), avail["supremum"].nunique()
+        items.append([Tag("Every bound held" if len(avail) == len(b) else "Every judged bound held", "ok"),
                       f": {len(avail)} checks ({n_f} bound families × |θ| and |dθ/dt| × {n_s} disturbance suprema × "
-                      f"{b['controller'].nunique()} controllers{', nominal run' if nominal else ''})"
-                      + (f"; {n_na} not available." if n_na else ".")])
+                      f"{avail['controller'].nunique()} controllers{', nominal run' if nominal else ''}){rest}."])
     else:
         post = viol[viol["supremum"].astype(str) == "a_posteriori"]
         show = post if not post.empty else viol
@@ -255,33 +372,43 @@ def _glance_det(st: Study, nominal: bool = False) -> list[list[Inline]]:
                          f"{FAMILY.get(r['family'], r['family'])} (measured {fnum(r['measured'] / scale)} {unit}, "
                          f"bound {fnum(r['bound'] / scale)} {unit})")
         more = f"; and {len(show) - 6} more" if len(show) > 6 else ""
-        items.append([Tag(f"{len(viol)} of {len(avail)} bound checks violated"
+        items.append([Tag(f"{len(viol)} of {len(avail)} judged bound checks violated"
                           f"{' in the nominal run' if nominal else ''}", "bad"),
-                      f"{' (a posteriori shown)' if not post.empty else ''}: {'; '.join(parts)}{more}."])
+                      f"{' (a posteriori shown)' if not post.empty else ''}: {'; '.join(parts)}{more}{rest}."])
     if "assumptions" in b.columns:
         unmet = b[b["assumptions"].astype(str) != "met"]
         if not unmet.empty:
             items.append([f"Assumptions not met (bounds are not guarantees) for "
                           f"{', '.join(dict.fromkeys(unmet['controller']))}."])
-    fallen = s[[bool(as_bool(x)) for x in s.get("fallen", pd.Series(False, index=s.index))]]
+    status = status_words(s)
+    failed = status == NOT_COMPUTED
+    fell = pd.Series([st_ == FELL if st_ else bool(as_bool(x)) for st_, x in
+                      zip(status, s.get("fallen", pd.Series(False, index=s.index)))], index=s.index)
+    fallen = s[fell & ~failed]
     if fallen.empty:
-        items.append(["No controller fell."])
+        items.append(["No controller fell" + (" (runs not computed are no falls: see above)." if failed.any()
+                                              else ".")])
     else:
         items.append([Strong("Fell: "), "; ".join(f"{r['controller']} at t = {fnum(r.get('fall_time_s'))} s"
                                                   for _, r in fallen.iterrows()) + "."])
     if "upright_stable" in s.columns:
         uns = s[[as_bool(x) is False for x in s["upright_stable"]]]
         if not uns.empty:
+            def why(r):
+                rho = _float(r.get("discrete_spectral_radius"))
+                if rho is not None and not math.isnan(rho):
+                    return f"{r['controller']} (sampled loop: spectral radius {fnum(rho, 4)})"
+                return f"{r['controller']} (K_eff = {fnum(r.get('k_eff_Nm_rad'))} N m/rad)"
             items.append([Strong("Unstable upright"), " (linearised loop): "
-                          + ", ".join(f"{r['controller']} (K_eff = {fnum(r.get('k_eff_Nm_rad'))} N m/rad)"
-                                      for _, r in uns.iterrows()) + "."])
-    ok = s[[not bool(as_bool(x)) for x in s.get("fallen", pd.Series(False, index=s.index))]]
+                          + ", ".join(why(r) for _, r in uns.iterrows()) + "."])
+    ok = s[~fell & ~failed]
     if not ok.empty:
         i = ok["theta_max_rad"].idxmax()
         j = ok["tau_peak_Nm"].idxmax()
         items.append([f"Largest max |θ| after settling {fdeg(ok.loc[i, 'theta_max_rad'])}° "
                       f"({ok.loc[i, 'controller']}); "
-                      f"largest peak |τ| {fnum(ok.loc[j, 'tau_peak_Nm'])} N m ({ok.loc[j, 'controller']})."])
+                      f"largest peak |τ| {fnum(ok.loc[j, 'tau_peak_Nm'])} N m ({ok.loc[j, 'controller']})"
+                      + (" (computed runs that did not fall)." if failed.any() else ".")])
     items.append([f"{len(w)} warning{'s' if len(w) != 1 else ''}."])
     return items
 

@@ -46,7 +46,7 @@ class Image:
 class Study:
     path: Path
     manifest: dict
-    kind: str  # deterministic | montecarlo | sweep
+    kind: str  # deterministic | montecarlo | sweep | stability
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     scenario: dict | None = None
     texts: dict[str, str] = field(default_factory=dict)
@@ -72,6 +72,11 @@ REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
     "sweep.csv": ("point", "controller", "upright_stable", "theta_max_q95_rad", "tau_peak_q95_Nm", "fall_rate"),
     "recommended.csv": ("controller", "found"),
     "sizing.csv": ("controller", "found"),
+    "rare_events.csv": ("controller", "event", "threshold", "probability", "cov", "ci_low", "ci_high", "resolved",
+                        "probability_below", "runs", "levels"),
+    "rare_levels.csv": ("controller", "event", "level", "threshold", "probability"),
+    "eigenvalues.csv": ("speed_m_s", "mode", "real_1_s", "imag_rad_s", "stable"),
+    "stability_summary.csv": ("quantity", "value"),
 }
 
 
@@ -82,16 +87,23 @@ NUMERIC_COLUMNS: dict[str, tuple[str, ...]] = {
     "sensitivity.csv": ("spearman",),
     "runs.csv": ("run", "theta_max_rad"),
     "sweep.csv": ("point", "theta_max_q95_rad", "tau_peak_q95_Nm", "fall_rate"),
+    "rare_events.csv": ("threshold", "probability", "cov", "ci_low", "ci_high", "probability_below", "runs",
+                        "levels"),
+    "rare_levels.csv": ("level", "threshold", "probability"),
+    "eigenvalues.csv": ("speed_m_s", "real_1_s", "imag_rad_s"),
+    "stability_summary.csv": ("value",),
 }
 
 
-NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.csv"}
+NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.csv", "rare_events.csv",
+            "rare_levels.csv", "eigenvalues.csv", "stability_summary.csv"}
 
 
 TABLES = {
     "deterministic": ("summary.csv", "bounds.csv", "warnings.csv"),
     "montecarlo": ("summary.csv", "bounds.csv", "warnings.csv", "mc_summary.csv", "sensitivity.csv", "runs.csv"),
     "sweep": ("sweep.csv", "recommended.csv"),
+    "stability": ("eigenvalues.csv", "stability_summary.csv"),
 }
 
 
@@ -101,7 +113,8 @@ NOTES = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt"}
 SKIP_TABLES = {"timeseries.csv"}  # large; its content is in the figures
 
 
-KNOWN_TABLES = {n for names in TABLES.values() for n in names} | {"sizing.csv"} | SKIP_TABLES
+KNOWN_TABLES = ({n for names in TABLES.values() for n in names} | {"sizing.csv", "rare_events.csv", "rare_levels.csv"}
+                | SKIP_TABLES)
 
 
 def _fail(where: Path | str, why: str) -> OutputError:
@@ -157,7 +170,8 @@ def _check_manifest_fields(p: Path, m: dict) -> None:
         twice = [n for n in dict.fromkeys(names) if names.count(n) > 1]
         if twice:
             raise _fail(p, f"controllers names {twice[0]!r} twice")
-    for key, least in (("runs", 1), ("reservoir_runs", 0), ("workers", 1)):
+    for key, least in (("runs", 1), ("reservoir_runs", 0), ("workers", 1), ("sobol_base_runs", 1),
+                       ("rare_event_runs", 0)):
         v = m.get(key)
         if v is not None and (not _is_int(v) or v < least):
             raise _fail(p, f"{key} is {_short(v)}, not a whole number of at least {least}")
@@ -169,10 +183,14 @@ def _check_manifest_fields(p: Path, m: dict) -> None:
         v = m.get(key)
         if v is not None and not isinstance(v, str):
             raise _fail(p, f"{key} is {_short(v)}, not a text")
-    for key in ("wall_time_s", "simulation_wall_time_s"):
+    for key in ("wall_time_s", "simulation_wall_time_s", "weave_speed_m_s", "capsize_speed_m_s"):
         v = m.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             raise _fail(p, f"{key} is {_short(v)}, not a number")
+    speeds = m.get("speeds")
+    if speeds is not None and (not isinstance(speeds, list) or not speeds or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in speeds)):
+        raise _fail(p, f"speeds is {_short(speeds)}, not a list of speeds")
     versions = m.get("versions")
     if versions is not None and not isinstance(versions, dict):
         raise _fail(p, f"versions is {_short(versions)}, not a mapping of library versions")
@@ -201,8 +219,10 @@ def _study_kind(d: Path, m: dict) -> str:
         return "deterministic"
     if kind == "sweep":
         return "sweep"
+    if kind == "stability":
+        return "stability"
     raise _fail(d / MANIFEST, f"kind {kind!r}, mode {mode!r}: not a study this escooter can report "
-                              f"(simulate, deterministic or Monte Carlo, and sweep)")
+                              f"(simulate, deterministic or Monte Carlo, sweep and stability)")
 
 
 def _check_csv_shape(p: Path, text: str) -> None:
@@ -252,6 +272,9 @@ def _read_csv(d: Path, name: str) -> pd.DataFrame:
                 i = int(bad.to_numpy().nonzero()[0][0])
                 raise _fail(p, f"corrupt: column {c} holds {frame[c].iloc[i]!r} on line {i + 2}, not a number")
             frame[c] = pd.to_numeric(frame[c], errors="coerce")
+    if name == "warnings.csv" and "controller" in frame.columns:
+        # a warning about the whole scenario (fall_angle: the fall angle below the initial roll) names no controller
+        frame["controller"] = frame["controller"].fillna("")
     if "controller" in frame.columns:
         if frame["controller"].isna().any():
             i = int(frame["controller"].isna().to_numpy().nonzero()[0][0])
@@ -494,9 +517,17 @@ def _check_rows(st: Study) -> None:
         _complete(st, "mc_summary.csv", names, ("metric",),
                   [(x,) for x in ("theta_max_rad", "theta_dot_max_rad_s", "tau_peak_Nm", "tau_rms_Nm", *events)],
                   "peaks and event probabilities every Monte Carlo summary has", others=True)
-        # sensitivity: both outputs against every input sampled for the controller (runs.csv)
+        # sensitivity: each output against every input sampled for the controller (runs.csv);
+        # a Saltelli design adds max |theta_dot| and the fall indicator (escooter_cli.sobol)
         r = st.tables["runs.csv"]
         sens = st.tables["sensitivity.csv"]
+        outputs = ("theta_max_rad", "tau_peak_Nm")
+        if m.get("sobol_base_runs") is not None:
+            from ..sobol import COLUMNS as SOBOL_COLUMNS, OUTPUTS as SOBOL_OUTPUTS
+
+            outputs = tuple(SOBOL_OUTPUTS)
+            _need_columns(st, "sensitivity.csv", tuple(SOBOL_COLUMNS), "the Sobol indices of a Saltelli design")
+            _check_saltelli(st, names)
         sampled = [c for c in r.columns if c.startswith(("scooter.", "initial.", "controllers.", "inputs."))]
         grid = {}
         for n in names:
@@ -504,9 +535,12 @@ def _check_rows(st: Study) -> None:
             own = [c for c in sampled if g[c].notna().any() and (
                 not c.startswith("controllers.") or c.startswith((f"controllers.{n}.", "controllers.*.")))]
             inputs = list(dict.fromkeys(own + list(sens.loc[sens["controller"] == n, "input"])))
-            grid[n] = list(itertools.product(("theta_max_rad", "tau_peak_Nm"), inputs))
+            grid[n] = list(itertools.product(outputs, inputs))
         _complete(st, "sensitivity.csv", names, ("output", "input"), grid,
-                  "2 outputs (max |θ|, peak |τ|) × the inputs sampled for the controller")
+                  f"{len(outputs)} outputs ({', '.join(outputs)}) × the inputs sampled for the controller")
+        _check_rare_events(st, names)
+    if st.kind == "stability":
+        _check_stability(st)
     if st.kind == "sweep":
         names = m.get("controllers") or list(dict.fromkeys(st.tables["sweep.csv"]["controller"]))
         axes = m.get("axes")
@@ -517,3 +551,114 @@ def _check_rows(st: Study) -> None:
                       f"grid in {MANIFEST}")
         _complete(st, "recommended.csv", names, (), [()], "controllers")
         _complete(st, "sizing.csv", names, (), [()], "controllers")
+
+
+def _need_columns(st: Study, name: str, columns: tuple[str, ...], why: str) -> None:
+    missing = [c for c in columns if c not in st.tables[name].columns]
+    if missing:
+        raise _fail(st.path / name, f"corrupt or not written by escooter: missing column(s) {', '.join(missing)} "
+                                    f"({why}, which {MANIFEST} records)")
+
+
+def _validated_scenario(st: Study):
+    from ..scenario import scenario_from_dict
+
+    return scenario_from_dict(st.scenario, base_dir=st.path)
+
+
+def _check_saltelli(st: Study, names: list[str]) -> None:
+    """A Saltelli design has N (d + 2) runs per controller: each of the N base samples once in
+    A, in B and in AB_i for each of the d sampled inputs (``escooter_cli.study.design_runs``)."""
+    from ..uncertainty import dimensions
+
+    m = st.manifest
+    _need_columns(st, "runs.csv", ("sobol_matrix", "sobol_input", "base_sample"), "a Saltelli design")
+    base = m["sobol_base_runs"]
+    d = len(dimensions(_validated_scenario(st))[0])
+    if m.get("runs") is not None and m["runs"] != base * (d + 2):
+        raise _fail(st.path / MANIFEST, f"runs is {m['runs']}, but a Saltelli design of {base} base samples and "
+                                        f"{d} sampled inputs has {base} × ({d} + 2) = {base * (d + 2)} runs")
+    matrices = ["A", "B"] + [f"AB_{i + 1}" for i in range(d)]
+    _complete(st, "runs.csv", names, ("sobol_matrix", "base_sample"), itertools.product(matrices, range(base)),
+              f"base samples 0 to {base - 1} in each of the {d + 2} matrices A, B, AB_1 to AB_{d}")
+
+
+def _check_rare_events(st: Study, names: list[str]) -> None:
+    """rare_events.csv: one row per controller and event of uncertainty.rare_events;
+    rare_levels.csv: levels 0 to levels - 1 of each; their runs add up to rare_event_runs."""
+    sc = _validated_scenario(st)
+    rare = sc.uncertainty.rare_events if sc.uncertainty is not None else None
+    have = [n for n in ("rare_events.csv", "rare_levels.csv") if n in st.tables]
+    if rare is None:
+        if have:
+            raise _fail(st.path / have[0], "the scenario has no uncertainty.rare_events section; this table does "
+                                           "not belong to this study")
+        return
+    for n in ("rare_events.csv", "rare_levels.csv"):
+        if n not in st.tables:
+            raise _fail(st.path / n, "missing (the scenario asks for rare events: uncertainty.rare_events); the "
+                                     "directory is incomplete")
+    labels = [e.label for e in rare.events]
+    ctrls = rare.controllers or names
+    _complete(st, "rare_events.csv", names, ("event",), {n: [(x,) for x in labels] for n in ctrls},
+              f"{len(labels)} event(s) of uncertainty.rare_events for each of its controllers")
+    ev = st.tables["rare_events.csv"]
+    p = st.path / "rare_events.csv"
+    levels: dict[str, list[tuple]] = {n: [] for n in names}
+    for i, r in enumerate(ev.itertuples(index=False)):
+        n_levels, runs = r.levels, r.runs
+        for what, v in (("levels", n_levels), ("runs", runs)):
+            if not (math.isfinite(float(v)) and float(v) == int(v) and v >= 1):  # numeric: checked when read
+                raise _fail(p, f"corrupt: {what} of {r.controller} {r.event!r} (line {i + 2}) is {_short(v)}, not "
+                               f"a whole number of at least 1")
+        levels[r.controller] += [(r.event, k) for k in range(int(n_levels))]
+    _complete(st, "rare_levels.csv", names, ("event", "level"), levels,
+              "levels 0 to levels − 1 of each event (the levels column of rare_events.csv)")
+    total = st.manifest.get("rare_event_runs")
+    if total is not None and int(ev["runs"].sum()) != total:
+        raise _fail(p, f"incomplete or corrupt: its runs add up to {int(ev['runs'].sum())}, {MANIFEST} records "
+                       f"rare_event_runs {total}")
+
+
+#: eigenvalues of the free-steer Whipple model at each speed (roll and steer angles and rates)
+EIGENVALUES_PER_SPEED = 4
+
+
+def _check_stability(st: Study) -> None:
+    """eigenvalues.csv: four rows at each speed of the manifest, no other speed;
+    stability_summary.csv: the weave and capsize speeds, as the manifest records them."""
+    import numpy as np
+
+    m = st.manifest
+    e = st.tables["eigenvalues.csv"]
+    p = st.path / "eigenvalues.csv"
+    got = e["speed_m_s"].to_numpy(float)
+    if np.isnan(got).any():
+        raise _fail(p, f"corrupt: line {int(np.isnan(got).nonzero()[0][0]) + 2} has no speed")
+    speeds = np.asarray(m["speeds"] if m.get("speeds") else sorted(set(got)), float)
+    order = np.argsort(speeds)
+    at = np.clip(np.searchsorted(speeds[order], got), 0, len(speeds) - 1)
+    below = np.clip(at - 1, 0, len(speeds) - 1)
+    near = np.where(np.abs(speeds[order][below] - got) < np.abs(speeds[order][at] - got), below, at)
+    idx = order[near]
+    off = ~np.isclose(got, speeds[idx], rtol=1e-8, atol=1e-12)
+    if off.any():
+        i = int(off.nonzero()[0][0])
+        raise _fail(p, f"corrupt: line {i + 2} is at {got[i]:g} m/s, not one of the {len(speeds)} speeds in "
+                       f"{MANIFEST}")
+    counts = np.bincount(idx, minlength=len(speeds))
+    bad = (counts != EIGENVALUES_PER_SPEED).nonzero()[0]
+    if bad.size:
+        k = int(bad[0])
+        raise _fail(p, f"incomplete: {counts[k]} of the {EIGENVALUES_PER_SPEED} eigenvalues at {speeds[k]:g} m/s"
+                       f"{f' and {bad.size - 1} more speeds' if bad.size > 1 else ''} (the table was cut short?)")
+    summ = st.tables["stability_summary.csv"]
+    p = st.path / "stability_summary.csv"
+    for q in ("weave_speed_m_s", "capsize_speed_m_s"):
+        rows = summ[summ["quantity"].astype(str) == q]
+        if len(rows) != 1:
+            raise _fail(p, f"{'incomplete: no row' if rows.empty else 'corrupt: more than one row'} of {q} (the "
+                           f"weave and capsize speeds each have one)")
+        v, want = float(rows["value"].iloc[0]), m.get(q)
+        if want is not None and not (math.isnan(v) and math.isnan(want) or math.isclose(v, want, rel_tol=1e-8)):
+            raise _fail(p, f"corrupt: {q} is {v:g}, {MANIFEST} records {want:g}")

@@ -13,6 +13,9 @@ from .common import _controllers, _figure, _lean_controllers, _notes
 from .document import Builder, Details, Inline, P, Strong, Table, cell
 from .formatting import DASH, DEG, _float, as_bool, event_label, fdeg, fint, fnum, fpct, input_label, metric_label
 from .loading import Study
+from .rare import glance as rare_glance, rare_blocks
+from .sobol import sobol_blocks
+from .trust import FELL, NOT_COMPUTED, not_computed, status_words, step_flagged
 
 
 def _mc(st: Study) -> pd.DataFrame:
@@ -28,9 +31,18 @@ def probability_tables(st: Study) -> list:
     names = list(dict.fromkeys(pr["controller"]))
     metrics = list(dict.fromkeys(pr["metric"]))
     heads = ["event"] + [f"{n}\nruns · probability [95 % interval]" for n in names]
+    runs = _base_rows(st)
+    per_ctrl = {n: runs[runs["controller"] == n] for n in names}
+    failed = {n: int(not_computed(g).sum()) for n, g in per_ctrl.items()}
+    judged = {n: int((~not_computed(g) & ~step_flagged(g)).sum()) for n, g in per_ctrl.items()}
 
     def make(ms: list[str], caption: str, notes: bool) -> Table:
         rows = []
+        if notes and any(failed.values()):
+            rows.append([cell([Strong("runs not computed"), " (non-finite state: a numerical failure, not a fall; "
+                               "excluded from every row below)"])]
+                        + [cell(f"{fint(failed[n])} of {fint(len(per_ctrl[n]))}", "bad" if failed[n] else "",
+                                num=True) for n in names])
         for met in ms:
             g = pr[pr["metric"] == met]
             note = g["note"].iloc[0] if "note" in g.columns else None
@@ -43,7 +55,11 @@ def probability_tables(st: Study) -> list:
                 x = x.iloc[0]
                 nn, k = _float(x.get("n")), _float(x.get("count"))
                 if not nn:
-                    r.append(cell("n/a (no run had this bound)", "na"))
+                    bound_event = met != "P(fallen)" and met.endswith("_violated)")
+                    if bound_event and not judged[n] and len(per_ctrl[n]) > failed[n]:
+                        r.append(cell("n/a (not judged: the step check flags every computed run)", "warn"))
+                    else:
+                        r.append(cell("n/a (no run had this bound)", "na"))
                     continue
                 p = _float(x.get("mean"))
                 lo, hi = _float(x.get("ci_low")), _float(x.get("ci_high"))
@@ -54,6 +70,13 @@ def probability_tables(st: Study) -> list:
         nt = [[f"Intervals: {interval} score interval for a proportion (zero counts still give a positive upper "
                "limit). A posteriori: each run's bound with the disturbance supremum of that run; a priori: with "
                "|sin θ| ≤ 1."]] if notes else []
+        if notes and any(failed.values()):
+            nt.append(["Runs not computed are neither falls nor bound violations: each probability is over the "
+                       "computed runs (its first number), and a fall is counted only where |θ| passed the fall "
+                       "angle."])
+        if notes and any(judged[n] < len(per_ctrl[n]) - failed[n] for n in names):
+            nt.append(["Runs the step check flags (|λh| ≥ 1) have no bound verdict: the bound rows count the other "
+                       "runs."])
         return Table(heads, rows, caption, nt)
 
     prior = [m for m in metrics if "_prior_" in m]
@@ -102,6 +125,12 @@ def quantile_table(st: Study, metrics: Iterable[str] | None, caption: str, exclu
                          cell(v("q99"), num=True), cell(fint(r.get("n")), num=True)])
     interval = str(co["interval"].iloc[0]).replace("+-", "±") if "interval" in co.columns else ""
     notes = [[f"Interval of the mean: {interval}."]] if interval and interval != "nan" else []
+    if "not_computed" in co.columns:
+        nc = {n: int(pd.to_numeric(g["not_computed"], errors="coerce").fillna(0).max())
+              for n, g in co.groupby("controller", sort=False)}
+        if any(nc.values()):
+            notes.append(["Runs not computed are excluded (runs: the computed runs with a value): "
+                          + ", ".join(f"{n} {fint(k)}" for n, k in nc.items() if k) + "."])
     return Table(heads, rows, caption, notes)
 
 
@@ -110,7 +139,13 @@ def sensitivity_tables(st: Study) -> list:
     if s.empty:
         return [P("No sensitivity table: the study samples no inputs with a measurable effect.")]
     out: list = []
-    outputs = list(dict.fromkeys(s["output"]))
+    # max |θ| and peak |τ| (as the figure); a Saltelli design's further outputs are in the Sobol table
+    varied = [o for o in dict.fromkeys(s["output"])
+              if pd.to_numeric(s.loc[s["output"] == o, "spearman"], errors="coerce").notna().any()]
+    outputs = [o for o in ("theta_max_rad", "tau_peak_Nm") if o in varied] or varied
+    if not outputs:
+        return [P("No rank correlations: no output varies over the computed runs.")]
+    saltelli = st.manifest.get("sobol_base_runs")
     for n in dict.fromkeys(s["controller"]):
         g = s[s["controller"] == n]
         first = outputs[0]
@@ -140,33 +175,72 @@ def sensitivity_tables(st: Study) -> list:
             rows.append(r)
         out.append(Table(heads, rows, f"{n}: sensitivity ranking of the sampled inputs (by |Spearman ρ| with "
                                       f"{metric_label(first)[0]})",
-                         [["Spearman ρ: rank correlation of the input with the output over all runs (−1 to 1); PRCC: "
-                           "partial rank correlation, the effect of one input with the others held fixed in rank. "
-                           "|ρ| ≥ 0.3 highlighted."]]))
+                         [["Spearman ρ: rank correlation of the input with the output over "
+                           + (f"the {fint(2 * saltelli)} independent rows A and B of the Saltelli design"
+                              if saltelli else "all computed runs")
+                           + " (−1 to 1); PRCC: partial rank correlation, the effect of one input with the others "
+                             "held fixed in rank. |ρ| ≥ 0.3 highlighted."]]))
     return out
 
 
-def worst_runs_tables(st: Study, top: int = 5) -> list[Table]:
-    """Per controller, the runs with the largest max |θ| and their sampled inputs (runs.csv)."""
+def _base_rows(st: Study) -> pd.DataFrame:
+    """runs.csv, in a Saltelli design its independent rows A and B only (the AB_i rows
+    repeat all but one input of an A row), as mc_summary.csv counts them."""
     r = st.tables["runs.csv"]
-    out = []
+    if "sobol_matrix" in r.columns:
+        return r[r["sobol_matrix"].astype(str).isin(("A", "B"))]
+    return r
+
+
+def _sampled_columns(r: pd.DataFrame, n: str, g: pd.DataFrame) -> list[str]:
     sampled = [c for c in r.columns if c.startswith(("scooter.", "initial.", "controllers.", "inputs."))]
+    own = [c for c in sampled if not c.startswith("controllers.") or c.startswith(f"controllers.{n}.")]
+    return [c for c in own if g[c].notna().any()]
+
+
+def _input_heads(own: list[str], n: str) -> list[str]:
+    heads = []
+    for c in own:
+        lab = input_label(c, n)
+        heads.append(lab.replace(" [", "\n[", 1) if " [" in lab else lab)
+    return heads
+
+
+def worst_runs_tables(st: Study, top: int = 5) -> list[Table]:
+    """Per controller, the computed runs with the largest max |θ| and their sampled inputs
+    (runs.csv; of a Saltelli design its rows A and B), and the first runs not computed."""
+    r = st.tables["runs.csv"]
+    base = _base_rows(st)
+    saltelli = len(base) != len(r)
+    out = []
     for n in dict.fromkeys(r["controller"]):
-        g = r[r["controller"] == n].sort_values("theta_max_rad", ascending=False, kind="stable").head(top)
-        own = [c for c in sampled if not c.startswith("controllers.") or c.startswith(f"controllers.{n}.")]
-        own = [c for c in own if g[c].notna().any()]
-        heads = ["run", labels.label("theta_max", sep="\n"), labels.label("tau_peak", sep="\n"), "fell"]
-        for c in own:
-            lab = input_label(c, n)
-            heads.append(lab.replace(" [", "\n[", 1) if " [" in lab else lab)
+        every = base[base["controller"] == n]
+        status = status_words(every)
+        ok = every[status != NOT_COMPUTED]
+        g = ok.sort_values("theta_max_rad", ascending=False, kind="stable").head(top)
+        own = _sampled_columns(r, n, every)
+        heads = ["run", labels.label("theta_max", sep="\n"), labels.label("tau_peak", sep="\n"), "status"]
+        heads += _input_heads(own, n)
         rows = []
         for _, x in g.iterrows():
-            fell = as_bool(x.get("fallen"))
+            word = status.get(x.name, "")
+            fell = word == FELL if word else bool(as_bool(x.get("fallen")))
+            flagged = bool(step_flagged(x.to_frame().T).iloc[0])
+            text = ("fell" if fell else (word or "no fall")) + ("; step inaccurate" if flagged else "")
             rows.append([cell(fint(x["run"]), num=True), cell(fdeg(x["theta_max_rad"]), num=True),
                          cell(fnum(x.get("tau_peak_Nm")), num=True),
-                         cell("yes" if fell else "no", "bad" if fell else "")]
+                         cell(text, "bad" if fell else ("warn" if flagged else ""))]
                         + [cell(fnum(x[c]), num=True) for c in own])
-        out.append(Table(heads, rows, f"{n}: the {len(rows)} runs with the largest max |θ| and their sampled values"))
+        of = " of matrices A and B (the independent rows of the Saltelli design)" if saltelli else ""
+        out.append(Table(heads, rows, f"{n}: the {len(rows)} computed runs{of} with the largest max |θ| and their "
+                                      f"sampled values"))
+        failed = every[status == NOT_COMPUTED]
+        if not failed.empty:
+            rows = [[cell(fint(x["run"]), num=True), cell(fnum(x.get("nonfinite_time_s")), num=True)]
+                    + [cell(fnum(x[c]), num=True) for c in own] for _, x in failed.head(top).iterrows()]
+            out.append(Table(["run", "non-finite\nat t [s]"] + _input_heads(own, n), rows,
+                             f"{n}: {'the first ' + str(len(rows)) + ' of ' if len(failed) > top else ''}"
+                             f"{len(failed)} runs{of} not computed (non-finite state) and their sampled values"))
     return out
 
 
@@ -174,28 +248,38 @@ def _glance_mc(st: Study) -> list[list[Inline]]:
     m = st.manifest
     s = _mc(st)
     items: list[list[Inline]] = []
-    plan = {"latin_hypercube": "Latin hypercube", "random": "random", "sobol": "Sobol"}.get(m.get("plan"),
-                                                                                             m.get("plan"))
+    plan = {"latin_hypercube": "Latin hypercube", "random": "random", "sobol": "Sobol",
+            "saltelli": "Saltelli design"}.get(m.get("plan"), m.get("plan"))
+    over = "every computed run"
+    if m.get("sobol_base_runs") is not None:
+        over = (f"the {fint(2 * m['sobol_base_runs'])} computed rows of A and B ({fint(m['sobol_base_runs'])} base "
+                f"samples; Sobol indices from all rows)")
     items.append([f"{fint(m.get('runs'))} Monte Carlo runs ({plan}, seed {m.get('seed')}) of "
-                  f"{len(_controllers(st))} controllers; statistics over every run"
+                  f"{len(_controllers(st))} controllers; statistics over {over}"
                   + (f", envelope figure from {fint(m.get('reservoir_runs'))} stored runs" if m.get("reservoir_runs")
                      else "") + "."])
     # one row per controller and metric (load_study checked it), these among them
     rows = {(r["controller"], r["metric"]): r for _, r in s.iterrows()}
+    base = _base_rows(st)
+    failed = base[not_computed(base)].groupby("controller").size().to_dict()
     for n in dict.fromkeys(s["controller"]):
         parts = []
         for metric, label in (("P(fallen)", "P(fall)"), ("P(theta_paper_post_violated)", "P(|θ| > paper bound)"),
                               ("P(theta_tight_post_violated)", "P(|θ| > tight bound)")):
             r = rows[(n, metric)]
             if _float(r.get("n")):
-                parts.append(f"{label} {fpct(r['mean'])} [{fpct(r.get('ci_low'))}, {fpct(r.get('ci_high'))}]")
+                parts.append(f"{label} {fpct(r['mean'])} [{fpct(r.get('ci_low'))}, {fpct(r.get('ci_high'))}]"
+                             + (f" over {fint(r.get('n'))} computed runs" if metric == "P(fallen)" and failed.get(n)
+                                else ""))
         for metric, label, scale, unit in (("theta_max_rad", labels.label("theta_max", unit=False), DEG, "°"),
                                            ("tau_peak_Nm", labels.label("tau_peak", unit=False), 1.0, " N m")):
             q = _float(rows[(n, metric)].get("q95"))
             if q is not None:
                 parts.append(f"95 % quantile of {label} {fnum(q / scale)}{unit}")
+        if failed.get(n):
+            parts.append(f"{fint(failed[n])} runs not computed (apart from the falls)")
         items.append([Strong(n), ": " + "; ".join(parts) + "."])
-    return items
+    return items + rare_glance(st)
 
 
 def montecarlo_section(st: Study, idx: int, b: Builder) -> None:
@@ -234,7 +318,7 @@ def montecarlo_section(st: Study, idx: int, b: Builder) -> None:
             b.add(f)
     worst = worst_runs_tables(st)
     if worst:
-        b.add(Details(f"Worst runs ({', '.join(t.caption.split(':')[0] for t in worst)})", worst))
+        b.add(Details(f"Worst runs ({', '.join(dict.fromkeys(t.caption.split(':')[0] for t in worst))})", worst))
     b.heading(3, "Sensitivity", f"{a}-sensitivity")
     b.add(*sensitivity_tables(st))
     f = _figure(st, idx, "mc_sensitivity.png", "Sensitivity ranking: Spearman rank correlation [-] of each sampled "
@@ -242,3 +326,5 @@ def montecarlo_section(st: Study, idx: int, b: Builder) -> None:
                                                "with 95 % intervals; red: positive, blue: negative.", "sensitivity")
     if f is not None:
         b.add(f)
+    sobol_blocks(st, idx, b)
+    rare_blocks(st, idx, b)

@@ -96,7 +96,87 @@ def describe_speed(v: dict) -> str:
     return f"a speed profile of type {t!r}"
 
 
-def scenario_sentences(sc: dict) -> list[Para]:
+def _plant(sc: dict) -> dict:
+    p = sc.get("plant")
+    return p if isinstance(p, dict) else {"type": "paper"}
+
+
+def plant_sentence(sc: dict, controllers: bool = True) -> Para:
+    """Which equations are the truth the run integrates (the scenario's plant); ``controllers``:
+    say what the controllers' model is beside it."""
+    p = _plant(sc)
+    t = p.get("type", "paper")
+    if t == "paper":
+        return P("Plant (the truth integrated): the paper's one-body roll equation M θ̈ = τ + C cos θ + G sin θ, "
+                 "with the true scooter parameters of the table below (", Code("plant: paper"), ").")
+    if t == "karnopp":
+        return P("Plant (the truth integrated): Karnopp's one-body roll equation, the paper's plus the yaw-pitch "
+                 f"inertia term (I_yy − I_zz) ψ̇² sin θ cos θ, with the body's pitch inertia I_yy = "
+                 f"{fnum(p.get('pitch_inertia'))} kg m² and yaw inertia I_zz = {fnum(p.get('yaw_inertia'))} kg m² "
+                 "(in the table below)" + ("; the controllers keep the paper's model" if controllers else "")
+                 + " (", Code("plant: karnopp"), ").")
+    if t == "whipple":
+        return P("Plant (the truth integrated): the multibody Whipple–Carvallo model of Meijaard, Papadopoulos, "
+                 "Ruina and Schwab (2007): rear frame, front assembly and two knife-edge wheels rolling without "
+                 f"slip, wheelbase w = {fnum(p.get('wheelbase'))} m, trail c = {fnum(p.get('trail'))} m, steer-axis "
+                 f"tilt λ = {fnum(p.get('steer_axis_tilt_deg'))}°, with the parameters of the plant table (",
+                 Code("plant: whipple"), ")." + (" The one-body scooter parameters are what the controllers' model "
+                                                 "and estimates start from." if controllers else ""))
+    return P("Plant (the truth integrated): ", Code(f"plant: {t}"), ".")
+
+
+WHIPPLE_BODIES = (("rear_wheel", "rear wheel R"), ("rear_frame", "rear frame B"),
+                  ("front_assembly", "front assembly H"), ("front_wheel", "front wheel F"))
+
+
+WHIPPLE_ROWS = (
+    # label, unit, key in a wheel, key in a body
+    ("radius", "m", "radius", None),
+    ("mass", "kg", "mass", "mass"),
+    ("centre of mass x (forward of the rear contact)", "m", None, "com_x"),
+    ("centre of mass z (down: negative above the ground)", "m", None, "com_z"),
+    ("I_xx (wheel: about a diameter)", "kg m²", "inertia_xx", "inertia.xx"),
+    ("I_yy (wheel: about the axle)", "kg m²", "inertia_yy", "inertia.yy"),
+    ("I_zz", "kg m²", "inertia_xx", "inertia.zz"),  # a wheel: I_zz = I_xx (axisymmetric)
+    ("I_xz", "kg m²", None, "inertia.xz"),
+)
+
+
+def whipple_table(p: dict) -> Table:
+    """The whipple plant's parameters like the benchmark's Table 1: one column per body."""
+    heads = ["parameter", "unit"] + [label for _, label in WHIPPLE_BODIES]
+    rows: list[list[Cell]] = []
+    for label, unit, wheel_key, body_key in WHIPPLE_ROWS:
+        r = [cell(label), cell(unit)]
+        for key, _ in WHIPPLE_BODIES:
+            part = p.get(key) if isinstance(p.get(key), dict) else {}
+            k = wheel_key if key.endswith("wheel") else body_key
+            if k is None:
+                r.append(cell(DASH, "na", True))
+                continue
+            v: Any = part
+            for name in k.split("."):
+                v = v.get(name) if isinstance(v, dict) else None
+            r.append(_num_cell(v))
+        rows.append(r)
+    return Table(heads, rows, "Plant parameters (whipple; cf. Meijaard et al. 2007, Table 1): wheels, rear frame "
+                              "and front assembly",
+                 [[f"Wheelbase w = {fnum(p.get('wheelbase'))} m, trail c = {fnum(p.get('trail'))} m, steer-axis tilt "
+                   f"λ = {fnum(p.get('steer_axis_tilt_deg'))}° (from the vertical, top tilted back). The benchmark's "
+                   "axes: x forward, y right, z down, origin at the rear contact point, upright and straight ahead; "
+                   "inertias about each body's centre of mass (a wheel is axisymmetric: I_zz = I_xx)."]])
+
+
+def plant_blocks(sc: dict, controllers: bool = True) -> list:
+    """The plant sentence and, for a multibody plant, its parameter table."""
+    p = _plant(sc)
+    out: list = [plant_sentence(sc, controllers)]
+    if p.get("type") == "whipple":
+        out.append(whipple_table(p))
+    return out
+
+
+def scenario_sentences(sc: dict) -> list:
     out: list[Para] = []
     desc = str(sc.get("description") or "").strip()
     if desc:
@@ -127,6 +207,7 @@ def scenario_sentences(sc: dict) -> list[Para]:
                  f"{fnum(an.get('fall_angle_deg'))}° counts as a fall. Plausibility limits (warnings only): tyre "
                  f"friction μ = {fnum(pl.get('friction_coefficient'))}, steering limit "
                  f"{fnum(pl.get('steering_limit_deg'))}°, ground strike at {fnum(pl.get('ground_strike_deg'))}°."))
+    out += plant_blocks(sc)
     return out
 
 
@@ -189,6 +270,12 @@ def parameter_table(sc: dict) -> Table:
             est = (c.get("estimates") or {}).get(k, true)
             r.append(_num_cell(true if est is None else est, true))
         rows.append(r)
+    plant = _plant(sc)
+    if plant.get("type") == "karnopp":
+        for k, lab in (("pitch_inertia", "pitch inertia I_yy (plant: karnopp)"),
+                       ("yaw_inertia", "yaw inertia I_zz (plant: karnopp)")):
+            # the truth only: the controllers' model (the paper's) has no such term
+            rows.append([cell(lab), cell("kg m²"), _num_cell(plant.get(k))] + [cell(DASH, "na", True) for _ in ctrls])
     meas_keys: list[str] = []
     for c in ctrls:
         for k in (c.get("measurement") or {}):
@@ -252,6 +339,10 @@ def parameter_table(sc: dict) -> Table:
     notes: list[list[Inline]] = [["The true column is the plant; each controller's column holds what it believes "
                                   "(estimates) and how it measures. Values that differ from the truth are "
                                   "highlighted with their relative error."]]
+    if plant.get("type") == "whipple":
+        notes[0] = ["The plant is the multibody whipple model (its parameters in their own table): the true column "
+                    "is the scooter section, the one-body model the controllers' estimates default to; each "
+                    "controller's column holds what it believes (estimates) and how it measures."]
     if omitted:
         notes.append([f"Zero for every controller (not shown): {', '.join(omitted)}."])
     return Table(heads, rows, "Parameters (cf. the paper's Table I): true values and each controller's "

@@ -13,6 +13,7 @@ from .common import _controllers, _figure, _notes
 from .document import Builder, Bullets, Inline, P, Strong, Table, Tag, cell
 from .formatting import DASH, _float, _key_unit, as_bool, fdeg, fint, fnum, fpct
 from .loading import Study
+from .trust import NOT_COMPUTED
 
 
 def _sweep_axis(st: Study) -> tuple[str, list[str]]:
@@ -104,17 +105,39 @@ def recommendation_table(st: Study) -> Table | None:
                  [["Quantiles are over the runs of a point (one run: its value)."]])
 
 
+def _counts(g: pd.DataFrame, column: str) -> pd.Series:
+    """A count column of sweep.csv (not_computed, step_inaccurate), 0 where the file has none."""
+    if column not in g.columns:
+        return pd.Series(0, index=g.index)
+    return pd.to_numeric(g[column], errors="coerce").fillna(0)
+
+
+def _no_result(g: pd.DataFrame) -> pd.Series:
+    """Grid points none of whose runs was computed: their verdict says so (no fall rate, no peaks)."""
+    words = g["verdict"].astype(str).str.startswith(NOT_COMPUTED) if "verdict" in g.columns else False
+    runs = pd.to_numeric(g["runs"], errors="coerce") if "runs" in g.columns else pd.Series(1, index=g.index)
+    return pd.Series(words, index=g.index) | ((_counts(g, "not_computed") >= runs) & (_counts(g, "not_computed") > 0))
+
+
+def _trusted(g: pd.DataFrame) -> pd.Series:
+    """Points whose every run was computed and trusted by the step check (as the recommendation asks)."""
+    return (_counts(g, "not_computed") == 0) & (_counts(g, "step_inaccurate") == 0)
+
+
 def sweep_verdict_table(st: Study) -> Table:
     t = st.tables["sweep.csv"]
     rows = []
+    trust_cols = "not_computed" in t.columns or "step_inaccurate" in t.columns
     for n in dict.fromkeys(t["controller"]):
         g = t[t["controller"] == n]
+        none = _no_result(g)
         stable = [as_bool(x) for x in g["upright_stable"]]
-        n_uns = sum(1 for x in stable if x is False)
+        n_uns = sum(1 for x, z in zip(stable, none) if x is False and not z)
         fall = pd.to_numeric(g["fall_rate"], errors="coerce").fillna(0)
-        n_fall = int(((fall > 0) & pd.Series([x is not False for x in stable], index=g.index)).sum())
+        n_fall = int(((fall > 0) & pd.Series([x is not False for x in stable], index=g.index) & ~none).sum())
         settles = g["settles_in_run"].map(as_bool) if "settles_in_run" in g.columns else None
-        n_nosettle = int(sum(1 for x in settles if x is False)) if settles is not None else 0
+        n_nosettle = (int(sum(1 for x, z in zip(settles, none) if x is False and not z))
+                      if settles is not None else 0)
         viol = []
         for fam in ("paper", "l1", "tight"):
             c = f"theta_{fam}_violation_rate"
@@ -122,15 +145,30 @@ def sweep_verdict_table(st: Study) -> Table:
                 viol.append(int((pd.to_numeric(g[c], errors="coerce").fillna(0) > 0).sum()))
             else:
                 viol.append(None)
-        ok = len(g) - n_uns - n_fall - n_nosettle
+        n_none = int(none.sum())
+        ok = len(g) - n_uns - n_fall - n_nosettle - n_none
+        part = int(((_counts(g, "not_computed") > 0) & ~none).sum())
+        flagged = int((_counts(g, "step_inaccurate") > 0).sum())
+        extra = ([cell(str(n_none), "bad" if n_none else "", num=True),
+                  cell(f"{part} ({fint(_counts(g, 'not_computed').sum())} runs)" if part else "0",
+                       "bad" if part else "", num=True),
+                  cell(str(flagged), "warn" if flagged else "", num=True)] if trust_cols else [])
         rows.append([cell(Strong(n)), cell(str(len(g)), num=True), cell(str(max(ok, 0)), "ok", num=True),
                      cell(str(n_fall), "bad" if n_fall else "", num=True),
                      cell(str(n_uns), "bad" if n_uns else "", num=True),
-                     cell(str(n_nosettle), "warn" if n_nosettle else "", num=True)]
+                     cell(str(n_nosettle), "warn" if n_nosettle else "", num=True)] + extra
                     + [cell(DASH if v is None else str(v), "bad" if v else "", num=True) for v in viol])
-    return Table(["controller", "points", "stay up", "fall", "unstable\nupright", "do not settle\nin the run",
-                  "exceeding the\npaper bound on |θ|", "… the L1\nbound", "… the tight\nbound"], rows,
-                 "Grid points by outcome (unstable uprights in the linearised loop are not scored)")
+    heads = ["controller", "points", "stay up", "fall", "unstable\nupright", "do not settle\nin the run"]
+    if trust_cols:
+        heads += ["not computed\n(every run)", "some runs not\ncomputed", "step check:\ninaccurate"]
+    heads += ["exceeding the\npaper bound on |θ|", "… the L1\nbound", "… the tight\nbound"]
+    notes = []
+    if trust_cols:
+        notes.append(["Runs not computed (non-finite states) are numerical failures, not falls: a point's fall rate "
+                      "and quantiles are over its computed runs, a point none of whose runs was computed has no "
+                      "result and is counted apart; points with runs not computed or flagged by the step check "
+                      "(bounds not judged) are never recommended."])
+    return Table(heads, rows, "Grid points by outcome (unstable uprights in the linearised loop are not scored)", notes)
 
 
 def pareto_table(st: Study, limit: int = 12) -> Table | None:
@@ -139,15 +177,21 @@ def pareto_table(st: Study, limit: int = 12) -> Table | None:
     for n in dict.fromkeys(t["controller"]):
         g = t[(t["controller"] == n)]
         g = g[[as_bool(x) is True for x in g["upright_stable"]]]
-        g = g[pd.to_numeric(g["fall_rate"], errors="coerce").fillna(1) == 0]
+        g = g[(pd.to_numeric(g["fall_rate"], errors="coerce").fillna(1) == 0) & ~_no_result(g)]
         # by increasing torque; a point lacking either value is never on the front
         front = [g.iloc[i] for i in pareto_front(g["tau_peak_q95_Nm"].to_numpy(float),
                                                  g["theta_max_q95_rad"].to_numpy(float))]
         for r in front[:limit]:
+            trust = []
+            if _counts(r.to_frame().T, "not_computed").iloc[0]:
+                trust.append(f"{fint(r.get('not_computed'))} runs not computed")
+            if _counts(r.to_frame().T, "step_inaccurate").iloc[0]:
+                trust.append(f"{fint(r.get('step_inaccurate'))} runs step-inaccurate")
             rows.append([cell(Strong(n)), cell(_point_label(st, r)), cell(fnum(r["tau_peak_q95_Nm"]), num=True),
                          cell(fdeg(r["theta_max_q95_rad"]), num=True),
                          cell(fnum(r.get("ratio_measured_paper_q95"), 3), num=True),
-                         cell(str(r.get("verdict", DASH)))])
+                         cell(str(r.get("verdict", DASH)) + (f" ({'; '.join(trust)}: not recommended)" if trust
+                                                              else ""), "warn" if trust else "")])
         if len(front) > limit:
             rows.append([cell(Strong(n)), cell(f"… and {len(front) - limit} more non-dominated points"), cell(""),
                          cell(""), cell(""), cell("")])
@@ -159,6 +203,13 @@ def pareto_table(st: Study, limit: int = 12) -> Table | None:
                   labels.label("theta_max", " q95", sep="\n"), "measured / paper\nbound, q95 [-]", "verdict"], rows,
                  "Non-dominated grid points (no other stable, fall-free point has both less "
                  "torque and less roll), by increasing torque")
+
+
+def _runs_text(r: pd.Series) -> str:
+    failed = _float(r.get("not_computed"))
+    if failed is None or math.isnan(failed) or not failed:
+        return fint(r.get("runs"))
+    return f"{fint(r.get('runs'))} ({fint(failed)} not computed)"
 
 
 def sizing_table(st: Study) -> Table | None:
@@ -177,7 +228,8 @@ def sizing_table(st: Study) -> Table | None:
                          cell(f"{key} = {fnum(r.get('value'))}{u}", "ok" if shown else "warn"),
                          cell(f"{fpct(r.get('fall_rate'))} [{fpct(r.get('fall_rate_low'))}, "
                               f"{fpct(r.get('fall_rate_high'))}]", num=True),
-                         cell(fint(r.get("runs")), num=True), cell(str(r.get("reason", ""))),
+                         cell(_runs_text(r), "warn" if _float(r.get("not_computed")) else "", num=True),
+                         cell(str(r.get("reason", ""))),
                          ])
         else:
             rows.append([cell(Strong(str(r["controller"]))), cell(f"P(fall) ≤ {fpct(r.get('max_fall_probability'))}"),
@@ -219,13 +271,37 @@ def sweep_warnings(st: Study) -> list:
     for n in dict.fromkeys(t["controller"]):
         g = t[t["controller"] == n]
         label = (lambda r: _point_label(st, r))
+        none = g[_no_result(g)]
+        if not none.empty:
+            items.append([Tag(n, "bad"), f": {len(none)} of {len(g)} grid points have no result, every run not "
+                                         f"computed (non-finite states, a numerical failure): "
+                                         + "; ".join(label(r) for _, r in none.head(8).iterrows())
+                                         + (" …" if len(none) > 8 else "") + "."])
+        some = g[(_counts(g, "not_computed") > 0) & ~_no_result(g)]
+        if not some.empty:
+            items.append([Tag(n, "bad"), f": runs not computed at {len(some)} grid point(s), excluded from their "
+                                         f"statistics: "
+                                         + "; ".join(f"{label(r)} ({fint(r['not_computed'])} of {fint(r.get('runs'))})"
+                                                     for _, r in some.head(8).iterrows())
+                                         + (" …" if len(some) > 8 else "") + "."])
+        flagged = g[_counts(g, "step_inaccurate") > 0]
+        if not flagged.empty:
+            items.append([Tag(n, "warn"), f": the step check flags runs at {len(flagged)} grid point(s) as "
+                                          f"inaccurate (|λh| ≥ 1; bounds not judged, not recommended): "
+                                          + "; ".join(f"{label(r)} ({fint(r['step_inaccurate'])} of "
+                                                      f"{fint(r.get('runs'))})" for _, r in flagged.head(8).iterrows())
+                                          + (" …" if len(flagged) > 8 else "") + "."])
         uns = g[[as_bool(x) is False for x in g["upright_stable"]]]
         if not uns.empty:
+            def why(r):
+                rho = _float(r.get("discrete_spectral_radius"))
+                return label(r) + (f" (sampled loop: spectral radius {fnum(rho, 4)})"
+                                   if rho is not None and not math.isnan(rho) else "")
             items.append([Tag(n, "bad"), f": {len(uns)} of {len(g)} grid points have an unstable upright in the "
                                          f"linearised loop (not scored): "
-                                         + "; ".join(label(r) for _, r in uns.head(8).iterrows())
+                                         + "; ".join(why(r) for _, r in uns.head(8).iterrows())
                                          + (" …" if len(uns) > 8 else "") + "."])
-        stable = g[[as_bool(x) is not False for x in g["upright_stable"]]]
+        stable = g[pd.Series([as_bool(x) is not False for x in g["upright_stable"]], index=g.index) & ~_no_result(g)]
         falls = stable[pd.to_numeric(stable["fall_rate"], errors="coerce").fillna(0) > 0]
         if not falls.empty:
             items.append([Tag(n, "bad"), f": falls at {len(falls)} stable grid point(s): "
