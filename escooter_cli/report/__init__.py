@@ -1,7 +1,8 @@
 """Study reports: one self-contained HTML file (and a Markdown twin) of study outputs.
 
 ``escooter report DIR [DIR ...] --out FILE.html`` reads the output directories written by
-``escooter simulate`` (deterministic or Monte Carlo) and ``escooter sweep`` and writes
+``escooter simulate`` (deterministic or Monte Carlo), ``escooter sweep`` and
+``escooter stability`` and writes
 
 * ``FILE.html``: works offline. Figures are embedded as ``data:`` URIs, the CSS is inline,
   a Content-Security-Policy forbids loading anything from elsewhere, and the only script
@@ -20,9 +21,11 @@ directory and file, before anything is written; the files are then written to te
 siblings and renamed into place, so a failure leaves no partial report behind.
 
 The package's modules follow these steps: :mod:`.loading` (reading and checking the
-directories), :mod:`.formatting` (numbers and labels), :mod:`.scenario_text`, one section
-per study kind (:mod:`.deterministic`, :mod:`.montecarlo`, :mod:`.sweep`) and
-:mod:`.provenance`, all building blocks of :mod:`.document`; :mod:`.html_render` and
+directories), :mod:`.formatting` (numbers and labels), :mod:`.trust` (runs not computed,
+steps the step check flags: what a section says first), :mod:`.scenario_text` (with the
+plant), one section per study kind (:mod:`.deterministic`, :mod:`.montecarlo` with
+:mod:`.sobol` and :mod:`.rare`, :mod:`.sweep`, :mod:`.stability`) and :mod:`.provenance`,
+all building blocks of :mod:`.document`; :mod:`.html_render` and
 :mod:`.md_render` render them, :mod:`.writing` puts the files in place and :mod:`.build`
 ties it together.
 """

@@ -129,7 +129,7 @@ def summary_table(st: Study, nominal: bool) -> Table:
         notes.append([Strong("NOT COMPUTED"), ": the state became non-finite (a numerical failure, not a fall); "
                       "such a run has no measured peaks (—) and its bounds are not computed. The loop columns come "
                       "from the linearisation and stand."])
-    if "step_check" in s.columns:
+    if "step_check" in s.columns and (s["step_check"].astype(str).str.strip() != OK).any():
         notes.append(["Step check: RK4 with the fixed time step h is stable for a decaying mode λ while "
                       "|R(λh)| ≤ 1 and accurate while |λh| < 1 (README, \u201cNumerical trust\u201d); a run flagged "
                       "inaccurate is made, but its bounds are not judged. In brackets: the time step from which on "
