@@ -173,3 +173,12 @@ def test_a_stability_report_renders_with_its_figure(plant, tmp_path):
     attrs = dict(re.findall(r'(data-[a-z-]+)="([^"]*)"', body.group(1)))
     assert attrs.get("data-report-ready") == "1" and int(attrs["data-images"]) == n_img >= 5
     assert int(attrs["data-images-loaded"]) == n_img
+
+
+@pytest.mark.slow
+def test_wrong_types_in_a_stability_output_are_reported_or_refused(plant, tmp_path):
+    from .test_report_uq import wrong_type_outcomes
+
+    d = shutil.copytree(plant["stab"], tmp_path / "stab")
+    outcomes = wrong_type_outcomes(d, tmp_path / "r.html")
+    assert outcomes["built"] > 0 and outcomes["refused"] > 0, outcomes

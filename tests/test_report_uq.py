@@ -227,3 +227,38 @@ def test_the_rows_of_the_rare_event_tables_are_checked(uq, tmp_path, change, wor
     with pytest.raises(OutputError, match=words):
         build_report([d], tmp_path / "r.html")
     assert not (tmp_path / "r.html").exists()
+
+
+def wrong_type_outcomes(d: Path, out: Path) -> dict[str, int]:
+    """Each manifest entry and each scenario section of the study ``d`` replaced by a value of
+    another type (or removed), one at a time: the report is built, or refused with a one-line
+    OutputError; nothing else escapes. Returns how often each happened."""
+    import yaml
+
+    outcomes = {"built": 0, "refused": 0}
+    for name, load, dump in (("manifest.json", json.loads, json.dumps),
+                             ("scenario.resolved.yaml", yaml.safe_load, yaml.safe_dump)):
+        original = (d / name).read_text()
+        data = load(original)
+        for key in data:
+            for v in ("x", [], "__removed__"):
+                changed = {k: x for k, x in data.items() if k != key or v != "__removed__"}
+                if v != "__removed__":
+                    changed[key] = v
+                (d / name).write_text(dump(changed))
+                try:
+                    build_report([d], out, force=True)
+                    outcomes["built"] += 1
+                except OutputError as exc:
+                    assert len(str(exc).splitlines()) == 1
+                    outcomes["refused"] += 1
+        (d / name).write_text(original)
+    return outcomes
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["sobol", "rare"])
+def test_wrong_types_in_a_sobol_or_rare_event_study_are_reported_or_refused(uq, tmp_path, kind):
+    d = _edited(uq[kind], tmp_path, kind)
+    outcomes = wrong_type_outcomes(d, tmp_path / "r.html")
+    assert outcomes["built"] > 0 and outcomes["refused"] > 0, outcomes

@@ -359,7 +359,8 @@ def _glance_det(st: Study, nominal: bool = False) -> list[list[Inline]]:
                       f" ({'; '.join(apart)}" + (f": {why}" if why and not untrusted.any() else "") + ")."])
     elif viol.empty:
         n_f, n_s = avail["family"].nunique(), avail["supremum"].nunique()
-        items.append([Tag("Every bound held" if len(avail) == len(b) else "Every judged bound held", "ok"),
+        items.append([Tag("Every judged bound held" if untrusted.any() else
+                          "Every available bound held" if n_na else "Every bound held", "ok"),
                       f": {len(avail)} checks ({n_f} bound families × |θ| and |dθ/dt| × {n_s} disturbance suprema × "
                       f"{avail['controller'].nunique()} controllers{', nominal run' if nominal else ''}){rest}."])
     else:

@@ -255,7 +255,8 @@ def _glance_mc(st: Study) -> list[list[Inline]]:
         over = (f"the {fint(2 * m['sobol_base_runs'])} computed rows of A and B ({fint(m['sobol_base_runs'])} base "
                 f"samples; Sobol indices from all rows)")
     items.append([f"{fint(m.get('runs'))} Monte Carlo runs ({plan}, seed {m.get('seed')}) of "
-                  f"{len(_controllers(st))} controllers; statistics over {over}"
+                  f"{len(_controllers(st))} controller{'s' if len(_controllers(st)) != 1 else ''}; statistics over "
+                  f"{over}"
                   + (f", envelope figure from {fint(m.get('reservoir_runs'))} stored runs" if m.get("reservoir_runs")
                      else "") + "."])
     # one row per controller and metric (load_study checked it), these among them
