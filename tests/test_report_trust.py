@@ -247,7 +247,8 @@ def test_sweep_counts_runs_not_computed_and_points_without_a_result(trust, tmp_p
     pd_row = dict(zip(heads, _cells(table, "PD")[0]))
     assert pd_row["not computed (every run)"] == "1"  # counted apart from the falls
     assert pd_row["fall"] == "1" and pd_row["points"] == "2"
-    assert pd_row["some runs not computed"].startswith("1 (")
+    partial = t[(t["controller"] == "PD") & (t["not_computed"] > 0) & (t["not_computed"] < t["runs"])]
+    assert pd_row["some runs not computed"] == f"{len(partial)} ({partial['not_computed'].sum()} runs)"
     warn = _plain(sec[sec.index('id="s1-warnings"'):])
     assert "have no result, every run not computed" in warn and "sampled loop: spectral radius 3.033" in warn
     size = pd.read_csv(trust["sw"] / "sizing.csv").set_index("controller")

@@ -147,10 +147,11 @@ def sweep_verdict_table(st: Study) -> Table:
                 viol.append(None)
         n_none = int(none.sum())
         ok = len(g) - n_uns - n_fall - n_nosettle - n_none
-        part = int(((_counts(g, "not_computed") > 0) & ~none).sum())
+        partial = (_counts(g, "not_computed") > 0) & ~none
+        part = int(partial.sum())
         flagged = int((_counts(g, "step_inaccurate") > 0).sum())
         extra = ([cell(str(n_none), "bad" if n_none else "", num=True),
-                  cell(f"{part} ({fint(_counts(g, 'not_computed').sum())} runs)" if part else "0",
+                  cell(f"{part} ({fint(_counts(g, 'not_computed')[partial].sum())} runs)" if part else "0",
                        "bad" if part else "", num=True),
                   cell(str(flagged), "warn" if flagged else "", num=True)] if trust_cols else [])
         rows.append([cell(Strong(n)), cell(str(len(g)), num=True), cell(str(max(ok, 0)), "ok", num=True),
