@@ -874,7 +874,7 @@ def stability(
 
 @app.command()
 def report(
-    dirs: Annotated[list[Path], typer.Argument(help="Output directories of escooter simulate and sweep.")],
+    dirs: Annotated[list[Path], typer.Argument(help="Output directories of escooter simulate, sweep and stability.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write (a Markdown twin goes beside it).")],
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing report.")] = False,
 ):

@@ -403,6 +403,8 @@ class Evaluator:
         self.scenario = self.prep.scenario
         self.dims, self.fixed = dimensions(self.scenario)
         self.clipped = np.zeros(len(self.scenario.controllers), dtype=np.int64)
+        # runs whose state went non-finite (numerical failures, not falls), per controller
+        self.not_computed = np.zeros(len(self.scenario.controllers), dtype=np.int64)
 
     def params(self, j: int, z: np.ndarray) -> np.ndarray:
         """(k, N_PARAMS) rows of controller j at points z (k, d); sampled ranges checked."""
@@ -450,6 +452,7 @@ class Evaluator:
                 raise SimulationError(f"the executor returned {summary.shape[0]} of {rows.shape[0]} runs; refusing "
                                       f"to write a partial estimate")
             summaries[j] = summary
+            self.not_computed[j] += int(np.count_nonzero(summary[:, S["nonfinite"]] > 0))
         out = []
         offset = {j: 0 for j in by_ctrl}
         for j, z in batches:
@@ -552,6 +555,11 @@ def run_rare_events(scenario: Scenario, executor=None, chunk_size: int | None = 
         if n_late:
             notes.append(f"{sc.controllers[j].name}: {int(n_late)} rare-event runs settle slower than the run lasts; "
                          f"their peaks are taken at the last sample")
+    for j, n_bad in enumerate(ev.not_computed):
+        if n_bad:
+            notes.append(f"NOT COMPUTED: {sc.controllers[j].name}: {int(n_bad)} rare-event runs ended in a non-finite "
+                         f"state (a numerical failure, not a fall); the estimate counts them as exceeding every "
+                         f"threshold, so its probabilities are upper bounds")
     out = RareEventResult(sc, table, levels, res, notes, runs=done)
     out.wall_time_s = time.perf_counter() - t0
     return out

@@ -608,16 +608,22 @@ def smallest_sufficient(result: SweepResult, level: float) -> pd.DataFrame:
         # the smallest value whose fall rate stays within the level for it and every larger value
         tail = np.flip(np.cumprod(np.flip(ok))).astype(bool)
         base = {"controller": ctrl, "key": result.key, "max_fall_probability": level, "runs": int(g["runs"].iloc[0])}
+        base["not_computed"] = 0
         if not tail.any():
             worst = g.iloc[-1]
-            rows.append({**base, "found": False,
-                         "reason": f"even {col} = {worst[col]:.4g} falls in {worst['fall_rate']:.3g} of the runs "
-                                   f"(95 % interval {worst['fall_rate_low']:.3g}-{worst['fall_rate_high']:.3g})"})
+            failed = int(worst["not_computed"]) if "not_computed" in worst else 0
+            base["not_computed"] = failed
+            if not np.isfinite(worst["fall_rate"]):
+                why = (f"at {col} = {worst[col]:.4g} no run was computed ({failed} of {int(worst['runs'])} "
+                       f"non-finite), so no fall probability can be stated")
+            else:
+                why = (f"even {col} = {worst[col]:.4g} falls in {100 * worst['fall_rate']:.3g} % of the runs (95 % "
+                       f"interval {100 * worst['fall_rate_low']:.3g}-{100 * worst['fall_rate_high']:.3g} %)")
+            rows.append({**base, "found": False, "reason": why})
             continue
         r = g.iloc[int(np.argmax(tail))]
         failed = int(r["not_computed"]) if "not_computed" in r else 0
-        if failed:
-            base["not_computed"] = failed
+        base["not_computed"] = failed
         demonstrated = bool(r["fall_rate_high"] <= level)
         # the smallest value whose interval's upper end stays below the level for it and every larger one
         ok95 = (g["fall_rate_high"] <= level).to_numpy()

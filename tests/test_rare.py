@@ -214,3 +214,27 @@ def test_lean_controllers_have_no_tight_bound_ratio():
     sc = scenario_from_dict(d, base_dir=ROOT / "studies")
     with pytest.raises(ScenarioError, match="controller LEAN leans into turns"):
         rare.check_rare_events(sc)
+
+
+def test_non_finite_runs_are_counted_apart_from_falls_and_said_so():
+    """A run whose state goes non-finite (here a damping gain sampled so large that RK4 at
+    1 ms is unstable) is a numerical failure: it counts as exceeding the threshold (so the
+    estimate stays an upper bound) and the notes say how many there were."""
+    d = copy.deepcopy(study_dict("steady_circle"))
+    d["controllers"] = [{"name": "PD", "law": "pd", "kp": 300.0, "kd": 80.0}]
+    d["duration"] = 2.0
+    d["analysis"] = {"settle_time": 1.0}
+    d["uncertainty"] = {"runs": 10, "parameters": {"controllers.PD.kd": {"distribution": "uniform", "low": 50.0,
+                                                                         "high": 20000.0}},
+                        "rare_events": {"runs_per_level": 100, "max_levels": 2,
+                                        "events": [{"metric": "theta_max_deg", "above": 40.0}]}}
+    sc = scenario_from_dict(d)
+    ev = rare.Evaluator(sc)
+    z = np.array([[-3.0], [3.0]])        # K_d = 77 and 19,973 N m s/rad (pole -9,200 1/s: unstable at 1 ms)
+    (rows, summary), = ev.run([(0, z)], SerialExecutor())
+    from escooter_cli.engine import S
+
+    assert summary[0, S["nonfinite"]] == 0 and summary[1, S["nonfinite"]] == 1
+    assert list(ev.not_computed) == [1]
+    res = rare.run_rare_events(sc)
+    assert any(n.startswith("NOT COMPUTED: PD:") and "upper bounds" in n for n in res.notes)

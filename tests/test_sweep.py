@@ -198,8 +198,17 @@ def test_smallest_sufficient_limit_and_what_the_runs_demonstrate():
     # a value that happens to pass below one that fails does not count: every larger value must pass too
     r = _sizing(_sizing_table([0.0, 0.2, 0.0, 0.0], [400] * 4))
     assert r["value"] == 3.0 and r["demonstrated_95"] and r["smallest_demonstrated_value"] == 3.0
-    r = _sizing(_sizing_table([0.5, 0.3], [400, 400]))
+    r = _sizing(_sizing_table([0.5, 1.0], [400, 400]))
     assert not r["found"] and "even controllers.A.actuator.torque_max = 2" in r["reason"]
+    assert "falls in 100 % of the runs" in r["reason"] and r["not_computed"] == 0
+
+
+def test_sizing_says_when_no_run_of_the_largest_value_was_computed():
+    t = _sizing_table([0.5, np.nan], [400, 400])
+    t["not_computed"] = [0, 400]
+    r = _sizing(t)
+    assert not r["found"] and "no run was computed (400 of 400 non-finite)" in r["reason"]
+    assert "nan" not in r["reason"] and r["not_computed"] == 400
 
 
 def test_cli_actuator_sizing(cli, tmp_path):
