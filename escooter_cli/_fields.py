@@ -1,7 +1,7 @@
 """The base of every validated model: strict, frozen, unknown keys refused, units recorded.
 
-Shared by the scenario models (:mod:`escooter_cli.scenario`) and the plant parameter
-models (:mod:`escooter_cli.plants.params`).
+Shared by the scenario models (:mod:`escooter_cli.scenario`), the models of the input kinds
+(:mod:`escooter_cli.inputs`) and the plant parameter models (:mod:`escooter_cli.plants.params`).
 """
 
 from __future__ import annotations
@@ -9,6 +9,9 @@ from __future__ import annotations
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
+
+#: most rows a table (CSV file or inline list) may have; a resolved scenario holds them inline
+MAX_TABLE_ROWS = 200_000
 
 
 class StrictModel(BaseModel):

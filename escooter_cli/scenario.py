@@ -29,8 +29,14 @@ from pydantic import (BaseModel, Field, ValidationError, ValidationInfo, field_v
                       model_validator)
 
 from . import readers
-from ._fields import F, StrictModel  # shared with the plant parameter models
+from ._fields import MAX_TABLE_ROWS, F, StrictModel  # shared with the input kinds and the plant models
+from .control import ACTUATORS, LAWS, applies_to
 from .errors import ScenarioError
+# the kinds' models are importable from here too (scenario.TableSpeed, ...)
+from .inputs.paths import PATHS, CirclePath, LaneChangePath, LemniscatePath, StraightPath, WaypointsPath
+from .inputs.speeds import SPEEDS, ConstantSpeed, SinusoidSpeed, TableSpeed, TrapezoidSpeed
+from .inputs.steering import (STEERING, ChirpSteering, ConstantSteering, RampSteering, SineSteering, StepSteering,
+                              TableSteering, TriangleSteering)
 from .plants.params import PaperPlant, Plant
 
 # ----------------------------------------------------------------------------- helpers
@@ -38,8 +44,6 @@ from .plants.params import PaperPlant, Plant
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=40)]
 
 
-#: most rows a table (CSV file or inline list) may have; a resolved scenario holds them inline
-MAX_TABLE_ROWS = 200_000
 #: most runs of a Monte Carlo study (and grid points x runs of a sweep): every run's
 #: summary and parameters are held in memory until the tables are written
 MAX_RUNS = 1_000_000
@@ -125,18 +129,6 @@ def _inline_csv(data: Any, info: ValidationInfo, columns: tuple[str, ...]) -> An
     return data
 
 
-def _check_table(times: list[float], values: list[float], tname: str, vname: str) -> None:
-    if len(times) != len(values):
-        raise ValueError(f"{tname} has {len(times)} entries but {vname} has {len(values)}")
-    if len(times) < 4:
-        raise ValueError(f"a table needs at least 4 rows for a cubic spline, got {len(times)}")
-    for i in range(1, len(times)):
-        if not times[i] > times[i - 1]:
-            raise ValueError(
-                f"{tname} must increase strictly: row {i + 1} has {times[i]} after {times[i - 1]}"
-            )
-
-
 # ----------------------------------------------------------------------------- scooter
 
 
@@ -189,40 +181,44 @@ class Measurement(StrictModel):
         return any(getattr(self, k) > 0 for k in type(self).model_fields if "noise_std" in k)
 
 
+#: the registered actuator types and control laws (escooter_cli.control)
+ActuatorType = ACTUATORS.literal()
+LawName = LAWS.literal()
+
+
+def _actuator_key(default: Any, unit: str, meaning: str, key: str, **constraints: Any) -> Any:
+    """A key of the actuator section; its description says which actuator types need or accept it."""
+    return F(default, unit, f"{meaning} ({applies_to(key)})", **constraints)
+
+
 class Actuator(StrictModel):
     """What turns the commanded torque into torque on the frame.
 
-    ideal: the paper's (any torque, instantly). saturated: |tau| <= torque_max.
-    lag: first-order lag of the (limited) command, time constant time_constant.
-    momentum_wheel: a rotor spinning about an axis parallel to the roll axis; the motor
-    applies tau_m to the wheel and -tau_m to the frame, |tau_m| <= torque_max, and at
-    |wheel speed relative to the frame| = speed_max_rpm the motor can only slow the wheel.
-    The scooter's mass, COM and roll_inertia include the wheel's mass and its inertia
-    about the roll axis as if it did not spin; its spin inertia about its own axis is
-    `inertia` here.
+    The types, the keys that apply to each and their meaning are registered in
+    :data:`escooter_cli.control.ACTUATORS`. For a momentum wheel, the scooter's mass, COM
+    and roll_inertia include the wheel's mass and its inertia about the roll axis as if it
+    did not spin; its spin inertia about its own axis is `inertia` here.
     """
 
-    type: Literal["ideal", "saturated", "lag", "momentum_wheel"] = Field("ideal", description="actuator model")
-    torque_max: float | None = F(None, "N m", "torque limit (saturated: required; lag, momentum_wheel: optional)", gt=0)
-    time_constant: float | None = F(None, "s", "lag: first-order time constant", gt=0)
-    inertia: float | None = F(None, "kg m^2", "momentum_wheel: spin inertia of the wheel about its axis", gt=0)
-    speed_max_rpm: float | None = F(None, "rpm", "momentum_wheel: largest wheel speed relative to the frame "
-                                                 "(omitted: unlimited)", gt=0)
-    initial_speed_rpm: float = F(0.0, "rpm", "momentum_wheel: wheel speed relative to the frame at t = 0")
+    type: ActuatorType = Field("ideal", description="actuator model: " + "; ".join(
+        f"{a.name}: {a.description}" for a in ACTUATORS))
+    torque_max: float | None = _actuator_key(None, "N m", "torque limit", "torque_max", gt=0)
+    time_constant: float | None = _actuator_key(None, "s", "first-order time constant", "time_constant", gt=0)
+    inertia: float | None = _actuator_key(None, "kg m^2", "spin inertia of the wheel about its axis", "inertia",
+                                          gt=0)
+    speed_max_rpm: float | None = _actuator_key(None, "rpm", "largest wheel speed relative to the frame, omitted: "
+                                                             "unlimited", "speed_max_rpm", gt=0)
+    initial_speed_rpm: float = _actuator_key(0.0, "rpm", "wheel speed relative to the frame at t = 0",
+                                             "initial_speed_rpm")
 
     @model_validator(mode="after")
     def _fields_fit_the_type(self) -> "Actuator":
-        allowed = {"ideal": set(), "saturated": {"torque_max"}, "lag": {"time_constant", "torque_max"},
-                   "momentum_wheel": {"inertia", "torque_max", "speed_max_rpm", "initial_speed_rpm"}}[self.type]
-        required = {"saturated": {"torque_max"}, "lag": {"time_constant"}, "momentum_wheel": {"inertia"}}.get(
-            self.type, set())
-        given = {k for k in ("torque_max", "time_constant", "inertia", "speed_max_rpm") if getattr(self, k) is not None}
-        if self.initial_speed_rpm != 0:
-            given.add("initial_speed_rpm")
-        extra = sorted(given - allowed)
+        kind = ACTUATORS[self.type]
+        given = {k for k, f in type(self).model_fields.items() if k != "type" and getattr(self, k) != f.default}
+        extra = sorted(given - set(kind.keys))
         if extra:
             raise ValueError(f"{', '.join(extra)} do(es) not apply to an actuator of type {self.type}")
-        missing = sorted(required - given)
+        missing = sorted(set(kind.required) - given)
         if missing:
             raise ValueError(f"an actuator of type {self.type} needs {', '.join(missing)}")
         if self.speed_max_rpm is not None and abs(self.initial_speed_rpm) > self.speed_max_rpm:
@@ -234,9 +230,7 @@ class Controller(StrictModel):
     """One balancing controller. PD uses only roll and roll rate; FL-PD uses everything."""
 
     name: Name = Field(description="unique name, used in tables, plots and keys such as controllers.NAME.kp")
-    law: Literal["pd", "pd_fl"] = Field(
-        description="pd: tau = -Kd dtheta - Kp theta; pd_fl adds -C^ cos theta - G^ sin theta"
-    )
+    law: LawName = Field(description="; ".join(f"{law.name}: {law.description}" for law in LAWS))
     kp: float = F(300.0, "N m/rad", "proportional gain K_p", gt=0)
     kd: float = F(80.0, "N m s/rad", "derivative gain K_d", gt=0)
     estimates: Estimates = Field(default_factory=Estimates, description="the controller's parameter estimates")
@@ -255,253 +249,13 @@ class Controller(StrictModel):
     actuator: Actuator = Field(default_factory=Actuator, description="actuator model")
 
 
-# ----------------------------------------------------------------------------- inputs: speed
-
-
-class ConstantSpeed(StrictModel):
-    type: Literal["constant"] = Field(description="selects this kind: constant")
-    speed: float = F(3.0, "m/s", "speed v", ge=0)
-
-
-class SinusoidSpeed(StrictModel):
-    """v = mean + amplitude * sin(angular_frequency * t + phase); the paper's profile by default."""
-
-    type: Literal["sinusoid"] = Field(description="selects this kind: sinusoid")
-    mean: float = F(2.5, "m/s", "mean speed", ge=0)
-    amplitude: float = F(2.5, "m/s", "amplitude of the speed oscillation", ge=0)
-    angular_frequency_rad_s: float = F(0.5, "rad/s", "angular frequency", ge=0)
-    phase_deg: float = F(270.0, "deg", "phase at t = 0")
-
-    @model_validator(mode="after")
-    def _non_negative(self) -> "SinusoidSpeed":
-        if self.amplitude > self.mean:
-            raise ValueError(
-                f"amplitude {self.amplitude} m/s exceeds mean {self.mean} m/s: the speed would go negative"
-            )
-        return self
-
-
-class TrapezoidSpeed(StrictModel):
-    """Accelerate from start_speed to cruise_speed, cruise, and brake to final_speed.
-
-    Corners are smoothed by a quintic (minimum-jerk) transition whose peak acceleration
-    equals the given limit, so v, dv/dt and d2v/dt2 are continuous.
-    """
-
-    type: Literal["trapezoid"] = Field(description="selects this kind: trapezoid")
-    start_speed: float = F(0.0, "m/s", "speed at t = 0", ge=0)
-    cruise_speed: float = F(4.0, "m/s", "cruise speed", gt=0)
-    acceleration: float = F(1.0, "m/s^2", "largest acceleration while speeding up", gt=0)
-    deceleration: float = F(1.0, "m/s^2", "largest deceleration while braking", gt=0)
-    start_time: float = F(0.0, "s", "time the acceleration begins", ge=0)
-    brake_time: float | None = F(None, "s", "time braking begins; omitted: no braking", ge=0)
-    final_speed: float = F(0.0, "m/s", "speed after braking", ge=0)
-
-    def ramp_times(self) -> tuple[float, float]:
-        up = 1.875 * abs(self.cruise_speed - self.start_speed) / self.acceleration
-        down = 1.875 * abs(self.cruise_speed - self.final_speed) / self.deceleration
-        return up, down
-
-    @model_validator(mode="after")
-    def _ordered(self) -> "TrapezoidSpeed":
-        up, _ = self.ramp_times()
-        if self.brake_time is not None and self.brake_time < self.start_time + up:
-            raise ValueError(
-                f"brake_time {self.brake_time} s is before the end of the acceleration phase "
-                f"at {self.start_time + up:.4g} s"
-            )
-        return self
-
-
-class TableSpeed(StrictModel):
-    """Speed from a table (cubic spline; its derivative gives dv/dt). CSV columns time_s, speed_m_s."""
-
-    type: Literal["table"] = Field(description="selects this kind: table")
-    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]",
-                            max_length=MAX_TABLE_ROWS)
-    speed_m_s: list[float] = F(..., "m/s", "speeds at the sample times", max_length=MAX_TABLE_ROWS)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _file(cls, data: Any, info: ValidationInfo) -> Any:
-        return _inline_csv(data, info, ("time_s", "speed_m_s"))
-
-    @model_validator(mode="after")
-    def _check(self) -> "TableSpeed":
-        _check_table(self.time_s, self.speed_m_s, "time_s", "speed_m_s")
-        if min(self.speed_m_s) < 0:
-            raise ValueError(f"speeds must be >= 0, got {min(self.speed_m_s)}")
-        return self
-
-
-Speed = Annotated[
-    Union[ConstantSpeed, SinusoidSpeed, TrapezoidSpeed, TableSpeed], Field(discriminator="type")
-]
-
-# ----------------------------------------------------------------------------- inputs: paths
-
-
-class LemniscatePath(StrictModel):
-    """Lemniscate of Bernoulli r^2 = a^2 cos 2phi, from the crossing, first lobe counter-clockwise."""
-
-    type: Literal["lemniscate"] = Field(description="selects this kind: lemniscate")
-    a: float = F(15.0, "m", "half-width a of the lemniscate (vertex curvature 3/a)", gt=0)
-    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
-
-
-class CirclePath(StrictModel):
-    type: Literal["circle"] = Field(description="selects this kind: circle")
-    radius: float = F(10.0, "m", "radius", gt=0)
-    direction: Literal["left", "right"] = Field("left", description="left: counter-clockwise (delta > 0)")
-    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
-
-
-class StraightPath(StrictModel):
-    type: Literal["straight"] = Field(description="selects this kind: straight")
-    heading_deg: float = F(0.0, "deg", "heading")
-
-
-class LaneChangePath(StrictModel):
-    """Straight lead-in, a minimum-jerk lateral shift y = offset (10 q^3 - 15 q^4 + 6 q^5), then straight."""
-
-    type: Literal["lane_change"] = Field(description="selects this kind: lane_change")
-    offset: float = F(3.0, "m", "lateral shift, positive to the left")
-    length: float = F(20.0, "m", "longitudinal length of the shift", gt=0)
-    start: float = F(10.0, "m", "straight distance before the shift begins", ge=0)
-    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
-
-    @model_validator(mode="after")
-    def _nonzero(self) -> "LaneChangePath":
-        if self.offset == 0:
-            raise ValueError("offset must not be 0 (use type: straight)")
-        return self
-
-
-class WaypointsPath(StrictModel):
-    """Waypoints through a parametric smoothing spline of degree 5 (curvature rate continuous).
-
-    CSV columns x_m, y_m. The scooter starts at the first waypoint along the spline's tangent.
-    """
-
-    type: Literal["waypoints"] = Field(description="selects this kind: waypoints")
-    x_m: list[float] = F(..., "m", "x coordinates", max_length=MAX_TABLE_ROWS)
-    y_m: list[float] = F(..., "m", "y coordinates", max_length=MAX_TABLE_ROWS)
-    smoothing: float = F(
-        0.05, "m", "allowed RMS distance of the spline from the waypoints (0: interpolate)", ge=0
-    )
-    closed: bool = Field(False, description="true: a closed loop driven repeatedly")
-
-    @model_validator(mode="before")
-    @classmethod
-    def _file(cls, data: Any, info: ValidationInfo) -> Any:
-        return _inline_csv(data, info, ("x_m", "y_m"))
-
-    @model_validator(mode="after")
-    def _check(self) -> "WaypointsPath":
-        if len(self.x_m) != len(self.y_m):
-            raise ValueError(f"x_m has {len(self.x_m)} entries but y_m has {len(self.y_m)}")
-        if len(self.x_m) < 6:
-            raise ValueError(f"a degree-5 spline needs at least 6 waypoints, got {len(self.x_m)}")
-        for i in range(1, len(self.x_m)):
-            if self.x_m[i] == self.x_m[i - 1] and self.y_m[i] == self.y_m[i - 1]:
-                raise ValueError(f"waypoints {i} and {i + 1} coincide")
-        return self
-
-
-Path_ = Annotated[
-    Union[LemniscatePath, CirclePath, StraightPath, LaneChangePath, WaypointsPath],
-    Field(discriminator="type"),
-]
-
-# ----------------------------------------------------------------------------- inputs: steering
-
-
-class ConstantSteering(StrictModel):
-    type: Literal["constant"] = Field(description="selects this kind: constant")
-    angle_deg: float = F(5.0, "deg", "steering angle", gt=-60, lt=60)
-
-
-class StepSteering(StrictModel):
-    """A smooth step: delta = angle * S((t - time) / transition_time), S the quintic smoothstep."""
-
-    type: Literal["step"] = Field(description="selects this kind: step")
-    angle_deg: float = F(5.0, "deg", "final steering angle", gt=-60, lt=60)
-    time: float = F(1.0, "s", "start of the transition", ge=0)
-    transition_time: float = F(0.5, "s", "duration of the transition", gt=0)
-
-
-class RampSteering(StrictModel):
-    """A ramp from 0 to angle between start_time and end_time, corners smoothed over transition_time."""
-
-    type: Literal["ramp"] = Field(description="selects this kind: ramp")
-    angle_deg: float = F(5.0, "deg", "final steering angle", gt=-60, lt=60)
-    start_time: float = F(1.0, "s", "start of the ramp", ge=0)
-    end_time: float = F(5.0, "s", "end of the ramp", gt=0)
-    transition_time: float = F(0.5, "s", "smoothing of each corner", gt=0)
-
-    @model_validator(mode="after")
-    def _order(self) -> "RampSteering":
-        if self.end_time - self.start_time < self.transition_time:
-            raise ValueError(
-                f"end_time - start_time = {self.end_time - self.start_time} s must be at least "
-                f"transition_time {self.transition_time} s"
-            )
-        return self
-
-
-class SineSteering(StrictModel):
-    type: Literal["sine"] = Field(description="selects this kind: sine")
-    amplitude_deg: float = F(5.0, "deg", "amplitude", ge=0, lt=60)
-    frequency_hz: float = F(0.2, "Hz", "frequency", gt=0)
-    phase_deg: float = F(0.0, "deg", "phase at t = 0")
-    offset_deg: float = F(0.0, "deg", "mean steering angle", gt=-60, lt=60)
-
-
-class TriangleSteering(StrictModel):
-    """Triangle wave starting at 0 and rising; its rate is a square wave (finite, discontinuous)."""
-
-    type: Literal["triangle"] = Field(description="selects this kind: triangle")
-    amplitude_deg: float = F(5.0, "deg", "amplitude", ge=0, lt=60)
-    period: float = F(4.0, "s", "period", gt=0)
-
-
-class ChirpSteering(StrictModel):
-    """delta = amplitude sin(2 pi (f0 t + (f1 - f0) t^2 / (2 sweep_time))), frequency held after the sweep."""
-
-    type: Literal["chirp"] = Field(description="selects this kind: chirp")
-    amplitude_deg: float = F(3.0, "deg", "amplitude", ge=0, lt=60)
-    start_frequency_hz: float = F(0.05, "Hz", "frequency at t = 0", ge=0)
-    end_frequency_hz: float = F(1.0, "Hz", "frequency at sweep_time", ge=0)
-    sweep_time: float = F(30.0, "s", "duration of the sweep", gt=0)
-
-
-class TableSteering(StrictModel):
-    """Steering from a table (cubic spline). CSV columns time_s, steering_deg."""
-
-    type: Literal["table"] = Field(description="selects this kind: table")
-    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]",
-                            max_length=MAX_TABLE_ROWS)
-    steering_deg: list[float] = F(..., "deg", "steering angles at the sample times", max_length=MAX_TABLE_ROWS)
-
-    @model_validator(mode="before")
-    @classmethod
-    def _file(cls, data: Any, info: ValidationInfo) -> Any:
-        return _inline_csv(data, info, ("time_s", "steering_deg"))
-
-    @model_validator(mode="after")
-    def _check(self) -> "TableSteering":
-        _check_table(self.time_s, self.steering_deg, "time_s", "steering_deg")
-        if max(abs(x) for x in self.steering_deg) >= 60:
-            raise ValueError("steering angles must lie within (-60, 60) deg")
-        return self
-
-
-Steering = Annotated[
-    Union[
-        ConstantSteering, StepSteering, RampSteering, SineSteering, TriangleSteering, ChirpSteering, TableSteering
-    ],
-    Field(discriminator="type"),
-]
+# ----------------------------------------------------------------------------- inputs
+
+#: the registered kinds (escooter_cli.inputs: paths, speeds, steering), one model each
+Speed = SPEEDS.union()
+Path_ = PATHS.union()
+Steering = STEERING.union()
+_INPUT_KINDS = {"path": PATHS, "steering": STEERING, "speed": SPEEDS}
 
 
 class Inputs(StrictModel):
@@ -510,6 +264,17 @@ class Inputs(StrictModel):
     path: Path_ | None = Field(None, description="path to follow (give path or steering, not both)")
     steering: Steering | None = Field(None, description="steering angle as a function of time")
     speed: Speed = Field(description="speed profile")
+
+    @field_validator("path", "steering", "speed", mode="before")
+    @classmethod
+    def _file(cls, data: Any, info: ValidationInfo) -> Any:
+        """A kind that declares CSV_COLUMNS may give them as ``file: x.csv`` instead."""
+        kind = data.get("type") if isinstance(data, dict) else None
+        if kind in _INPUT_KINDS[info.field_name]:
+            columns = getattr(_INPUT_KINDS[info.field_name][kind].model, "CSV_COLUMNS", None)
+            if columns:
+                return _inline_csv(data, info, columns)
+        return data
 
     @model_validator(mode="after")
     def _one_of(self) -> "Inputs":
@@ -893,10 +658,12 @@ class Scenario(StrictModel):
                     problems.append(f"uncertainty.rare_events: sensor noise ({', '.join(noisy)}) is not supported: "
                                     f"subset simulation needs every random input in its sampled state; set the "
                                     f"noise to zero or leave its controllers out (rare_events.controllers)")
-        if self.plant.type == "whipple" and isinstance(self.inputs.steering, TriangleSteering):
-            problems.append("inputs.steering: a triangle wave is not twice differentiable (its rate jumps), and the "
-                            "whipple plant's roll equation contains the steer acceleration; use sine, chirp, a table "
-                            "or a path")
+        for label, spec, instead in (("path", self.inputs.path, "another path type"),
+                                     ("steering", self.inputs.steering, "sine, chirp, a table or a path")):
+            why = getattr(spec, "RATE_JUMPS", None)  # declared by the kind (escooter_cli.inputs)
+            if self.plant.type == "whipple" and why:
+                problems.append(f"inputs.{label}: {why}, and the whipple plant's roll equation contains the steer "
+                                f"acceleration; use {instead}")
         if self.plant.type == "karnopp":
             from .plants.params import check_principal_moments
 

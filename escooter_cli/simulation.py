@@ -15,6 +15,7 @@ from . import bounds as bnd
 from . import engine, model
 from . import stepcheck
 from .engine import P, S
+from .control import ACTUATORS, LAWS
 from .errors import ScenarioError
 from .inputs import DEG, Planner
 from .scenario import Controller, Scenario
@@ -127,7 +128,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "sign": model.model_sign(scenario.model),
         "theta0": get("initial.roll_deg", scenario.initial.roll_deg) * DEG,
         "theta_dot0": get("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s) * DEG,
-        "law": engine.LAW_FL if fl else engine.LAW_PD, "kp": kp, "kd": kd,
+        "law": getattr(engine, LAWS[ctrl.law].engine_code), "kp": kp, "kd": kd,
         "est_mass": est["mass"], "est_com_height": est["com_height"], "est_com_distance": est["com_distance"],
         "est_roll_inertia": est["roll_inertia"], "est_wheelbase": est["wheelbase"],
         "alpha": est["wheelbase"] if path_mode else 1.0,
@@ -138,8 +139,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "reference_omega": 2.0 * np.pi * get("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
     act = ctrl.actuator
-    code = {"ideal": engine.ACT_IDEAL, "saturated": engine.ACT_SATURATED, "lag": engine.ACT_LAG,
-            "momentum_wheel": engine.ACT_WHEEL}[act.type]
+    code = getattr(engine, ACTUATORS[act.type].engine_code)
     cols.update({
         "actuator": code,
         "torque_max": get("actuator.torque_max", act.torque_max if act.torque_max is not None else np.inf),

@@ -200,7 +200,7 @@ def test_step_and_ramp_reach_their_angles_with_finite_rate():
 
 def test_table_spline_reproduces_its_data():
     times, speeds = [0, 5, 10, 20, 30], [0, 2, 3, 3.5, 2]
-    prof = ip.TableSpeed(times, speeds)
+    prof = ip.TableSpeedProfile(times, speeds)
     assert prof.evaluate(np.array(times, float))[0] == pytest.approx(speeds, abs=1e-12)
 
 

@@ -11,6 +11,7 @@ from typing import Any
 import pandas as pd
 
 from .. import labels
+from ..control import LAWS
 
 
 DEG = math.pi / 180.0
@@ -115,7 +116,7 @@ def fdate(text: Any) -> str:
     return d.strftime("%Y-%m-%d %H:%M:%S")
 
 
-LAW = {"pd": "PD", "pd_fl": "FL-PD"}
+LAW = {law.name: law.label for law in LAWS}
 
 
 FAMILY = {"paper": "paper", "l1": "L1 worst case", "tight": "tight"}

@@ -6,6 +6,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from pydantic import ValidationError
+
+from ..inputs import PATHS, SPEEDS, STEERING
+from ..registry import Registry
 from .document import Br, Cell, Code, Inline, P, Para, Table, cell, row
 from .formatting import DASH, LAW, _float, _key_unit, _unit_of, fint, fnum, split_unit
 
@@ -14,23 +18,21 @@ def _g(d: dict | None, key: str, default: Any = None) -> Any:
     return d.get(key, default) if isinstance(d, dict) else default
 
 
+def _describe(kinds: Registry, spec: Any, unknown: str) -> str:
+    """A section of ``inputs`` in words, by its registered kind (the kind's ``describe``);
+    ``unknown`` (with the type) for a kind this version does not know."""
+    t = _g(spec, "type")
+    if t in kinds:
+        try:
+            model = kinds[t].model.model_validate(spec)
+        except ValidationError:  # the loader validated the scenario; only a section edited since lands here
+            return f"{unknown} {t!r}"
+        return model.describe(fnum)
+    return f"{unknown} {t!r}"
+
+
 def describe_path(p: dict) -> str:
-    t = _g(p, "type")
-    if t == "lemniscate":
-        s = f"a lemniscate of Bernoulli of half-width a = {fnum(_g(p, 'a'))} m"
-    elif t == "circle":
-        s = f"a circle of radius {fnum(_g(p, 'radius'))} m to the {_g(p, 'direction', 'left')}"
-    elif t == "straight":
-        s = "a straight line"
-    elif t == "lane_change":
-        off = _float(_g(p, "offset")) or 0.0
-        s = (f"a lane change of {fnum(abs(off))} m to the {'left' if off >= 0 else 'right'} over "
-             f"{fnum(_g(p, 'length'))} m, after {fnum(_g(p, 'start'))} m of straight road")
-    elif t == "waypoints":
-        n = len(_g(p, "x_m", []) or [])
-        s = f"a smoothed spline through {n} waypoints" + (" (a closed loop)" if _g(p, "closed") else "")
-    else:
-        s = f"a path of type {t!r}"
+    s = _describe(PATHS, p, "a path of type")
     h = _float(_g(p, "heading_deg"))
     if h:
         s += f", starting at a heading of {fnum(h)}°"
@@ -38,62 +40,11 @@ def describe_path(p: dict) -> str:
 
 
 def describe_steering(s: dict) -> str:
-    t = _g(s, "type")
-    if t == "constant":
-        return f"a constant steering angle of {fnum(_g(s, 'angle_deg'))}°"
-    if t == "step":
-        return (f"a smooth step of the steering angle to {fnum(_g(s, 'angle_deg'))}° at t = {fnum(_g(s, 'time'))} s "
-                f"(over {fnum(_g(s, 'transition_time'))} s)")
-    if t == "ramp":
-        return (f"a steering ramp to {fnum(_g(s, 'angle_deg'))}° between t = {fnum(_g(s, 'start_time'))} s and "
-                f"{fnum(_g(s, 'end_time'))} s")
-    if t == "sine":
-        txt = (f"a sinusoidal steering angle of amplitude {fnum(_g(s, 'amplitude_deg'))}° at "
-               f"{fnum(_g(s, 'frequency_hz'))} Hz")
-        if _float(_g(s, "offset_deg")):
-            txt += f" about {fnum(_g(s, 'offset_deg'))}°"
-        if _float(_g(s, "phase_deg")):
-            txt += f" (phase {fnum(_g(s, 'phase_deg'))}°)"
-        return txt
-    if t == "triangle":
-        return (f"a triangle-wave steering angle of amplitude {fnum(_g(s, 'amplitude_deg'))}° and period "
-                f"{fnum(_g(s, 'period'))} s")
-    if t == "chirp":
-        return (f"a steering chirp of amplitude {fnum(_g(s, 'amplitude_deg'))}° from "
-                f"{fnum(_g(s, 'start_frequency_hz'))} Hz to {fnum(_g(s, 'end_frequency_hz'))} Hz over "
-                f"{fnum(_g(s, 'sweep_time'))} s")
-    if t == "table":
-        v = [x for x in (_g(s, "steering_deg", []) or []) if _float(x) is not None]
-        rng = f" between {fnum(min(v))}° and {fnum(max(v))}°" if v else ""
-        return f"a steering angle from a table of {len(v)} samples{rng}"
-    return f"a steering input of type {t!r}"
+    return _describe(STEERING, s, "a steering input of type")
 
 
 def describe_speed(v: dict) -> str:
-    t = _g(v, "type")
-    if t == "constant":
-        return f"a constant speed of {fnum(_g(v, 'speed'))} m/s"
-    if t == "sinusoid":
-        mean, amp = _float(_g(v, "mean")) or 0.0, _float(_g(v, "amplitude")) or 0.0
-        return (f"the sinusoidal speed v(t) = {fnum(mean)} + {fnum(amp)} sin({fnum(_g(v, 'angular_frequency_rad_s'))} "
-                f"rad/s · t + {fnum(_g(v, 'phase_deg'))}°) m/s, between {fnum(mean - amp)} and {fnum(mean + amp)} m/s")
-    if t == "trapezoid":
-        txt = (f"a speed rising from {fnum(_g(v, 'start_speed'))} m/s to {fnum(_g(v, 'cruise_speed'))} m/s "
-               f"(acceleration up to {fnum(_g(v, 'acceleration'))} m/s²")
-        if _float(_g(v, "start_time")):
-            txt += f", from t = {fnum(_g(v, 'start_time'))} s"
-        txt += ")"
-        if _g(v, "brake_time") is not None:
-            txt += (f", braking from t = {fnum(_g(v, 'brake_time'))} s at up to {fnum(_g(v, 'deceleration'))} m/s² "
-                    f"to {fnum(_g(v, 'final_speed'))} m/s")
-        if _float(_g(v, "start_speed")) == _float(_g(v, "cruise_speed")):
-            txt = txt.replace(f"rising from {fnum(_g(v, 'start_speed'))} m/s to ", "of ")
-        return txt
-    if t == "table":
-        vals = [x for x in (_g(v, "speed_m_s", []) or []) if _float(x) is not None]
-        rng = f" between {fnum(min(vals))} and {fnum(max(vals))} m/s" if vals else ""
-        return f"a speed from a table of {len(vals)} samples{rng}"
-    return f"a speed profile of type {t!r}"
+    return _describe(SPEEDS, v, "a speed profile of type")
 
 
 def scenario_sentences(sc: dict) -> list[Para]:
