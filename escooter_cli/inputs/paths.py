@@ -14,7 +14,7 @@ from __future__ import annotations
 from typing import Any, Callable, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationInfo, field_validator, model_validator
 
 from .._fields import MAX_TABLE_ROWS, F, StrictModel
 from ..registry import Registry
@@ -398,6 +398,215 @@ class WaypointsPath(StrictModel):
 
     def describe(self, num: Num) -> str:
         return f"a smoothed spline through {len(self.x_m)} waypoints" + (" (a closed loop)" if self.closed else "")
+
+
+# ----------------------------------------------------------------------------- clothoid track
+
+
+class ClothoidTrack(Path):
+    """Straights and circular arcs joined by clothoids (Euler spirals), as roads and tracks are laid out.
+
+    The track is a chain of pieces, each with a curvature linear in arc length,
+    kappa(s) = kappa_0 + c (s - s_0): straights (kappa_0 = c = 0), arcs (c = 0) and clothoids
+    (c != 0). The heading is its integral, psi(s) = psi_0 + kappa_0 u + c u^2 / 2 with
+    u = s - s_0, and the position the integral of (cos psi, sin psi), in closed form on every
+    piece: straight and arc elementary, a clothoid by the Fresnel integrals. Completing the
+    square, kappa_0 u + c u^2 / 2 = (c/2) (u + kappa_0/c)^2 - kappa_0^2 / (2c), and with
+    t = (u + kappa_0/c) sqrt(|c| / pi),
+
+        x + i y = x_0 + i y_0 + sqrt(pi / |c|) e^{i phi} [C(t) - C(t_0) + i sgn(c) (S(t) - S(t_0))],
+
+    phi = psi_0 - kappa_0^2 / (2c), C and S the Fresnel integrals int_0^t cos(pi tau^2 / 2)
+    and int_0^t sin(pi tau^2 / 2) (scipy.special.fresnel). Each piece starts where the one
+    before ends, so position, heading and curvature are continuous; dkappa/ds = c jumps
+    where a clothoid meets a straight or an arc.
+
+    Parameters
+    ----------
+    pieces : list of (length [m], kappa_0 [1/m], c [1/m^2])
+    heading : float
+        Heading at the start [rad]; the track starts at the origin.
+    closed : bool
+        Driven repeatedly (arc length taken modulo the track's length).
+    """
+
+    def __init__(self, pieces, heading: float = 0.0, closed: bool = False):
+        from scipy import special
+
+        self._fresnel = special.fresnel
+        L, k0, c = (np.array([p[i] for p in pieces], float) for i in range(3))
+        n = L.size
+        self.L, self.k0, self.c = L, k0, c
+        self.s0 = np.concatenate([[0.0], np.cumsum(L)[:-1]])
+        self.x0, self.y0, self.psi0 = np.zeros(n), np.zeros(n), np.zeros(n)
+        x, y, psi = 0.0, 0.0, float(heading)
+        for i in range(n):  # each piece starts at the end of the one before
+            self.x0[i], self.y0[i], self.psi0[i] = x, y, psi
+            xe, ye = self._local(np.array([L[i]]), np.array([i]))
+            x, y = float(xe[0]), float(ye[0])
+            psi = psi + k0[i] * L[i] + 0.5 * c[i] * L[i] ** 2
+        self.end = (x, y, psi)
+        self.total = float(np.sum(L))
+        self.closed = bool(closed)
+        self.length = np.inf if closed else self.total
+        self.period = self.total if closed else np.inf
+
+    def _piece(self, s):
+        """Piece index and arc length u within it [m] for track arc lengths s."""
+        s = np.asarray(s, dtype=float)
+        s = np.mod(s, self.total) if self.closed else np.clip(s, 0.0, self.total)
+        i = np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, self.s0.size - 1)
+        return i, np.minimum(s - self.s0[i], self.L[i])
+
+    def _local(self, u, i):
+        """Position [m] at arc length u into pieces i, from the closed forms of the class docstring."""
+        k0, c, psi0 = self.k0[i], self.c[i], self.psi0[i]
+        x, y = np.array(u * np.cos(psi0)), np.array(u * np.sin(psi0))  # straights
+        arc = (c == 0) & (k0 != 0)
+        if np.any(arc):
+            k, p, ua = k0[arc], psi0[arc], u[arc]
+            x[arc] = (np.sin(p + k * ua) - np.sin(p)) / k
+            y[arc] = (np.cos(p) - np.cos(p + k * ua)) / k
+        spiral = c != 0
+        if np.any(spiral):
+            k, cc, p, us = k0[spiral], c[spiral], psi0[spiral], u[spiral]
+            a, sg = np.abs(cc), np.sign(cc)
+            scale = np.sqrt(a / np.pi)
+            s_0, c_0 = self._fresnel(k / cc * scale)
+            s_1, c_1 = self._fresnel((us + k / cc) * scale)
+            re, im = c_1 - c_0, sg * (s_1 - s_0)
+            phi = p - k * k / (2.0 * cc)
+            f = np.sqrt(np.pi / a)
+            x[spiral] = f * (np.cos(phi) * re - np.sin(phi) * im)
+            y[spiral] = f * (np.sin(phi) * re + np.cos(phi) * im)
+        return x + self.x0[i], y + self.y0[i]
+
+    def curvature(self, s):
+        i, u = self._piece(s)
+        return self.k0[i] + self.c[i] * u, self.c[i].copy()
+
+    def heading(self, s):
+        """psi(s) [rad], continuous (not wrapped)."""
+        i, u = self._piece(s)
+        return self.psi0[i] + self.k0[i] * u + 0.5 * self.c[i] * u * u
+
+    def position(self, s):
+        i, u = self._piece(s)
+        return self._local(u, i)
+
+
+class TrackSegment(StrictModel):
+    """A segment of a clothoid track: a straight (length) or a turn (radius, angle_deg, transition).
+
+    A turn is a clothoid from the straight into a circular arc, the arc, and a clothoid back
+    to the straight.
+    """
+
+    length: float | None = F(None, "m", "straight: its length", gt=0)
+    radius: float | None = F(None, "m", "turn: the radius of its circular arc", gt=0)
+    angle_deg: float | None = F(None, "deg", "turn: the change of heading over the whole turn, its clothoids "
+                                             "included; > 0 turns left", ge=-360, le=360)
+    transition: float | None = F(None, "m", "turn: the length of each of its two clothoids (over which the "
+                                            "curvature changes linearly between 0 and 1/radius); at most "
+                                            "radius x |angle|", gt=0)
+
+    @model_validator(mode="after")
+    def _straight_or_turn(self) -> "TrackSegment":
+        turn = [k for k in ("radius", "angle_deg", "transition") if getattr(self, k) is not None]
+        if self.length is not None and turn:
+            raise ValueError(f"give length (a straight) or radius, angle_deg and transition (a turn), not both "
+                             f"(got length and {', '.join(turn)})")
+        if self.length is None and len(turn) < 3:
+            missing = [k for k in ("radius", "angle_deg", "transition") if getattr(self, k) is None]
+            raise ValueError(f"a turn needs radius, angle_deg and transition; {', '.join(missing)} missing (a "
+                             f"straight: give length alone)")
+        if self.angle_deg == 0:
+            raise ValueError("angle_deg must not be 0 (a straight: give length)")
+        return self
+
+    @field_validator("transition")
+    @classmethod
+    def _fits_the_turn(cls, transition: float | None, info: ValidationInfo) -> float | None:
+        radius, angle = info.data.get("radius"), info.data.get("angle_deg")
+        if transition is not None and radius is not None and angle:
+            most = radius * abs(angle) * DEG  # the two clothoids alone turn by transition / radius
+            if transition > most * (1.0 + 1e-12):
+                raise ValueError(f"two clothoids of {transition:g} m into an arc of radius {radius:g} m turn the "
+                                 f"heading by {transition / radius / DEG:.4g} deg, more than the turn's "
+                                 f"{abs(angle):g} deg; at most {most:.4g} m (radius x |angle|)")
+        return transition
+
+    def pieces(self) -> list[tuple[float, float, float]]:
+        """(length [m], kappa_0 [1/m], dkappa/ds [1/m^2]) of its straight, or of its turn's
+        clothoid, arc (omitted when the clothoids make the whole turn) and clothoid."""
+        if self.length is not None:
+            return [(self.length, 0.0, 0.0)]
+        kappa = np.copysign(1.0 / self.radius, self.angle_deg)
+        lt = self.transition
+        arc = self.radius * abs(self.angle_deg) * DEG - lt
+        out = [(lt, 0.0, kappa / lt)]
+        if arc > 1e-12 * lt:
+            out.append((arc, kappa, 0.0))
+        return out + [(lt, kappa, -kappa / lt)]
+
+
+@PATHS.register("clothoid_track", "straights and circular arcs joined by clothoid transitions", part="model")
+class ClothoidTrackPath(StrictModel):
+    """A track of straights and turns joined by clothoids (Euler spirals), as roads are laid out.
+
+    Each turn eases in and out: its curvature rises linearly with arc length from 0 to
+    1/radius over `transition` metres, stays there on the arc, and falls back to 0 over
+    another `transition` metres, so position, heading and curvature are continuous and a
+    turn of radius R, angle A and transition T is R |A| + T long. The steering rate jumps
+    where a clothoid begins or ends (dkappa/ds does). The track starts at the origin;
+    an open track ends after its last segment.
+    """
+
+    RATE_JUMPS: ClassVar[str] = ("a clothoid track is not twice differentiable in time (its curvature rate, "
+                                 "and so the steering rate, jumps where a clothoid begins or ends)")
+
+    type: Literal["clothoid_track"] = Field(description="selects this kind: clothoid_track")
+    segments: list[TrackSegment] = Field(min_length=1, max_length=MAX_TABLE_ROWS, description=(
+        "the straights and turns in order, e.g. {length: 20} then {radius: 10, angle_deg: 90, transition: 6}"))
+    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
+    closed: bool = Field(False, description="true: a closed loop driven repeatedly; it must end where it starts, "
+                                            "at its start heading")
+
+    @field_validator("closed")
+    @classmethod
+    def _closes(cls, closed: bool, info: ValidationInfo) -> bool:
+        segments = info.data.get("segments")
+        if not closed or not segments:
+            return closed
+        turned = sum(seg.angle_deg or 0.0 for seg in segments)
+        if abs(turned - 360.0 * round(turned / 360.0)) > 1e-9 * max(1.0, abs(turned)):
+            raise ValueError(f"the turns' angle_deg add up to {turned:g} deg, not a whole number of turns (a "
+                             f"multiple of 360): the track cannot end at its start heading")
+        track = ClothoidTrack([p for seg in segments for p in seg.pieces()])
+        gap = float(np.hypot(*track.end[:2]))
+        if gap > 1e-6 * max(1.0, track.total):
+            x, y = (float(np.round(q, 9)) + 0.0 for q in track.end[:2])  # to the nanometre, no -0
+            raise ValueError(f"the track ends at (x, y) = ({x:.6g}, {y:.6g}) m relative to its start, {gap:.4g} m "
+                             f"away from it: a closed track must end where it starts")
+        return closed
+
+    def build(self) -> Path:
+        return ClothoidTrack([p for seg in self.segments for p in seg.pieces()], self.heading_deg * DEG, self.closed)
+
+    def describe(self, num: Num) -> str:
+        turns = [seg for seg in self.segments if seg.length is None]
+        length = sum(seg.length if seg.length is not None else seg.radius * abs(seg.angle_deg) * DEG + seg.transition
+                     for seg in self.segments)
+
+        def span(values, unit):
+            lo, hi = min(values), max(values)
+            return f"{num(lo)} {unit}" if lo == hi else f"{num(lo)}–{num(hi)} {unit}"
+
+        what = f"a track of {len(self.segments) - len(turns)} straight(s) and {len(turns)} turn(s)"
+        if turns:
+            what += (f" of radius {span([t.radius for t in turns], 'm')}, each entered and left by clothoids of "
+                     f"{span([t.transition for t in turns], 'm')}")
+        return what + f", {num(length)} m long" + (" (a closed loop)" if self.closed else "")
 
 
 def make_path(spec: Any) -> Path:
