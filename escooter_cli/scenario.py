@@ -33,10 +33,11 @@ from ._fields import MAX_TABLE_ROWS, F, StrictModel  # shared with the input kin
 from .control import ACTUATORS, LAWS, applies_to
 from .errors import ScenarioError
 # the kinds' models are importable from here too (scenario.TableSpeed, ...)
-from .inputs.paths import PATHS, CirclePath, LaneChangePath, LemniscatePath, StraightPath, WaypointsPath
-from .inputs.speeds import SPEEDS, ConstantSpeed, SinusoidSpeed, TableSpeed, TrapezoidSpeed
-from .inputs.steering import (STEERING, ChirpSteering, ConstantSteering, RampSteering, SineSteering, StepSteering,
-                              TableSteering, TriangleSteering)
+from .inputs.paths import (PATHS, CirclePath, LaneChangePath, LemniscatePath, StraightPath,  # noqa: F401
+                           WaypointsPath)
+from .inputs.speeds import SPEEDS, ConstantSpeed, SinusoidSpeed, TableSpeed, TrapezoidSpeed  # noqa: F401
+from .inputs.steering import (STEERING, ChirpSteering, ConstantSteering, RampSteering, SineSteering,  # noqa: F401
+                              StepSteering, TableSteering, TriangleSteering)
 from .plants.params import PaperPlant, Plant
 
 # ----------------------------------------------------------------------------- helpers
