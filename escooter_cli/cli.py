@@ -6,6 +6,7 @@ Ctrl-C exits with 130 and leaves no partial output.
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import time
@@ -47,16 +48,52 @@ def fail(lines: list[str] | str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
-def run_guarded(fn):
-    """Call fn(); turn EscooterError into exit 2 and Ctrl-C into exit 130."""
-    try:
-        return fn()
-    except EscooterError as exc:
-        lines = exc.lines() if hasattr(exc, "lines") else [str(exc)]
-        fail(lines)
-    except KeyboardInterrupt:
-        err_console.print("interrupted: nothing was written", markup=False)
-        raise typer.Exit(130)
+def run_guarded(fn, engine: bool = False):
+    """Call fn(); turn EscooterError into exit 2, Ctrl-C into exit 130, an OSError into one line.
+
+    Ctrl-C is handled by :mod:`escooter_cli.interrupt` for the whole call; with ``engine``,
+    a first compile of the simulation engine is announced (and Ctrl-C held until it ends).
+    """
+    from . import interrupt, outputs
+
+    with interrupt.handling():
+        try:
+            interrupt.check()  # a Ctrl-C during the imports, swallowed on its way
+            if engine:
+                with interrupt.CompileNotice(lambda msg: err_console.print(f"note: {msg}", markup=False)):
+                    return fn()
+            return fn()
+        except EscooterError as exc:
+            lines = exc.lines() if hasattr(exc, "lines") else [str(exc)]
+            fail(lines)
+        except KeyboardInterrupt:
+            interrupt.acknowledge()
+            err_console.print(_interrupted_words(outputs.written), markup=False)
+            raise typer.Exit(130) from None
+        except OSError as exc:  # a file the command reads or writes, outside the checked paths
+            where = f"{exc.filename}: " if exc.filename else ""
+            fail(f"{where}{exc.strerror or exc}")
+
+
+def _interrupted_words(written, got: str = "") -> str:
+    if written:
+        return f"interrupted{got}; {', '.join(str(p) for p in written)} had been written whole"
+    return f"interrupted{got}; nothing was written"
+
+
+def _note(msg: str) -> None:
+    err_console.print(f"note: {msg}", markup=False)
+
+
+def _open_output(target: Path, force: bool):
+    """The study's output directory, checked and locked before any run; notes said at once."""
+    from . import outputs
+
+    od = outputs.OutputDir(target, force)
+    for note in od.notes:
+        _note(note)
+    od.notes = []
+    return od
 
 
 def _version(value: bool):
@@ -228,24 +265,63 @@ def _progress_bar(what: str = "runs"):
                     TextColumn("left"), TimeRemainingColumn(), console=err_console, transient=False)
 
 
+class _PlainProgress:
+    """Progress as lines, for a log (stderr is not a terminal): the start, every tenth, the end."""
+
+    STEPS = 10
+
+    def __init__(self, what: str):
+        self.what = what
+        self.shown = -1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def add_task(self, what, total=None):
+        return 0
+
+    def update(self, task, completed=0, total=None):
+        step = self.STEPS * completed // total if total else (1 if completed else 0)
+        if step > self.shown:
+            self.shown = step
+            err_console.print(f"{self.what}: {completed} of {total if total else '?'}", markup=False)
+
+    def stop(self):
+        pass
+
+
 def _run_with_progress(executor, what: str, total: int | None, call):
-    """call(progress) under a progress bar of ``what``; always closes the executor. Ctrl-C
-    stops the workers, says how far the study got, and exits 130 with nothing written."""
+    """call(progress) under a progress display of ``what``; always closes the executor.
+    Ctrl-C stops the workers at once, says how far the study got, and exits 130 with
+    nothing written. The executor's notes (a worker that died, its chunk resubmitted) are
+    printed as they come."""
+    from . import interrupt, outputs
+
+    if hasattr(executor, "notify"):
+        executor.notify = _note
     done = [0, total]
-    with _progress_bar(what) as bar:
+    display = _progress_bar(what) if err_console.is_terminal else _PlainProgress(what)
+    with display as bar:
         task = bar.add_task(what, total=total)
+        if total:
+            bar.update(task, completed=0, total=total)
 
         def progress(n, total_):
             done[0], done[1] = n, total_
             bar.update(task, completed=n, total=total_)
+            interrupt.check()
 
         try:
             return call(progress)
         except KeyboardInterrupt:
+            interrupt.acknowledge()
             bar.stop()
             executor.close(wait=False)
             got = f" after {done[0]} of {done[1]} {what}" if done[1] else ""
-            err_console.print(f"interrupted{got}; nothing was written", markup=False)
+            err_console.print(_interrupted_words(outputs.written, got), markup=False)
             raise typer.Exit(130) from None
         finally:
             executor.close()
@@ -271,20 +347,20 @@ def simulate(
 
     def body():
         from . import outputs, plots
-        from .scenario import dump_scenario, load_scenario
+        from .scenario import load_scenario
         from .simulation import simulate as run
 
         started = time.perf_counter()
         sc = load_scenario(scenario)
         target = out if out is not None else Path("out") / scenario.stem
-        outputs.check_output_dir(target, force)
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
         if sc.uncertainty is None:
             if runs is not None or seed is not None:
                 fail("--runs and --seed need an uncertainty section in the scenario (see `escooter schema`)")
-            result = run(sc)
-            with outputs.output_dir(target, force) as od:
-                write_simulation(od, result, formats)
+            with _open_output(target, force) as od:  # checked and locked before the run
+                result = run(sc)
+                with od.writing():
+                    write_simulation(od, result, formats)
                 od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
                                                 controllers=[c.name for c in result.scenario.controllers]))
             print_summary(result)
@@ -297,22 +373,23 @@ def simulate(
         from .uncertainty import with_runs_and_seed
 
         sc = with_runs_and_seed(sc, runs, seed)  # checked before any worker starts
-
-        executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
         total = runs if runs is not None else sc.uncertainty.runs
-        mc = _run_with_progress(executor, "runs", total, lambda progress: run_montecarlo(
-            sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
-        with outputs.output_dir(target, force) as od:
-            write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
-            od.write_csv("runs.csv", mc.runs)
-            od.write_csv("mc_summary.csv", mc.summary)
-            od.write_csv("sensitivity.csv", mc.sensitivity)
-            od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
-            plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+        with _open_output(target, force) as od:  # checked and locked before the runs
+            executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
+            mc = _run_with_progress(executor, "runs", total, lambda progress: run_montecarlo(
+                sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
+            _note(f"writing {target}/")
+            with od.writing():
+                write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
+                od.write_csv("runs.csv", mc.runs)
+                od.write_csv("mc_summary.csv", mc.summary)
+                od.write_csv("sensitivity.csv", mc.sensitivity)
+                od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
+                plots.montecarlo_figures(mc, od.tmp, formats, od.path)
             od.commit(outputs.base_manifest(
                 "simulate", scenario, started, mode="montecarlo", runs=mc.design.runs, seed=mc.design.seed,
                 plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
-                reservoir_runs=int(mc.reservoir.size),
+                reservoir_runs=int(mc.reservoir.size), executor_events=list(getattr(executor, "events", [])),
                 controllers=[c.name for c in mc.scenario.controllers]))
         print_summary(mc.nominal)
         print_montecarlo(mc)
@@ -320,7 +397,7 @@ def simulate(
                           f"{target}/ (runs.csv, mc_summary.csv, sensitivity.csv, timeseries.csv, figures, "
                           f"manifest.json)", markup=False)
 
-    run_guarded(body)
+    run_guarded(body, engine=True)
 
 
 def write_simulation(od, result, formats, timeseries=None, figures=True) -> None:
@@ -356,28 +433,31 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     max_t = max_torque_nm if max_torque_nm is not None else (spec.max_torque_nm if spec else None)
     max_r = max_roll_deg if max_roll_deg is not None else (spec.max_roll_deg if spec else None)
     call = make_grid(sc)
-    executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
     formats = ["png"] + [f.value for f in fmt if f.value != "png"]
-    result = _run_with_progress(executor, "grid points", None, lambda progress: call(
-        sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r))
-    sizing = None
-    if max_fall_probability is not None:
-        from .sweep import smallest_sufficient
+    with _open_output(target, force) as od:  # checked and locked before the runs
+        executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
+        result = _run_with_progress(executor, "grid points", None, lambda progress: call(
+            sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r))
+        sizing = None
+        if max_fall_probability is not None:
+            from .sweep import smallest_sufficient
 
-        sizing = smallest_sufficient(result, max_fall_probability)
-    with outputs.output_dir(target, force) as od:
-        od.write_csv("sweep.csv", result.table)
-        od.write_csv("recommended.csv", result.recommendation)
-        if sizing is not None:
-            od.write_csv("sizing.csv", sizing)
-        od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
-        od.write_text("sweep_notes.txt", "\n".join(result.notes) + "\n")
-        plots.sweep_figures(result, od.tmp, formats, od.path)
+            sizing = smallest_sufficient(result, max_fall_probability)
+        _note(f"writing {target}/")
+        with od.writing():
+            od.write_csv("sweep.csv", result.table)
+            od.write_csv("recommended.csv", result.recommendation)
+            if sizing is not None:
+                od.write_csv("sizing.csv", sizing)
+            od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
+            od.write_text("sweep_notes.txt", "\n".join(result.notes) + "\n")
+            plots.sweep_figures(result, od.tmp, formats, od.path)
         od.commit(outputs.base_manifest(
             "sweep", scenario, started, mode=f"sweep {kind}", sweep_kind=kind, key=result.key,
             axes={k: [float(x) for x in v] for k, v in result.axes.items()}, runs=result.runs,
             seed=sc.uncertainty.seed if sc.uncertainty is not None and seed is None else seed,
             workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
+            executor_events=list(getattr(executor, "events", [])),
             controllers=sorted(set(result.table["controller"]))))
     print_recommendation(result)
     if sizing is not None:
@@ -466,7 +546,8 @@ def sweep_gains_cmd(
         return call
 
     run_guarded(lambda: _sweep_common("gains", scenario, out, force, fmt, runs, seed, workers, chunk_size,
-                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name))
+                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name),
+                engine=True)
 
 
 @sweep_app.command("param")
@@ -503,7 +584,7 @@ def sweep_param_cmd(
 
     run_guarded(lambda: _sweep_common("param", scenario, out, force, fmt, runs, seed, workers, chunk_size,
                                       controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name,
-                                      max_fall_probability))
+                                      max_fall_probability), engine=True)
 
 
 
@@ -552,17 +633,22 @@ def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file."
 @app.command()
 def schema(
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Write to this file instead of printing.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ):
     """Print the scenario reference: every key with its unit, default and allowed range."""
-    from .scenario import schema_reference
 
-    text = schema_reference()
-    if out is None:
-        sys.stdout.write(text)
-    else:
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(out)
+    def body():
+        from . import outputs
+        from .scenario import schema_reference
+
+        text = schema_reference()
+        if out is None:
+            sys.stdout.write(text)
+            return
+        for note in outputs.write_file(out, text, "--out", force):
+            _note(note)
+
+    run_guarded(body)
 
 
 def _study_files():
@@ -586,30 +672,55 @@ def studies_list():
 @studies_app.command("copy")
 def studies_copy(
     name: Annotated[str, typer.Argument(help="Study name (see `escooter studies list`).")],
-    dest: Annotated[Path, typer.Argument(help="Destination directory or file.")] = Path("."),
+    dest: Annotated[str, typer.Argument(help="Destination directory (an existing one, or ending in /) or file.")] = ".",
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ):
-    """Copy a shipped study (and any CSV tables beside it) out, to edit and run."""
-    files = {p.name[:-5]: p for p in _study_files()}
-    key = name[:-5] if name.endswith(".yaml") else name
-    if key not in files:
-        fail(f"no study named {name!r}; available: {', '.join(files)}")
-    target = dest / f"{key}.yaml" if dest.is_dir() or str(dest).endswith(("/", ".")) else dest
-    if target.exists() and not force:
-        fail(f"{target} exists; add --force to overwrite it")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.tmp")
-    tmp.write_bytes(files[key].read_bytes())
-    tmp.replace(target)
-    out_console.print(f"copied {key} to {target}", markup=False)
+    """Copy a shipped study out, to edit and run."""
+
+    def body():
+        from . import outputs
+
+        files = {p.name[:-5]: p for p in _study_files()}
+        key = name[:-5] if name.endswith(".yaml") else name
+        if key not in files:
+            fail(f"no study named {name!r}; available: {', '.join(files)}")
+        d = Path(dest)
+        # a directory: one that exists (also through a link), ".", "..", or a name ending in a slash
+        as_dir = dest in ("", ".", "..") or dest.endswith(("/", os.sep)) or d.is_dir()
+        target = d / f"{key}.yaml" if as_dir else d
+        for note in outputs.write_file(target, files[key].read_bytes(), "", force):
+            _note(note)
+        out_console.print(f"copied {key} to {target}", markup=False)
+
+    run_guarded(body)
 
 
 def main() -> None:
+    from . import interrupt
+
     try:
         app()
     except KeyboardInterrupt:  # pragma: no cover - outside a command body
+        interrupt.acknowledge()
         err_console.print("interrupted", markup=False)
-        sys.exit(130)
+        _exit_now(130)
+    except SystemExit as exc:
+        if interrupt.requested():
+            # stopped by Ctrl-C, and cleaned up (workers killed, temporaries removed): skip
+            # the interpreter's teardown of pandas, scipy and numba, which takes seconds
+            _exit_now(exc.code if isinstance(exc.code, int) else 130)
+        raise
+    finally:
+        interrupt.acknowledge()  # no repeated SIGINT while the interpreter shuts down
+
+
+def _exit_now(code: int) -> None:
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # pragma: no cover - closed
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

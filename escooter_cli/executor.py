@@ -9,10 +9,13 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from typing import Callable, Sequence
+import signal
+from contextlib import contextmanager
+from typing import Callable, Iterator, Sequence
 
+from . import interrupt
 from .errors import SimulationError
+
 
 def default_workers() -> int:
     try:
@@ -79,17 +82,114 @@ class SerialExecutor:
     name = "serial"
     workers = 1
 
+    def __init__(self, notify: Callable[[str], None] | None = None):
+        self.notify = notify
+        self.events: list[str] = []
+
     def map(self, fn: Callable, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
         out = []
         for i, task in enumerate(tasks):
+            interrupt.check()
             res = fn(task)
             out.append(res)
             if on_done:
                 on_done(i, res)
         return out
 
-    def close(self) -> None:
+    def close(self, wait: bool = True) -> None:
         pass
+
+
+def _signal_words(code: int | None) -> str:
+    """How a worker process ended, in words (negative exit codes are signals)."""
+    if code is None:
+        return "ended"
+    if code < 0:
+        try:
+            name = signal.Signals(-code).name
+        except ValueError:  # pragma: no cover - unnamed signal
+            name = f"signal {-code}"
+        extra = ", as the out-of-memory killer does" if -code == signal.SIGKILL else ""
+        return f"was killed by {name}{extra}"
+    return f"exited with code {code}"
+
+
+class _RemoteError(Exception):
+    """The traceback of an exception raised in a worker process (attached as __cause__)."""
+
+
+def _worker_main(conn, parent_pid: int | None) -> None:  # pragma: no cover - runs in the workers
+    """A worker's loop: receive ``(index, fn, task)``, send back ``(index, ok, value)``.
+
+    ``None`` (or a closed pipe) ends it. Exceptions are sent back with their traceback.
+    """
+    import traceback
+
+    _warm_worker(parent_pid)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            os._exit(0)
+        if msg is None:
+            os._exit(0)
+        i, fn, task = msg
+        try:
+            out = (i, True, fn(task))
+        except BaseException as exc:  # noqa: BLE001 - sent back to the main process
+            text = traceback.format_exc()
+            try:
+                import pickle
+
+                pickle.dumps(exc)
+                out = (i, False, (exc, text))
+            except Exception:
+                out = (i, False, (None, text))
+        try:
+            conn.send(out)
+        except (OSError, EOFError):
+            os._exit(0)
+        except Exception:  # an unpicklable result
+            conn.send((i, False, (None, traceback.format_exc())))
+
+
+class _Worker:
+    def __init__(self, process, conn):
+        self.process = process
+        self.conn = conn
+        self.task: int | None = None
+
+    def kill(self) -> None:
+        try:
+            if self.process.is_alive():
+                self.process.kill()
+        except (OSError, ValueError, AttributeError):  # pragma: no cover - already gone
+            pass
+
+    def reap(self, timeout: float | None = None) -> None:
+        try:
+            self.process.join(timeout)
+        except (OSError, ValueError, AssertionError):  # pragma: no cover
+            pass
+        try:
+            self.conn.close()
+        except OSError:  # pragma: no cover
+            pass
+
+
+@contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """Block SIGINT in this thread while processes are spawned from it: the child inherits
+    the mask, so a Ctrl-C that reaches the whole process group cannot interrupt it while it
+    imports (it leaves Ctrl-C to the main process, which stops it)."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 class ProcessExecutor:
@@ -97,54 +197,185 @@ class ProcessExecutor:
 
     ``forkserver`` on Linux: children fork from a clean server that has imported only the
     engine and loaded its compiled kernels (no threads, no pandas), so they start fast and
-    share those pages.
+    share those pages. Each worker runs one chunk at a time. A worker that dies (the
+    out-of-memory killer sends SIGKILL) is replaced by a fresh one and its chunk is
+    resubmitted, up to ``retries`` times per chunk; the study has every run or fails with
+    one line. Ctrl-C kills the workers at once.
+
+    Parameters
+    ----------
+    workers : number of worker processes
+    retries : times one chunk is resubmitted after its worker died
+    notify : callable(message), told of each resubmission (the command line prints it)
     """
 
     name = "processes"
+    #: seconds between the main process's looks at its workers (and at a pending Ctrl-C)
+    POLL_S = 0.25
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, retries: int = 3, notify: Callable[[str], None] | None = None):
         self.workers = int(workers)
-        self._pool = None
+        self.retries = int(retries)
+        self.notify = notify
+        self.events: list[str] = []
+        self._pool: list[_Worker] = []
+        self._ctx = None
 
-    def _get_pool(self):
-        if self._pool is None:
-            methods = mp.get_all_start_methods()
-            if "forkserver" in methods:
+    # ------------------------------------------------------------------ workers
+    def _context(self):
+        if self._ctx is None:
+            if "forkserver" in mp.get_all_start_methods():
                 ctx = mp.get_context("forkserver")
                 ctx.set_forkserver_preload(["escooter_cli._warm"])
+                from multiprocessing import forkserver, resource_tracker
+
+                # the fork server, and every worker forked from it, is started with SIGINT
+                # blocked, so a Ctrl-C cannot interrupt its imports with a traceback. The
+                # resource tracker first: starting it unblocks SIGINT again.
+                resource_tracker.ensure_running()
+                with _sigint_blocked():
+                    forkserver.ensure_running()
             else:  # pragma: no cover - not Linux
                 ctx = mp.get_context("spawn")
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_warm_worker,
-                                             initargs=(os.getpid(),))
-        return self._pool
+            self._ctx = ctx
+        return self._ctx
 
+    def _start_worker(self) -> _Worker:
+        ctx = self._context()
+        parent, child = ctx.Pipe(duplex=True)
+        p = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True, name="escooter-worker")
+        p.start()  # forked by the fork server, whose SIGINT is blocked: so is the worker's
+        child.close()
+        return _Worker(p, parent)
+
+    def _fill(self) -> int:
+        """Start workers up to the count (replacing idle ones that died); how many died idle."""
+        alive = [w for w in self._pool if w.task is not None or w.process.is_alive()]
+        died = len(self._pool) - len(alive)
+        for w in self._pool:
+            if w not in alive:
+                w.reap(0.0)
+        self._pool = alive
+        while len(self._pool) < self.workers:
+            self._pool.append(self._start_worker())
+        return died
+
+    def _say(self, message: str) -> None:
+        self.events.append(message)
+        if self.notify is not None:
+            self.notify(message)
+
+    def _kill_all(self) -> None:
+        for w in self._pool:
+            w.kill()
+        for w in self._pool:
+            w.reap(5.0)
+        self._pool = []
+
+    # ------------------------------------------------------------------ map
     def map(self, fn: Callable, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
-        pool = self._get_pool()
-        results: list = [None] * len(tasks)
-        pending = {pool.submit(fn, t): i for i, t in enumerate(tasks)}
+        from collections import deque
+        from multiprocessing.connection import wait
+
+        n = len(tasks)
+        results: list = [None] * n
+        queue = deque(range(n))
+        lost = [0] * n           # times each chunk's worker died under it
+        remaining = n
+        budget = self.retries * max(1, self.workers) + self.retries  # deaths of any worker, in all
         try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    i = pending.pop(fut)
-                    results[i] = fut.result()
+            budget -= self._fill()
+            while remaining:
+                interrupt.check()
+                if budget < 0:
+                    raise SimulationError("worker processes keep dying before they take any work; stopping "
+                                          "(nothing was written)")
+                for w in self._pool:
+                    if w.task is None and queue:
+                        i = queue.popleft()
+                        w.task = i
+                        try:
+                            w.conn.send((i, fn, tasks[i]))
+                        except (OSError, EOFError):
+                            pass  # it died: its sentinel says so below
+                busy = [w for w in self._pool if w.task is not None]
+                handles = {}
+                for w in busy:
+                    handles[w.conn] = w
+                    handles[w.process.sentinel] = w
+                ready = wait(list(handles), timeout=self.POLL_S)
+                dead: list[_Worker] = []
+                for obj in ready:
+                    w = handles[obj]
+                    if w in dead or w.task is None:
+                        continue
+                    msg = None
+                    try:
+                        if w.conn.poll():
+                            msg = w.conn.recv()
+                    except (EOFError, OSError):
+                        msg = None
+                    if msg is None:
+                        if not w.process.is_alive() or obj is w.conn:
+                            dead.append(w)
+                        continue
+                    i, ok, value = msg
+                    w.task = None
+                    if not ok:
+                        exc, text = value
+                        if isinstance(exc, MemoryError):
+                            raise SimulationError(f"a worker ran out of memory in chunk {i + 1} of {n}; use fewer "
+                                                  f"--workers or a smaller --chunk-size") from None
+                        if exc is None:
+                            raise SimulationError(f"chunk {i + 1} of {n} failed in a worker process:\n{text}")
+                        raise exc from _RemoteError(text)
+                    results[i] = value
+                    remaining -= 1
                     if on_done:
-                        on_done(i, results[i])
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            self.close(wait=False)
+                        on_done(i, value)
+                for w in dead:
+                    i = w.task
+                    w.kill()
+                    w.reap(5.0)
+                    how = _signal_words(w.process.exitcode)
+                    self._pool.remove(w)
+                    lost[i] += 1
+                    budget -= 1
+                    if lost[i] > self.retries or budget < 0:
+                        raise SimulationError(
+                            f"chunk {i + 1} of {n} lost its worker process {lost[i]} time(s), the last one "
+                            f"{how}; stopping (nothing was written). If memory ran out, use fewer --workers or "
+                            f"a smaller --chunk-size")
+                    self._say(f"a worker process {how} while running chunk {i + 1} of {n}; resubmitting the "
+                              f"chunk on a fresh worker (retry {lost[i]} of {self.retries})")
+                    queue.appendleft(i)
+                if dead:
+                    budget -= self._fill()
+        except BaseException as exc:
+            if isinstance(exc, KeyboardInterrupt):
+                interrupt.acknowledge()
+            self._kill_all()
             raise
         return results
 
     def close(self, wait: bool = True) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=wait, cancel_futures=True)
-            self._pool = None
+        pool, self._pool = self._pool, []
+        for w in pool:
+            try:
+                if wait and w.process.is_alive():
+                    w.conn.send(None)
+            except (OSError, EOFError):
+                pass
+        for w in pool:
+            if wait:
+                w.reap(5.0)
+            w.kill()
+            w.reap(5.0)
 
     def __del__(self):  # pragma: no cover - interpreter shutdown order varies
         try:
-            self.close(wait=False)
+            for w in self._pool:
+                w.kill()
         except Exception:
             pass
 

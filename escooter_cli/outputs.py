@@ -1,4 +1,23 @@
-"""Output directories: written whole into a temporary sibling, then renamed into place.
+"""Everything escooter writes: checked first, written into temporary siblings, renamed into place.
+
+One mechanism for every command that writes (``simulate``/``sweep`` ``--out``, ``report
+--out``, ``schema --out``, ``studies copy``):
+
+- :func:`check_path` refuses, with one line naming the option and the path, what may not
+  be written: ``.``, ``..`` or an empty name, a path under a regular file, a directory
+  the user cannot write in, a read-only target, a symbolic link (escooter never writes
+  through a link: give the target itself), a name longer than the file system allows,
+  anything existing that is not a regular file (or, for a study, a directory), and an
+  existing target without ``--force``.
+- :class:`Staging` takes a lock beside each target (``.NAME.lock``, so a second escooter
+  process writing the same output is refused at once), removes temporary siblings left by
+  a run that was killed (and names what it cannot remove), and gives a temporary sibling
+  per target (``.NAME.tmp-PID-NS``) to write into. :meth:`Staging.commit` renames them
+  into place. It re-checks each target at the rename: a file or directory that appeared
+  meanwhile, or an earlier output that changed (a file added to it, say), is left as it
+  is and the commit is refused; a failure part-way puts the earlier outputs back. Any
+  ``OSError`` (a full disk, a read-only file system) becomes one line and no temporary
+  file is left.
 
 A study's directory is replaced in one step, so a failure (or Ctrl-C) leaves the previous
 contents untouched and never a half-written CSV; stale files of an earlier run vanish with
@@ -9,24 +28,33 @@ report`` read it without guessing.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import platform
+import re
 import shutil
+import stat
 import sys
 import time
 from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
-from . import __version__
+from . import __version__, interrupt
 from .errors import OutputError
 
 MANIFEST = "manifest.json"
 FORMAT_VERSION = 1
 TOOL = "escooter"
+NAME_MAX = 255       # bytes in one file name, where the file system does not say
+PATH_MAX = 4096      # bytes in a path, where the file system does not say
+_SUFFIX_ROOM = 40    # bytes a sibling adds to a name: ".tmp-PID-NS"
+
+#: the outputs committed by this process (the command line's Ctrl-C message says so)
+written: list[Path] = []
 
 
 def sha256_file(path: str | Path) -> str:
@@ -47,89 +75,579 @@ def read_manifest(directory: str | Path) -> dict | None:
     return data if isinstance(data, dict) and data.get("tool") == TOOL else None
 
 
+# ============================================================================ checks
+
+
+def _where(option: str, path: Path | str) -> str:
+    return f"{option} {path}" if option else f"{path}"
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def _pathconf(directory: Path, name: str, default: int) -> int:
+    try:
+        value = os.pathconf(directory, name)
+    except (OSError, ValueError):
+        return default
+    return value if value and value > 0 else default
+
+
+def _nearest_existing(p: Path) -> Path:
+    """The closest ancestor of p (p itself excluded) that exists (a dangling link counts)."""
+    for a in p.parents:
+        if os.path.lexists(a):
+            return a
+    return Path(p.anchor or ".")
+
+
+def _what(mode: int) -> str:
+    for test, word in ((stat.S_ISDIR, "a directory"), (stat.S_ISREG, "a regular file"), (stat.S_ISFIFO, "a FIFO"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket"), (stat.S_ISLNK, "a symbolic link")):
+        if test(mode):
+            return word
+    return "not a regular file"  # pragma: no cover
+
+
+def _earlier_output(directory: Path) -> str | None:
+    if read_manifest(directory) is None:
+        return ("the directory is not empty and is not an earlier escooter output; refusing to write into it "
+                "(choose another directory)")
+    return None
+
+
+def _snapshot(path: Path) -> tuple:
+    """What is at path, to tell at the rename whether anything changed since the check."""
+    st = os.lstat(path)
+    head = (stat.S_IFMT(st.st_mode), st.st_ino, st.st_size if not stat.S_ISDIR(st.st_mode) else 0,
+            st.st_mtime_ns if not stat.S_ISDIR(st.st_mode) else 0)
+    if not stat.S_ISDIR(st.st_mode):
+        return (head,)
+    entries = []
+    for root, dirs, files in os.walk(path):
+        for name in sorted(dirs + files):
+            p = os.path.join(root, name)
+            try:
+                s = os.lstat(p)
+            except FileNotFoundError:  # pragma: no cover - removed while walking
+                continue
+            entries.append((os.path.relpath(p, path), stat.S_IFMT(s.st_mode), s.st_ino,
+                            0 if stat.S_ISDIR(s.st_mode) else s.st_size,
+                            0 if stat.S_ISDIR(s.st_mode) else s.st_mtime_ns))
+    return (head, tuple(entries))
+
+
+def _difference(before: tuple, after: tuple) -> str:
+    if len(before) < 2 or len(after) < 2:
+        return "replaced"
+    b = {e[0]: e for e in before[1]}
+    a = {e[0]: e for e in after[1]}
+    new = sorted(set(a) - set(b))
+    gone = sorted(set(b) - set(a))
+    changed = sorted(k for k in set(a) & set(b) if a[k] != b[k])
+    parts = []
+    for word, names in (("new", new), ("changed", changed), ("removed", gone)):
+        if names:
+            parts.append(f"{word}: {', '.join(names[:3])}{', ...' if len(names) > 3 else ''}")
+    return "; ".join(parts) or "replaced"
+
+
+class Target:
+    """One path to be written: the final path, its kind and what was there at the check.
+
+    ``before`` is None when nothing (or an empty directory) was there, else a snapshot.
+    """
+
+    def __init__(self, final: Path, kind: str, before: tuple | None):
+        self.final = final
+        self.kind = kind
+        self.before = before
+        self.tmp: Path | None = None
+
+
+def check_path(path: str | Path, option: str = "--out", kind: str = "dir", force: bool = False,
+               replaceable: Callable[[Path], str | None] | None = None) -> Target:
+    """Refuse a path escooter may not write; return it as a :class:`Target`.
+
+    Parameters
+    ----------
+    path : the file or directory to write
+    option : the option or argument that named it, for messages (``--out``)
+    kind : ``"dir"`` (a study's output directory) or ``"file"``
+    force : an existing target may be replaced
+    replaceable : for a non-empty directory: None if it may be replaced (with ``force``),
+        else the reason why not (default: it must hold an earlier escooter output)
+
+    Raises
+    ------
+    OutputError : one line, ``<option> <path>: <what is wrong>``
+    """
+    p = Path(path)
+    where = _where(option, p)
+    if p.name in ("", ".", ".."):
+        what = "a parent directory" if p.name == ".." else "the root directory" if p.is_absolute() \
+            else "the current directory"
+        raise OutputError(f"{where}: names {what}, which escooter does not write into or replace; give the name "
+                          f"of a new {'directory' if kind == 'dir' else 'file'}")
+    anchor = _nearest_existing(p)
+    name_max = _pathconf(anchor if os.path.isdir(anchor) else Path("."), "PC_NAME_MAX", NAME_MAX)
+    path_max = _pathconf(anchor if os.path.isdir(anchor) else Path("."), "PC_PATH_MAX", PATH_MAX)
+    missing = [p] + [a for a in p.parents if len(a.parts) > len(anchor.parts)]
+    for part in missing:
+        size = len(os.fsencode(part.name))
+        if size > name_max:
+            raise OutputError(f"{_where(option, str(p)[:60] + '...')}: the name {part.name[:40]}... is {size} bytes "
+                              f"long; the file system allows at most {name_max}")
+    size = len(os.fsencode(os.path.abspath(p)))
+    if size >= path_max:
+        raise OutputError(f"{_where(option, str(p)[:60] + '...')}: the path is {size} bytes long; the file system "
+                          f"allows at most {path_max - 1}")
+    # the directory it goes in: must be (or will be created under) a directory we may write in
+    if os.path.islink(anchor) and not os.path.exists(anchor):
+        raise OutputError(f"{where}: {anchor} is a symbolic link to {os.readlink(anchor)}, which does not exist")
+    if not os.path.isdir(anchor):
+        raise OutputError(f"{where}: {anchor} is {_what(os.stat(anchor).st_mode)}, not a directory")
+    if not os.access(anchor, os.W_OK | os.X_OK):
+        ro = _read_only_fs(anchor)
+        raise OutputError(f"{where}: cannot write in {anchor} ({'read-only file system' if ro else 'permission denied'})")
+    try:
+        st = os.lstat(p)
+    except FileNotFoundError:
+        return Target(p, kind, None)
+    except OSError as exc:
+        raise OutputError(f"{where}: {_reason(exc)}") from None
+    if stat.S_ISLNK(st.st_mode):
+        dest = os.readlink(p)
+        state = "" if os.path.exists(p) else ", which does not exist"
+        raise OutputError(f"{where}: is a symbolic link (to {dest}{state}); escooter does not write through links: "
+                          f"give the path itself")
+    if kind == "dir":
+        if not stat.S_ISDIR(st.st_mode):
+            raise OutputError(f"{where}: exists and is {_what(st.st_mode)}, not a directory")
+        try:
+            empty = not any(os.scandir(p))
+        except OSError as exc:
+            raise OutputError(f"{where}: cannot read it ({_reason(exc)})") from None
+        if empty:
+            return Target(p, kind, None)
+        why = (replaceable or _earlier_output)(p)
+        if why:
+            raise OutputError(f"{where}: {why}")
+        if not os.access(p, os.W_OK | os.X_OK):
+            raise OutputError(f"{where}: holds an earlier escooter output but is read-only; refusing to replace it")
+        if not force:
+            raise OutputError(f"{where}: holds an earlier escooter output; add --force to replace it")
+    else:
+        if not stat.S_ISREG(st.st_mode):
+            raise OutputError(f"{where}: exists and is {_what(st.st_mode)}; refusing to replace it")
+        if not force:
+            raise OutputError(f"{where}: exists; add --force to overwrite it")
+        if not os.access(p, os.W_OK):
+            raise OutputError(f"{where}: is read-only; refusing to overwrite it (make it writable first)")
+    return Target(p, kind, _snapshot(p))
+
+
+def _read_only_fs(p: Path) -> bool:
+    try:
+        return bool(os.statvfs(p).f_flag & os.ST_RDONLY)
+    except (OSError, AttributeError):  # pragma: no cover
+        return False
+
+
 def check_output_dir(out: str | Path, force: bool) -> Path:
-    """Refuse a directory we may not replace; return it as a Path.
+    """Refuse a study directory we may not replace (see :func:`check_path`); return it as a Path.
 
     An absent or empty directory is fine. A non-empty one must hold an earlier escooter
     output (a manifest) and ``force`` must be given.
     """
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"--out {out}: exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
-        if read_manifest(out) is None:
-            raise OutputError(
-                f"--out {out}: the directory is not empty and is not an earlier escooter output; "
-                f"refusing to write into it (choose another directory)"
-            )
-        if not force:
-            raise OutputError(f"--out {out}: holds an earlier escooter output; add --force to replace it")
-    return out
+    return check_path(out, "--out", "dir", force).final
 
 
-def library_versions() -> dict[str, str]:
-    import importlib.metadata as md
+# ============================================================================ siblings and locks
 
-    out = {"python": platform.python_version()}
-    for name in ("numpy", "scipy", "pandas", "matplotlib", "numba", "pydantic", "typer", "pyyaml"):
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            pass
-    return out
+
+def _stem(path: Path) -> str:
+    """The hidden prefix of path's siblings, short enough for any suffix we add."""
+    name = path.name
+    raw = os.fsencode(name)
+    if len(raw) + 1 + _SUFFIX_ROOM <= NAME_MAX:
+        return f".{name}"
+    digest = hashlib.sha256(raw).hexdigest()[:10]
+    cut = os.fsdecode(raw[:NAME_MAX - 1 - _SUFFIX_ROOM - 11])
+    return f".{cut}~{digest}"
 
 
 def temp_sibling(path: Path, tag: str) -> Path:
     """A hidden, unique sibling of path (".NAME.TAG-PID-NS") for writing before a rename."""
-    return path.with_name(f".{path.name}.{tag}-{os.getpid()}-{time.monotonic_ns()}")
+    return path.with_name(f"{_stem(path)}.{tag}-{os.getpid()}-{time.monotonic_ns()}")
 
 
-class OutputDir:
-    """A directory being written; files go to a temporary sibling until :meth:`commit`."""
+def _lock_path(path: Path) -> Path:
+    return path.with_name(f"{_stem(path)}.lock")
 
-    def __init__(self, final: Path):
-        self.final = final
-        self.final.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = temp_sibling(final, "tmp")
-        self.tmp.mkdir()
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _remove(p: Path) -> bool:
+    """Remove a file, link or directory tree; False if some of it could not be removed."""
+    def again(func, path, _exc):
+        try:  # a read-only directory inside an earlier output: make it writable, try once more
+            os.chmod(os.path.dirname(path), 0o700)
+            func(path)
+        except OSError:
+            pass
+
+    try:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, onerror=again)
+        else:
+            p.unlink(missing_ok=True)
+    except OSError:
+        return False
+    return not os.path.lexists(p)
+
+
+class _Lock:
+    """An exclusive lock on ``.NAME.lock`` beside a target (flock: released if the holder dies)."""
+
+    def __init__(self, target: Path, option: str):
+        import fcntl
+
+        self.path = _lock_path(target)
+        for _ in range(5):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                holder = ""
+                try:
+                    holder = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+                except OSError:  # pragma: no cover
+                    pass
+                os.close(fd)
+                if exc.errno in (errno.EAGAIN, errno.EACCES):
+                    who = f" (pid {holder})" if holder.isdigit() else ""
+                    raise OutputError(f"{_where(option, target)}: another escooter process{who} is writing it; wait "
+                                      f"for it to finish or choose another {option or 'name'}") from None
+                raise
+            try:  # the file may have been removed by its previous holder between open and flock
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, str(os.getpid()).encode(), 0)
+                self.fd = fd
+                return
+            os.close(fd)
+        raise OutputError(f"{_where(option, target)}: cannot lock it (its lock file keeps changing)")  # pragma: no cover
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            os.unlink(self.path)  # while still holding it (see the check in __init__)
+        except OSError:
+            pass
+        os.close(self.fd)
+        self.fd = None
+
+
+_SIBLING = re.compile(r"\.(tmp|old)-(\d+)-(\d+)$")
+
+
+def _stale_siblings(target: Path) -> list[str]:
+    """Remove temporary siblings of target left by killed runs; words on what was found."""
+    stem = _stem(target) + "."
+    notes = []
+    try:
+        names = [e.name for e in os.scandir(target.parent if str(target.parent) else ".")]
+    except OSError:
+        return notes
+    for name in sorted(names):
+        if not name.startswith(stem):
+            continue
+        m = _SIBLING.fullmatch(name[len(stem) - 1:])
+        if not m:
+            continue
+        tag, pid = m.group(1), int(m.group(2))
+        p = target.with_name(name)
+        if _pid_alive(pid):
+            notes.append(f"{p} belongs to process {pid}, which is still running; left it alone")
+        elif tag == "tmp":
+            if _remove(p):
+                notes.append(f"removed {p}, left half-written by an earlier run that was stopped")
+            else:
+                notes.append(f"could not remove {p}, left half-written by an earlier run that was stopped; "
+                             f"remove it yourself")
+        else:
+            notes.append(f"{p} holds an earlier output that an interrupted run moved aside; kept it: rename it "
+                         f"back or remove it")
+    return notes
+
+
+# ============================================================================ staging
+
+
+def _os_error(option: str, path: Path, exc: OSError, doing: str) -> OutputError:
+    return OutputError(f"{_where(option, path)}: cannot {doing} ({_reason(exc)}); nothing was written")
+
+
+class Staging:
+    """Targets written into temporary siblings, then renamed into place together.
+
+    Use as a context manager: an exception inside aborts (temporaries removed, earlier
+    outputs untouched, any ``OSError`` turned into one line); leaving without
+    :meth:`commit` aborts too.
+
+    Parameters
+    ----------
+    option : the option that named the targets, for messages
+    targets : (path, kind) pairs, kind ``"dir"`` or ``"file"``, renamed in this order;
+        messages name the last one (the one the user named)
+    force : existing targets may be replaced
+    replaceable : see :func:`check_path`
+    """
+
+    def __init__(self, option: str, targets: list[tuple[Path, str]], force: bool,
+                 replaceable: Callable[[Path], str | None] | None = None):
+        self.option = option
+        self.targets = [check_path(p, option, kind, force, replaceable) for p, kind in targets]
+        self.notes: list[str] = []
+        self._locks: list[_Lock] = []
+        self._made: list[Path] = []   # parent directories this staging created
+        self.committed = False
+        try:
+            for t in self.targets:
+                self._make_parents(t.final)
+            for t in self.targets:
+                try:
+                    self._locks.append(_Lock(t.final, option))
+                except OSError as exc:
+                    raise _os_error(option, t.final, exc, f"create files in {t.final.parent}") from None
+            for t in self.targets:
+                self.notes += _stale_siblings(t.final)
+            for t in self.targets:
+                t.tmp = temp_sibling(t.final, "tmp")
+                if t.kind == "dir":
+                    try:
+                        t.tmp.mkdir()
+                    except OSError as exc:
+                        raise _os_error(option, t.final, exc, "create a temporary directory beside it") from None
+        except BaseException:
+            self.abort()
+            raise
+
+    def _make_parents(self, final: Path) -> None:
+        todo = [a for a in final.parents if not os.path.lexists(a)]
+        for d in reversed(todo):
+            try:
+                d.mkdir()
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise _os_error(self.option, final, exc, f"create the directory {d}") from None
+            self._made.append(d)
+
+    def tmp(self, final: Path) -> Path:
+        """The temporary sibling to write ``final`` into."""
+        for t in self.targets:
+            if t.final == Path(final):
+                return t.tmp
+        raise KeyError(final)
+
+    @contextmanager
+    def writing(self) -> Iterator[None]:
+        """A block that writes into the temporaries: an ``OSError`` in it (a full disk) is one line."""
+        try:
+            yield
+        except OSError as exc:
+            raise _os_error(self.option, self.targets[-1].final, exc, "write it") from None
+
+    def commit(self) -> None:
+        """Rename every temporary into place (see the module docstring); then release.
+
+        A Ctrl-C during the renames is held until they are done (and then raised: the
+        output is whole, and :data:`written` says so).
+        """
+        placed: list[tuple[Target, Path | None]] = []
+        try:
+            with interrupt.deferred("writing the output"):
+                try:
+                    for t in self.targets:
+                        placed.append((t, self._place(t)))
+                except BaseException:
+                    for t, old in reversed(placed):  # put the earlier outputs back
+                        _remove(t.final)
+                        if old is not None:
+                            try:
+                                os.replace(old, t.final)
+                            except OSError:  # pragma: no cover - named below
+                                self.notes.append(f"could not put {old} back to {t.final}; rename it yourself")
+                    raise
+                self.committed = True
+                written.extend(t.final for t in self.targets)
+                for _, old in placed:
+                    if old is not None and not _remove(old):
+                        self.notes.append(f"could not remove {old}, the earlier output; remove it yourself")
+                self._release()
+        except OSError as exc:
+            if self.committed:
+                raise
+            self.abort()
+            raise _os_error(self.option, self.targets[-1].final, exc, "write it") from None
+        except BaseException:
+            self.abort()
+            raise
+
+    def _place(self, t: Target) -> Path | None:
+        where = _where(self.option, t.final)
+        appeared = OutputError(f"{where}: was created by something else while this run was writing; left it as "
+                               f"it is, nothing was written")
+        if t.before is not None:
+            old = temp_sibling(t.final, "old")
+            try:
+                os.rename(t.final, old)
+            except FileNotFoundError:  # removed meanwhile: nothing to keep
+                old = None
+            if old is not None:
+                now = _snapshot(old)
+                if now != t.before:
+                    os.rename(old, t.final)
+                    raise OutputError(f"{where}: changed while this run was writing ({_difference(t.before, now)}); "
+                                      f"left it as it is, nothing was written")
+                try:
+                    os.replace(t.tmp, t.final)
+                except BaseException:
+                    os.rename(old, t.final)
+                    raise
+                return old
+        if t.kind == "dir":
+            try:
+                os.rename(t.tmp, t.final)  # onto nothing or an empty directory only
+            except OSError as exc:
+                if exc.errno in (errno.ENOTEMPTY, errno.EEXIST, errno.ENOTDIR, errno.EISDIR):
+                    raise appeared from None
+                raise
+            return None
+        try:
+            os.link(t.tmp, t.final)  # fails if anything is there now
+        except FileExistsError:
+            raise appeared from None
+        except OSError as exc:
+            if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK, errno.ENOSYS,
+                                 errno.EXDEV):
+                raise
+            if os.path.lexists(t.final):  # a file system without hard links: check, then rename
+                raise appeared from None
+            os.replace(t.tmp, t.final)
+            return None
+        os.unlink(t.tmp)
+        return None
+
+    def abort(self) -> None:
+        """Remove the temporaries (and directories this staging created); release the locks."""
+        if self.committed:
+            return
+        for t in self.targets:
+            if t.tmp is not None and os.path.lexists(t.tmp):
+                _remove(t.tmp)
+        self._release()
+        for d in reversed(self._made):
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        self._made = []
+
+    def _release(self) -> None:
+        for lock in self._locks:
+            lock.release()
+        self._locks = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            if not self.committed:
+                self.abort()
+            return False
+        if isinstance(exc, KeyboardInterrupt):
+            interrupt.acknowledge()
+        self.abort()
+        return False
+
+
+class OutputDir(Staging):
+    """A study's output directory being written; files go to a temporary sibling until
+    :meth:`commit`."""
+
+    def __init__(self, final: str | Path, force: bool = False, option: str = "--out"):
+        super().__init__(option, [(Path(final), "dir")], force)
+        self.final = self.targets[0].final
         self.files: list[str] = []
+
+    @property
+    def tmp(self) -> Path:  # type: ignore[override]
+        """The temporary directory the files go to."""
+        return self.targets[0].tmp
+
+    tmp_dir = tmp
 
     def path(self, name: str) -> Path:
         self.files.append(name)
-        return self.tmp / name
+        return self.tmp_dir / name
 
     def write_text(self, name: str, text: str) -> None:
-        self.path(name).write_text(text, encoding="utf-8")
+        with self.writing():
+            self.path(name).write_text(text, encoding="utf-8")
 
     def write_csv(self, name: str, frame) -> None:
-        frame.to_csv(self.path(name), index=False, float_format="%.10g")
+        with self.writing():
+            frame.to_csv(self.path(name), index=False, float_format="%.10g")
 
-    def commit(self, manifest: dict[str, Any]) -> None:
+    def commit(self, manifest: dict[str, Any]) -> None:  # type: ignore[override]
         manifest = dict(manifest)
         manifest["files"] = sorted(set(self.files))
-        (self.tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str) + "\n", encoding="utf-8")
-        old = None
-        if self.final.exists():
-            old = temp_sibling(self.final, "old")
-            os.replace(self.final, old)
-        os.replace(self.tmp, self.final)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        with self.writing():
+            (self.tmp_dir / MANIFEST).write_text(json.dumps(manifest, indent=2, default=str) + "\n",
+                                                 encoding="utf-8")
+        super().commit()
 
-    def abort(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
 
 
 @contextmanager
 def output_dir(out: str | Path, force: bool) -> Iterator[OutputDir]:
     """Context manager: yields an :class:`OutputDir`; aborts (removes the temporary) on error."""
-    final = check_output_dir(out, force)
-    od = OutputDir(final)
-    try:
+    with OutputDir(out, force) as od:
         yield od
-    except BaseException:
-        od.abort()
-        raise
+
+
+def write_file(path: str | Path, data: str | bytes, option: str = "--out", force: bool = False) -> list[str]:
+    """Write one file whole (temporary sibling, then rename); return notes (stale temporaries)."""
+    target = Path(path)
+    with Staging(option, [(target, "file")], force) as st:
+        with st.writing():
+            tmp = st.tmp(target)
+            if isinstance(data, str):
+                tmp.write_text(data, encoding="utf-8")
+            else:
+                tmp.write_bytes(data)
+        st.commit()
+        return st.notes
 
 
 def base_manifest(kind: str, scenario_path: str | Path | None, started: float, **extra: Any) -> dict[str, Any]:
@@ -152,3 +670,15 @@ def base_manifest(kind: str, scenario_path: str | Path | None, started: float, *
             pass
     m.update(extra)
     return m
+
+
+def library_versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for name in ("numpy", "scipy", "pandas", "matplotlib", "numba", "pydantic", "typer", "pyyaml"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return out

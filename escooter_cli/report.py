@@ -43,7 +43,7 @@ import yaml
 
 from . import __version__
 from .errors import OutputError
-from .outputs import FORMAT_VERSION, MANIFEST, TOOL, temp_sibling
+from .outputs import FORMAT_VERSION, MANIFEST, TOOL, Staging, check_path
 
 DEG = math.pi / 180.0
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -2278,6 +2278,8 @@ def _check_out(out: Path, force: bool) -> tuple[Path, Path, Path]:
         raise OutputError(f"--out {out}: the report is HTML; give a file name ending in .html "
                           f"(the Markdown twin is written beside it)")
     html_p, md_p, files_p = _paths(out)
+    for p, kind in ((html_p, "file"), (md_p, "file"), (files_p, "dir")):  # the checks of every output
+        check_path(p, "--out", kind, force=True, replaceable=lambda _: None)
     if html_p.exists() and html_p.is_dir():
         raise OutputError(f"--out {out}: is a directory; give the HTML file to write")
     if out.parent.exists() and not out.parent.is_dir():
@@ -2298,50 +2300,22 @@ def _check_out(out: Path, force: bool) -> tuple[Path, Path, Path]:
     return html_p, md_p, files_p
 
 
-def _remove(p: Path) -> None:
-    if p.is_dir() and not p.is_symlink():
-        shutil.rmtree(p, ignore_errors=True)
-    else:
-        p.unlink(missing_ok=True)
-
-
-def _commit(html_text: str, md_text: str, figures: list[Figure], html_p: Path, md_p: Path, files_p: Path) -> None:
+def _commit(html_text: str, md_text: str, figures: list[Figure], html_p: Path, md_p: Path, files_p: Path,
+            force: bool = True) -> None:
     """Write everything into temporary siblings, then rename into place (HTML last).
 
     Earlier versions are moved aside first and put back if any step fails (or on Ctrl-C),
-    so the result is either the whole new report or the old one untouched.
+    so the result is either the whole new report or the old one untouched (see
+    :class:`escooter_cli.outputs.Staging`).
     """
-    html_p.parent.mkdir(parents=True, exist_ok=True)
-    finals = (files_p, md_p, html_p)
-    tmps = {f: temp_sibling(f, "tmp") for f in finals}
-    olds: dict[Path, Path] = {}
-    placed: list[Path] = []
-    try:
-        tmps[files_p].mkdir()
-        for f in figures:
-            shutil.copyfile(f.path, tmps[files_p] / f.md_name)
-        tmps[md_p].write_text(md_text, encoding="utf-8")
-        tmps[html_p].write_text(html_text, encoding="utf-8")
-        for f in finals:
-            if f.exists():
-                olds[f] = temp_sibling(f, "old")
-                os.replace(f, olds[f])
-            os.replace(tmps[f], f)
-            placed.append(f)
-    except BaseException as exc:  # also Ctrl-C: no temporary files, the old report whole
-        for f in placed:
-            _remove(f)
-        for f, old in olds.items():
-            if old.exists():
-                os.replace(old, f)
-        for t in tmps.values():
-            if t.exists():
-                _remove(t)
-        if isinstance(exc, OSError):
-            raise OutputError(f"--out {html_p}: cannot write the report ({exc.strerror or exc})") from None
-        raise
-    for old in olds.values():
-        _remove(old)
+    with Staging("--out", [(files_p, "dir"), (md_p, "file"), (html_p, "file")], force=force,
+                 replaceable=lambda _: None) as st:
+        with st.writing():
+            for f in figures:
+                shutil.copyfile(f.path, st.tmp(files_p) / f.md_name)
+            st.tmp(md_p).write_text(md_text, encoding="utf-8")
+            st.tmp(html_p).write_text(html_text, encoding="utf-8")
+        st.commit()
 
 
 def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]:
@@ -2394,5 +2368,5 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     html_text = render_html(title, intro, b.toc, b.blocks, footer)
     md_text = render_md(intro, b.toc, b.blocks, files_p.name, footer)
     figures = _figures(b.blocks)
-    _commit(html_text, md_text, figures, html_p, md_p, files_p)
+    _commit(html_text, md_text, figures, html_p, md_p, files_p, force)
     return [html_p, md_p, files_p]
