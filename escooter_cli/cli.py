@@ -715,6 +715,12 @@ def main() -> None:
 
 
 def _exit_now(code: int) -> None:
+    mp_util = sys.modules.get("multiprocessing.util")
+    if mp_util is not None:  # release semaphores and pipes (else the resource tracker warns of leaks)
+        try:
+            mp_util._run_finalizers(0)
+        except Exception:  # noqa: BLE001 - exiting anyway
+            pass
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

@@ -13,10 +13,44 @@ from typing import Callable, Sequence
 from .errors import SimulationError
 
 
-def _ignore_sigint() -> None:  # pragma: no cover - runs in the workers
-    import signal
+def _start_local_cluster(n_workers: int):
+    """A local cluster and its client, started in a thread of their own whose SIGINT is
+    blocked: its event loop, and the worker processes it spawns, inherit the mask, so a
+    Ctrl-C that reaches the whole process group is left to this process (no traceback from
+    the workers). This thread waits interruptibly."""
+    import threading
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from dask.distributed import Client, LocalCluster
+
+    from . import interrupt
+    from .executor import _sigint_blocked
+
+    import logging
+    from multiprocessing import resource_tracker
+
+    box: dict = {}
+    resource_tracker.ensure_running()  # starting it later would unblock SIGINT in the starting thread
+
+    def start():
+        with _sigint_blocked():
+            try:
+                cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, silence_logs=logging.ERROR)
+                box["cluster"] = cluster
+                box["client"] = Client(cluster)
+            except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread
+                box["error"] = exc
+
+    t = threading.Thread(target=start, daemon=True, name="escooter-dask-start")
+    t.start()
+    while t.is_alive():
+        t.join(0.2)
+        interrupt.check()
+    if "error" in box:
+        if "cluster" in box:
+            box["cluster"].close()
+        raise SimulationError(f"--executor dask: the local Dask cluster did not start ({box['error']})")
+    return box["cluster"], box["client"]
 
 
 class DaskExecutor:
@@ -27,28 +61,34 @@ class DaskExecutor:
     address : scheduler address (``tcp://host:8786``); None starts a local cluster of
         single-threaded worker processes (one per core) on loopback
     retries : times a failed task is resubmitted before the study fails
+    n_workers : workers of a local cluster (default: one per core)
     """
 
     name = "dask"
 
     def __init__(self, address: str | None = None, retries: int = 3, n_workers: int | None = None):
         try:
-            from dask.distributed import Client, LocalCluster
+            from dask.distributed import Client
         except ImportError:  # pragma: no cover - depends on the installation
             raise SimulationError("the Dask executor needs the dask extra: pip install 'escooter[dask]'") from None
-        from .executor import default_workers
+        from .executor import check_workers, default_workers
 
         self.retries = int(retries)
+        self.notify = None
+        self.events: list[str] = []
         self._cluster = None
         if address is None:
-            self._cluster = LocalCluster(n_workers=n_workers or default_workers(), threads_per_worker=1,
-                                         processes=True, host="127.0.0.1", dashboard_address=None)
-            self.client = Client(self._cluster)
+            n = check_workers(n_workers if n_workers is not None else default_workers())
+            self._cluster, self.client = _start_local_cluster(n)
         else:
+            _check_address(address)
             try:
                 self.client = Client(address, timeout="10s")
             except (OSError, TimeoutError) as exc:
                 raise SimulationError(f"--scheduler {address}: cannot reach the Dask scheduler ({exc})") from None
+            except (ValueError, TypeError) as exc:
+                raise SimulationError(f"--scheduler {address!r}: not a Dask scheduler address ({exc}); give "
+                                      f"tcp://HOST:PORT") from None
         self.address = self.client.scheduler.address
 
     @property
@@ -58,20 +98,29 @@ class DaskExecutor:
     def map(self, fn: Callable, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
         from dask.distributed import as_completed
 
+        from . import interrupt
+        from .errors import EscooterError
+
         futures = [self.client.submit(fn, t, retries=self.retries, pure=False) for t in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
         results: list = [None] * len(tasks)
         try:
-            for fut in as_completed(futures):
+            for fut in as_completed(futures):  # waits in steps of 0.1 s: Ctrl-C is seen at once
+                interrupt.check()
                 i = index[fut.key]
                 if fut.status != "finished":
-                    raise SimulationError(f"chunk {i} failed on the cluster after {self.retries} retries: "
-                                          f"{fut.exception()!r}")
+                    exc = fut.exception()
+                    if isinstance(exc, EscooterError):
+                        raise exc
+                    raise SimulationError(f"chunk {i + 1} of {len(tasks)} failed on the cluster after "
+                                          f"{self.retries} retries: {exc!r}")
                 results[i] = fut.result()
                 fut.release()
                 if on_done:
                     on_done(i, results[i])
-        except BaseException:
+        except BaseException as exc:
+            if isinstance(exc, KeyboardInterrupt):
+                interrupt.acknowledge()
             self.client.cancel(futures)
             raise
         missing = [i for i, r in enumerate(results) if r is None]
@@ -80,9 +129,30 @@ class DaskExecutor:
         return results
 
     def close(self, wait: bool = True) -> None:
+        """Close the client (and a local cluster). Without ``wait`` (Ctrl-C), give them a
+        second: the workers of a local cluster exit by themselves when this process ends."""
+        timeout = 30 if wait else 1
         try:
-            self.client.close()
+            self.client.close(timeout=timeout)
+        except Exception:  # noqa: BLE001 - closing: the study's outcome is decided already
+            pass
         finally:
             if self._cluster is not None:
-                self._cluster.close()
+                try:
+                    self._cluster.close(timeout=timeout)
+                except Exception:  # noqa: BLE001
+                    pass
                 self._cluster = None
+
+
+def _check_address(address: str) -> None:
+    """Refuse what cannot be a scheduler address before connecting (one line, not a traceback)."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        scheme, loc = parse_address(address.strip())
+        if scheme in ("tcp", "tls", "ws", "wss"):
+            parse_host_port(loc)
+    except (ValueError, TypeError) as exc:
+        raise SimulationError(f"--scheduler {address!r}: not a Dask scheduler address ({exc}); give "
+                              f"tcp://HOST:PORT") from None

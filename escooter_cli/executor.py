@@ -380,16 +380,35 @@ class ProcessExecutor:
             pass
 
 
+#: local worker processes per usable core, at most (more only adds memory)
+MAX_WORKERS_PER_CORE = 4
+
+
+def check_workers(n, option: str = "--workers") -> int:
+    """A worker count from 1 to :data:`MAX_WORKERS_PER_CORE` per usable core, or one line."""
+    limit = MAX_WORKERS_PER_CORE * default_workers()
+    try:
+        n = int(n)
+    except (TypeError, ValueError):
+        raise SimulationError(f"{option} {n!r}: give a whole number of worker processes") from None
+    if n < 1:
+        raise SimulationError(f"{option} {n}: must be at least 1")
+    if n > limit:
+        raise SimulationError(f"{option} {n}: at most {limit} on this machine ({MAX_WORKERS_PER_CORE} per usable "
+                              f"core: more processes only add memory)")
+    return n
+
+
 def make_executor(workers: int | None = None, scheduler: str | None = None, executor: str | None = None):
     """Serial for one worker, local processes for several, Dask for a scheduler address
     (``executor="dask"`` without an address starts a local Dask cluster)."""
+    if executor not in (None, "local", "dask"):
+        raise SimulationError(f"--executor {executor!r}: use local or dask")
+    if workers is not None:
+        check_workers(workers)
     if scheduler is not None or executor == "dask":
         from .distributed import DaskExecutor
 
         return DaskExecutor(scheduler, n_workers=workers)
-    if executor not in (None, "local"):
-        raise SimulationError(f"--executor {executor!r}: use local or dask")
     n = default_workers() if workers is None else int(workers)
-    if n < 1:
-        raise SimulationError(f"--workers {n}: must be at least 1")
     return SerialExecutor() if n == 1 else ProcessExecutor(n)
