@@ -306,8 +306,6 @@ def _run_with_progress(executor, what: str, total: int | None, call):
     display = _progress_bar(what) if err_console.is_terminal else _PlainProgress(what)
     with display as bar:
         task = bar.add_task(what, total=total)
-        if total:
-            bar.update(task, completed=0, total=total)
 
         def progress(n, total_):
             done[0], done[1] = n, total_
@@ -315,6 +313,8 @@ def _run_with_progress(executor, what: str, total: int | None, call):
             interrupt.check()
 
         try:
+            if total:
+                progress(0, total)
             return call(progress)
         except KeyboardInterrupt:
             interrupt.acknowledge()
@@ -686,7 +686,7 @@ def studies_copy(
             fail(f"no study named {name!r}; available: {', '.join(files)}")
         d = Path(dest)
         # a directory: one that exists (also through a link), ".", "..", or a name ending in a slash
-        as_dir = dest in ("", ".", "..") or dest.endswith(("/", os.sep)) or d.is_dir()
+        as_dir = dest in ("", ".", "..") or dest.endswith(("/", os.sep)) or os.path.isdir(d)
         target = d / f"{key}.yaml" if as_dir else d
         for note in outputs.write_file(target, files[key].read_bytes(), "", force):
             _note(note)

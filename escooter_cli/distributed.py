@@ -17,7 +17,9 @@ def _start_local_cluster(n_workers: int):
     """A local cluster and its client, started in a thread of their own whose SIGINT is
     blocked: its event loop, and the worker processes it spawns, inherit the mask, so a
     Ctrl-C that reaches the whole process group is left to this process (no traceback from
-    the workers). This thread waits interruptibly."""
+    the workers). This thread waits interruptibly. The workers' own logging is silenced:
+    what goes wrong in a task comes back as its exception, and a worker that loses its
+    scheduler when this process stops would log tracebacks."""
     import threading
 
     from dask.distributed import Client, LocalCluster
@@ -35,7 +37,7 @@ def _start_local_cluster(n_workers: int):
         with _sigint_blocked():
             try:
                 cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=None, silence_logs=logging.ERROR)
+                                       dashboard_address=None, silence_logs=logging.CRITICAL)
                 box["cluster"] = cluster
                 box["client"] = Client(cluster)
             except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread

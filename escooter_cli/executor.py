@@ -109,7 +109,7 @@ def _signal_words(code: int | None) -> str:
             name = signal.Signals(-code).name
         except ValueError:  # pragma: no cover - unnamed signal
             name = f"signal {-code}"
-        extra = ", as the out-of-memory killer does" if -code == signal.SIGKILL else ""
+        extra = " (as the out-of-memory killer does)" if -code == signal.SIGKILL else ""
         return f"was killed by {name}{extra}"
     return f"exited with code {code}"
 
@@ -260,6 +260,10 @@ class ProcessExecutor:
             self._pool.append(self._start_worker())
         return died
 
+    def worker_pids(self) -> list[int]:
+        """Process ids of the running workers (started by the first :meth:`map`)."""
+        return [w.process.pid for w in self._pool if w.process.pid is not None]
+
     def _say(self, message: str) -> None:
         self.events.append(message)
         if self.notify is not None:
@@ -346,8 +350,8 @@ class ProcessExecutor:
                             f"chunk {i + 1} of {n} lost its worker process {lost[i]} time(s), the last one "
                             f"{how}; stopping (nothing was written). If memory ran out, use fewer --workers or "
                             f"a smaller --chunk-size")
-                    self._say(f"a worker process {how} while running chunk {i + 1} of {n}; resubmitting the "
-                              f"chunk on a fresh worker (retry {lost[i]} of {self.retries})")
+                    self._say(f"a worker process running chunk {i + 1} of {n} {how}; resubmitting the chunk on a "
+                              f"fresh worker (retry {lost[i]} of {self.retries})")
                     queue.appendleft(i)
                 if dead:
                     budget -= self._fill()
