@@ -1,5 +1,9 @@
 """Imported by the fork server of local worker processes: loads the engine's compiled
-kernels once, so that every worker forks with them already in (shared) memory."""
+kernels once, so that every worker forks with them already in (shared) memory.
+
+The fork server is started with SIGINT blocked (:class:`escooter_cli.executor.ProcessExecutor`),
+so a Ctrl-C while this module is being imported is left to the main process, which stops
+the study, instead of ending here in a traceback."""
 
 import numpy as np
 

@@ -56,6 +56,7 @@ def run_guarded(fn, engine: bool = False):
     """
     from . import interrupt, outputs
 
+    del outputs.written[:]  # what this command writes (a Ctrl-C's message says so)
     with interrupt.handling():
         try:
             interrupt.check()  # a Ctrl-C during the imports, swallowed on its way

@@ -60,8 +60,8 @@ def _say(text: str) -> None:
         pass
 
 
-def _watch(main_ident: int) -> None:
-    while not S.stop.wait(REPEAT_S):
+def _watch(main_ident: int, stop: threading.Event) -> None:
+    while not stop.wait(REPEAT_S):
         if S.acknowledged or not S.installed:
             return
         if S.defer_depth == 0:
@@ -87,12 +87,15 @@ def _handler(signum, frame) -> None:
             S.announced = True
             _say(f"interrupt: stopping as soon as {S.defer_reason} has finished")
         return
-    if S.watchdog is None:
-        S.watchdog = threading.Thread(target=_watch, args=(threading.main_thread().ident,), daemon=True,
-                                      name="escooter-interrupt-watchdog")
-        S.watchdog.start()
+    _start_watchdog()
     raise KeyboardInterrupt
 
+
+def _start_watchdog() -> None:
+    if S.watchdog is None and S.installed:
+        S.watchdog = threading.Thread(target=_watch, args=(threading.main_thread().ident, S.stop), daemon=True,
+                                      name="escooter-interrupt-watchdog")
+        S.watchdog.start()
 
 
 def _unraisable(info) -> None:
@@ -156,6 +159,8 @@ def acknowledge() -> None:
 def check() -> None:
     """Raise KeyboardInterrupt for an interrupt that arrived but was swallowed on its way."""
     if S.requested and not S.acknowledged and S.defer_depth == 0:
+        if _main_thread():
+            _start_watchdog()  # in case this one is dropped too
         raise KeyboardInterrupt
 
 

@@ -67,7 +67,10 @@ def test_ctrl_c_in_the_nominal_run_and_the_pool_start(phase, tmp_path):
     if phase == "nominal run":
         p.wait_for("runs: 0 of 40000")  # printed before the nominal run
     else:
-        p.wait_for(imported("multiprocessing.forkserver"))  # the worker pool is starting
+        # the fork server inherits -X importtime: its first import of this module, after
+        # the main process's own, says it has started and now imports the engine
+        p.wait_for(imported("multiprocessing.forkserver"))
+        p.wait_for(imported("multiprocessing.forkserver"))
     p.interrupt()
     code, _, err = p.finish()
     assert_stopped(code, err, tmp_path, out)

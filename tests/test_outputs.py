@@ -99,13 +99,15 @@ def read_only(path: Path):
 @pytest.mark.parametrize("writer", [w for w in WRITERS if w != "studies copy"])
 @pytest.mark.parametrize("given", [".", "", ".."])
 def test_dot_empty_and_dotdot_are_refused(writer, given, det_study, cli, tmp_path, monkeypatch):
-    # (studies copy takes a directory as its destination: "." is where it copies to)
+    # (studies copy takes a directory as its destination: "." is where it copies to).
+    # The current directory is empty (nothing to refuse it for), and its parent holds an
+    # earlier output: --force must not replace the directory the command runs in.
     work = tmp_path / "work"
     work.mkdir()
-    (work / "mine.txt").write_text("precious")
+    (tmp_path / "manifest.json").write_text(json.dumps({"tool": "escooter", "kind": "simulate"}))
     monkeypatch.chdir(work)
     before = listing(tmp_path)
-    res = cli(*writers(det_study)[writer](given))
+    res = cli(*writers(det_study)[writer](given), "--force")
     assert_refused(res, tmp_path, before)
 
 
