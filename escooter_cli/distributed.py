@@ -79,6 +79,7 @@ class DaskExecutor:
         self.notify = None
         self.events: list[str] = []
         self._cluster = None
+        self._closed = False
         if address is None:
             n = check_workers(n_workers if n_workers is not None else default_workers())
             self._cluster, self.client = _start_local_cluster(n)
@@ -131,8 +132,15 @@ class DaskExecutor:
         return results
 
     def close(self, wait: bool = True) -> None:
-        """Close the client (and a local cluster). Without ``wait`` (Ctrl-C), give them a
-        second: the workers of a local cluster exit by themselves when this process ends."""
+        """Close the client (and a local cluster). Without ``wait`` (Ctrl-C, the process is
+        about to end): a local cluster is left to end with this process (its workers exit
+        when it does), a remote one's client gets a second to say goodbye."""
+        if self._closed:
+            return
+        self._closed = True
+        if not wait and self._cluster is not None:
+            self._cluster = None
+            return
         timeout = 30 if wait else 1
         try:
             self.client.close(timeout=timeout)
