@@ -192,6 +192,7 @@ class CompileNotice:
     def __init__(self, say: Callable[[str], None]):
         self.say = say
         self.depth = 0
+        self.announced = False
         self._defer = None
 
     def __enter__(self):
@@ -227,9 +228,8 @@ class CompileNotice:
     def _start(self, ev) -> None:
         self.depth += 1
         if self.depth == 1 and self._ours(ev):
-            global _ANNOUNCED_COMPILE
-            if not _ANNOUNCED_COMPILE:
-                _ANNOUNCED_COMPILE = True
+            if not self.announced:
+                self.announced = True
                 self.say("compiling the simulation engine (once after installing or updating escooter; about a "
                          "minute; Ctrl-C takes effect when it has finished)")
             if S.installed and _main_thread():
@@ -244,6 +244,3 @@ class CompileNotice:
             self._defer = None
             S.defer_depth = max(0, S.defer_depth - 1)
             check()
-
-
-_ANNOUNCED_COMPILE = False

@@ -53,6 +53,7 @@ class DieOnce:
         return self.fn(task)
 
 
+@pytest.mark.slow
 def test_a_killed_worker_loses_no_run_and_is_said(tmp_path):
     sc = scenario_from_dict(small())
     serial = run_montecarlo(sc, chunk_size=8)
@@ -73,6 +74,7 @@ def test_a_killed_worker_loses_no_run_and_is_said(tmp_path):
                         "does); resubmitting the chunk on a fresh worker (retry 1 of 3)")
 
 
+@pytest.mark.slow
 def test_a_chunk_that_always_kills_its_worker_stops_the_study_with_one_line():
     ex = ProcessExecutor(2, retries=2)
     try:
@@ -84,6 +86,7 @@ def test_a_chunk_that_always_kills_its_worker_stops_the_study_with_one_line():
         ex.close()
 
 
+@pytest.mark.slow
 def test_killed_idle_workers_are_replaced(tmp_path):
     ex = ProcessExecutor(2)
     try:
@@ -97,6 +100,7 @@ def test_killed_idle_workers_are_replaced(tmp_path):
         ex.close()
 
 
+@pytest.mark.slow
 def test_a_dying_worker_in_the_command_is_said_and_recorded(cli, tmp_path, monkeypatch):
     p = tmp_path / "s.yaml"
     p.write_text(yaml.safe_dump(small(runs=48)))

@@ -187,16 +187,49 @@ def test_an_interrupt_during_the_renames_is_held_until_the_output_is_whole(cli, 
 
 
 @pytest.mark.slow
-def test_ctrl_c_during_the_first_compile_stops_when_it_ends(tmp_path):
-    """A fresh numba cache: the engine compiles; Ctrl-C is said to wait for it, then stops."""
+def test_ctrl_c_during_the_first_compile(tmp_path):
+    """A fresh numba cache: the engine compiles, and says so; Ctrl-C then stops the command
+    (held while a kernel compiles, at once between two compiles), without a traceback."""
     out = tmp_path / "o"
     p = Proc("simulate", STUDY, "--out", out, env={"NUMBA_CACHE_DIR": str(tmp_path / "cache")})
     p.wait_for("compiling the simulation engine")
     p.interrupt()
     code, _, err = p.finish()
-    assert "stopping as soon as the engine's compiling has finished" in err
     assert code == 130 and "Traceback" not in err and "nothing was written" in err, err
+    held = err.find("stopping as soon as the engine's compiling has finished")
+    assert held < err.find("interrupted;")
     assert not out.exists()
+
+
+class _Kernel:
+    """Stands for a dispatcher of the engine in a numba compile event."""
+
+    def __init__(self):
+        def kernel():
+            pass
+
+        kernel.__module__ = "escooter_cli.engine"
+        self.py_func = kernel
+
+
+def test_a_compile_of_the_engine_holds_ctrl_c_until_it_ends():
+    from numba.core import event
+
+    from escooter_cli import interrupt
+
+    said, reached = [], []
+    with interrupt.handling(), interrupt.CompileNotice(said.append):
+        try:
+            with event.trigger_event("numba:compile", data={"dispatcher": _Kernel()}):
+                with event.trigger_event("numba:compile", data={"dispatcher": _Kernel()}):  # a nested one
+                    signal.raise_signal(signal.SIGINT)  # Ctrl-C in the middle of compiling: held
+                    reached.append("nested")
+                reached.append("outer")
+        except KeyboardInterrupt:
+            interrupt.acknowledge()
+            reached.append("raised when the compile ended")
+    assert reached == ["nested", "outer", "raised when the compile ended"]
+    assert len(said) == 1 and said[0].startswith("compiling the simulation engine")
 
 
 KILLED_MAIN = """

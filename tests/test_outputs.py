@@ -320,6 +320,22 @@ def test_temporaries_of_a_killed_run_are_removed_and_named(cli, tmp_path):
     assert moved.exists() and f"{moved} holds an earlier output" in res.stderr
 
 
+def test_siblings_that_are_links_are_never_followed(cli, tmp_path):
+    victim = tmp_path / "victim"
+    victim.mkdir()
+    (victim / "keep.txt").write_text("keep")
+    (tmp_path / ".o.lock").symlink_to(victim / "keep.txt")
+    res = cli("simulate", STUDY, "--out", tmp_path / "o")
+    assert res.exit_code == 2 and "lock file" in res.stderr and "not a regular file" in res.stderr
+    assert (victim / "keep.txt").read_text() == "keep"
+    (tmp_path / ".o.lock").unlink()
+    stale = tmp_path / f".o.tmp-{dead_pid()}-1"
+    stale.symlink_to(victim)
+    res = cli("simulate", STUDY, "--out", tmp_path / "o")
+    assert res.exit_code == 0 and not os.path.lexists(stale)
+    assert (victim / "keep.txt").read_text() == "keep"
+
+
 def test_studies_copy_trailing_slash_means_a_directory(cli, tmp_path):
     res = cli("studies", "copy", "paper", f"{tmp_path / 'new'}/")
     assert res.exit_code == 0, res.stderr
