@@ -182,5 +182,5 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     html_text = render_html(title, intro, b.toc, b.blocks, footer)
     md_text = render_md(intro, b.toc, b.blocks, files_p.name, footer)
     figures = _figures(b.blocks)
-    _commit(html_text, md_text, figures, html_p, md_p, files_p)
+    _commit(html_text, md_text, figures, html_p, md_p, files_p, force)
     return [html_p, md_p, files_p]
