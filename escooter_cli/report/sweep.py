@@ -234,7 +234,8 @@ def sizing_table(st: Study) -> Table | None:
                          ])
         else:
             rows.append([cell(Strong(str(r["controller"]))), cell(f"P(fall) ≤ {fpct(r.get('max_fall_probability'))}"),
-                         cell("none on the grid", "bad"), cell(DASH, "na"), cell(fint(r.get("runs")), num=True),
+                         cell("none on the grid", "bad"), cell(DASH, "na"),
+                         cell(_runs_text(r), "warn" if _float(r.get("not_computed")) else "", num=True),
                          cell(str(r.get("reason", "")))])
     return Table(["controller", "requirement", "smallest sufficient value", "P(fall) there\n[95 % interval]",
                   "runs", "reason"], rows, "Sizing: the smallest swept value from which on the fall probability stays "
