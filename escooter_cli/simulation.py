@@ -13,7 +13,7 @@ import pandas as pd
 
 from . import bounds as bnd
 from . import engine, model
-from . import stepcheck
+from . import margins, stepcheck
 from .engine import P, S
 from .control import ACTUATORS, LAWS
 from .errors import ScenarioError
@@ -418,6 +418,7 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
     status = run_status(batch.summary)
     ck = prep.step
     h_max = ck.largest_stable_step()
+    loop_margins = margins.loop_margins(prep.params, sc.time_step)  # gain, phase and delay margins
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
         s = batch.summary[j]
         fallen = status[j] == STATUS_FELL  # a non-finite state is a numerical failure, not a fall
@@ -445,6 +446,7 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "step_check": "ok" if ck.trusted[j] else ("inaccurate" if ck.stable[j] else "unstable"),
             "discrete_spectral_radius": dl.spectral_radius if dl is not None else np.nan,
             "discrete_poles": dl.poles_text() if dl is not None else "",
+            **margins.margin_columns(loop_margins[j]),
         })
     return pd.DataFrame(rows)
 

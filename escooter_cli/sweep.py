@@ -27,7 +27,7 @@ from .executor import SerialExecutor
 from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
 from .scenario import MAX_RUNS, Scenario, key_field, scenario_from_dict, scenario_to_dict
-from . import stepcheck
+from . import margins, stepcheck
 from .simulation import (RPM, STATUS_NOT_COMPUTED, bound_inputs, build_params, check_rows, final_values, prepare,
                          run_status, tau_rms)
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
@@ -228,7 +228,8 @@ def _loop_columns(rows: np.ndarray, h: float) -> dict[str, np.ndarray]:
     The upright is stable when the loop as implemented is: K_eff > 0 for continuous control
     with an ideal actuator, every mode of the loop with the lag for an actuator lag, and the
     discrete loop at the control rate for sampled-data or delayed control (its spectral
-    radius is a column then)."""
+    radius is a column then). The gain, phase and delay margins of the loop
+    (:mod:`escooter_cli.margins`) are columns too."""
     M, G, g_hat = engine.loop_constants(rows)
     k_eff = model.upright_stiffness(rows[:, P["kp"]], G, g_hat)
     zeta = model.damping_ratio(M, rows[:, P["kd"]], k_eff)
@@ -243,6 +244,7 @@ def _loop_columns(rows: np.ndarray, h: float) -> dict[str, np.ndarray]:
         known = np.array([dl is not None and dl.stable is not None for dl in loops])
         out["upright_stable"] = np.where(known, rho < 1.0, stable)
         out["discrete_spectral_radius"] = rho
+    out.update(margins.margin_arrays(margins.loop_margins(rows, h)))  # gain, phase and delay margins
     return out
 
 
