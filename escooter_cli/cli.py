@@ -956,6 +956,90 @@ def stability(
 
 
 @app.command()
+def recover(
+    scenario: ScenarioArg,
+    controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) (default: all).")] = None,
+    resolution_deg: Annotated[float, typer.Option("--resolution-deg", help="Width of the final bracket along each ray [deg], > 0.")] = 0.1,
+    directions: Annotated[int, typer.Option("--directions", help="Rays in the (theta_0, theta_dot_0) plane, a multiple of 4.")] = 48,
+    duration: Annotated[Optional[float], typer.Option("--duration", callback=_finite_in(0.0, None, True, " [s]"), help="Length of each run [s] (default: the scenario's duration).")] = None,
+    tolerance_deg: Annotated[float, typer.Option("--tolerance-deg", help="A recovered run stays this close to upright over the second half of the run [deg].")] = 0.5,
+    max_rate_deg_s: Annotated[Optional[float], typer.Option("--max-rate-deg-s", help="Bound of the search in the initial roll rate [deg/s] (default: 4 sqrt(G/M) x the fall angle).")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>_recover).")] = None,
+    force: ForceOpt = False,
+    fmt: ExtraFormatOpt = [],  # noqa: B006
+    workers: WorkersOpt = None,
+    chunk_size: ChunkOpt = None,
+):
+    """The largest lean (and roll rate) each controller recovers from, by bisection on runs in straight running."""
+
+    def body():
+        from . import outputs, plots
+        from .executor import make_executor
+        from .recover import check_options, recoverable_region
+        from .scenario import dump_scenario, load_scenario
+
+        started = time.perf_counter()
+        sc = load_scenario(scenario)
+        refuse_plant(sc, "recover")
+        check_options(sc, controller, resolution_deg, directions, tolerance_deg, max_rate_deg_s)
+        target = out if out is not None else Path("out") / f"{scenario.stem}_recover"
+        formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        with _open_output(target, force) as od:  # checked and locked before the runs
+            executor = make_executor(workers)
+            with numerical_warnings() as numeric:
+                result = _run_with_progress(executor, "bisection rounds", None, lambda progress: recoverable_region(
+                    sc, controller, resolution_deg, directions, duration, tolerance_deg, max_rate_deg_s, executor,
+                    chunk_size, progress))
+            result.notes += numeric
+            with od.writing():
+                od.write_csv("recover.csv", result.boundary)
+                od.write_csv("recover_summary.csv", result.summary)
+                od.write_text("recover_notes.txt", "\n".join(result.notes) + "\n")
+                od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
+                plots.recover_figures(result, od.tmp, formats, od.path)
+            od.commit(outputs.base_manifest(
+                "recover", scenario, started, mode="recover", controllers=list(result.summary["controller"]),
+                directions=directions, resolution_deg=resolution_deg, tolerance_deg=tolerance_deg,
+                rounds=result.rounds, runs=result.runs, workers=result.workers,
+                simulation_wall_time_s=round(result.wall_time_s, 3)))
+        print_recover(result)
+        out_console.print(f"{result.runs} runs in {result.rounds} bisection rounds ({result.wall_time_s:.1f} s on "
+                          f"{result.workers} worker(s)); wrote {target}/ (recover.csv, recover_summary.csv, "
+                          f"{', '.join(f'recover.{f}' for f in formats)}, recover_notes.txt, scenario.resolved.yaml, "
+                          f"manifest.json)", markup=False)
+
+    run_guarded(body, engine=True)
+
+
+def print_recover(result) -> None:
+    """Per controller, the largest recoverable lean from rest and push from upright, with their brackets."""
+    for note in result.notes:
+        if note.startswith("NOT COMPUTED"):
+            out_console.print(note, markup=False)
+    fall = result.scenario.analysis.fall_angle_deg
+
+    def bracket(ok, bad, censored, unit, bound):
+        if censored:
+            return f"every value up to {bound:.4g} {unit} (the bound of the search)"
+        return f"{ok:.4g} {unit} (did not: {bad:.4g})"
+
+    for _, r in result.summary.iterrows():
+        if not r["upright_stable"]:
+            out_console.print(f"{r['controller']}: upright unstable in the linearised loop: no lean is recoverable",
+                              markup=False)
+            continue
+        out_console.print(
+            f"{r['controller']}: recovers from rest from a lean of +{bracket(r['lean_ok_pos_deg'], r['lean_fail_pos_deg'], r['lean_censored_pos'], 'deg', fall)}"
+            f", -{bracket(r['lean_ok_neg_deg'], r['lean_fail_neg_deg'], r['lean_censored_neg'], 'deg', fall)}; "
+            f"from upright, a roll rate of +{bracket(r['rate_ok_pos_deg_s'], r['rate_fail_pos_deg_s'], r['rate_censored_pos'], 'deg/s', r['max_rate_deg_s'])}"
+            f", -{bracket(r['rate_ok_neg_deg_s'], r['rate_fail_neg_deg_s'], r['rate_censored_neg'], 'deg/s', r['max_rate_deg_s'])}",
+            markup=False)
+    for note in result.notes:
+        if not note.startswith("NOT COMPUTED"):
+            out_console.print(f"note: {note}", markup=False)
+
+
+@app.command()
 def report(
     dirs: Annotated[list[Path], typer.Argument(help="Output directories of escooter simulate, sweep and stability.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write (a Markdown twin goes beside it).")],

@@ -775,3 +775,85 @@ def sweep_figures(result, stem_dir: Path, formats=("png",), register=None) -> li
         files += save(fig, stem_dir / f"sweep_{n}", formats, register)
     files += save(sweep_pareto_figure(result), stem_dir / "pareto", formats, register)
     return files
+
+
+# ----------------------------------------------------------------------------- recoverable lean
+
+
+def _energy_limit(theta_star: float, G: float, M: float, tau_max: float, theta: np.ndarray) -> np.ndarray:
+    """theta_dot [rad/s] on the boundary of what any controller with |tau| <= tau_max can
+    recover, through the saturated equilibrium theta* (G sin theta* = tau_max): under the
+    full push-back torque the energy M theta_dot^2 / 2 + G cos theta + tau_max theta is
+    conserved, and the states that just reach theta* at rest have its value there."""
+    f = lambda x: G * np.cos(x) + tau_max * x  # noqa: E731
+    gap = np.maximum(f(theta_star) - f(theta), 0.0)
+    return np.sign(theta_star - theta) * np.sqrt(2.0 * gap / M)
+
+
+def recover_figure(result):
+    """The recoverable region in the (theta_0, theta_dot_0) plane, one panel per controller:
+    the runs on the boundary that recovered (filled region) and the nearest that did not
+    (dashed), with the limit of any controller under the torque limit."""
+    sc = result.scenario
+    b, s = result.boundary, result.summary.set_index("controller")
+    names = list(dict.fromkeys(b["controller"]))
+    n = len(names)
+    cols = min(3, n)
+    rows = int(np.ceil(n / cols))
+    sco = sc.scooter
+    M = sco.roll_inertia + sco.mass * sco.com_height ** 2
+    G = sco.mass * sc.gravity * sco.com_height
+    fall = sc.analysis.fall_angle_deg
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.6 * rows), squeeze=False, constrained_layout=True)
+        for ax, name in zip(axes.ravel(), names):
+            g = b[b["controller"] == name].sort_values("direction_deg")
+            r = s.loc[name]
+            x = np.append(g["theta0_ok_deg"].to_numpy(), g["theta0_ok_deg"].iloc[0])
+            y = np.append(g["theta_dot0_ok_deg_s"].to_numpy(), g["theta_dot0_ok_deg_s"].iloc[0])
+            ax.fill(x, y, color="tab:green", alpha=0.25, lw=0, label="recovers (largest run that did, per ray)")
+            ax.plot(x, y, "-", color="tab:green", lw=1.2)
+            fx = g["theta0_fail_deg"].to_numpy()
+            fy = g["theta_dot0_fail_deg_s"].to_numpy()
+            ax.plot(np.append(fx, fx[0]), np.append(fy, fy[0]), "--", color="tab:red", lw=1.0,
+                    label="does not (nearest run that fell or did not settle)")
+            cen = g["censored"].to_numpy(bool)
+            if cen.any():
+                ax.plot(g["theta0_ok_deg"][cen], g["theta_dot0_ok_deg_s"][cen], "o", mfc="none", color="tab:green",
+                        ms=5, label="recovers at the bound of the search")
+            tmax = float(r["torque_max_Nm"])
+            if np.isfinite(tmax) and 0 < tmax < G:
+                th_star = float(np.arcsin(tmax / G))
+                th = np.linspace(-fall, fall, 601) * DEG
+                for sign in (1.0, -1.0):
+                    yd = sign * _energy_limit(th_star, G, M, tmax, sign * th)
+                    ax.plot(th / DEG, yd / DEG, ":", color="0.25", lw=1.2,
+                            label=f"limit of any controller with |tau| <= {tmax:.4g} N m" if sign > 0 else None)
+            ax.axvline(fall, color="0.5", lw=0.8)
+            ax.axvline(-fall, color="0.5", lw=0.8)
+            ax.axhline(0, color="0.6", lw=0.6)
+            ax.axvline(0, color="0.6", lw=0.6)
+            if not bool(r["upright_stable"]):
+                head = "upright unstable: no lean is recoverable"
+            elif bool(r["lean_censored_pos"]) and bool(r["lean_censored_neg"]):
+                head = f"from rest: every lean up to the fall angle ({fall:g} deg)"
+            else:
+                side = "pos" if r["lean_ok_pos_deg"] <= r["lean_ok_neg_deg"] else "neg"
+                head = (f"from rest: a lean of {r[f'lean_ok_{side}_deg']:.4g} deg recovers, "
+                        f"{r[f'lean_fail_{side}_deg']:.4g} deg does not")
+            ax.set_title(f"{name} ({r['law']}, {r['actuator']})\n{head}")
+            ax.set_xlabel("initial roll angle theta_0 [deg]")
+            ax.set_ylabel("initial roll rate dtheta/dt_0 [deg/s]")
+            lim = max(float(np.nanmax(np.abs(np.concatenate([g["theta_dot0_ok_deg_s"], fy[np.isfinite(fy)]])))), 1.0)
+            ax.set_ylim(-1.1 * lim, 1.1 * lim)
+            ax.set_xlim(-1.05 * fall, 1.05 * fall)
+            ax.legend(fontsize=7, loc="upper right")
+        for ax in axes.ravel()[n:]:
+            ax.set_visible(False)
+        fig.suptitle(f"Recoverable initial states, straight running ({len(b) // max(n, 1)} rays, bracket <= "
+                     f"{result.resolution_deg:g} deg; grey lines: the fall angle)", fontsize=11)
+    return fig
+
+
+def recover_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
+    return save(recover_figure(result), stem_dir / "recover", formats, register)
