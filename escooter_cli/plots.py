@@ -571,13 +571,29 @@ GAIN_PANELS = (
     ("tau_peak_q95_Nm", 1.0, labels.label("tau_peak", ", 95 % quantile", plain=True), "magma"),
     ("theta_paper_violation_rate", 1.0, "share of runs exceeding the paper's bound [-]", "Reds"),
 )
+#: the linearised loop's stability margins, one map each (escooter_cli.margins)
+MARGIN_PANELS = (
+    ("phase_margin_deg", 1.0, "phase margin [deg]", "viridis"),
+    ("delay_margin_s", 1e-3, "delay margin [ms]", "viridis"),
+    ("gain_margin_nearer_db", 1.0, "gain margin: the smaller of the tolerated gain reduction and increase [dB]",
+     "viridis"),
+)
+
+
+def _with_nearer_gain_margin(t: pd.DataFrame) -> pd.DataFrame:
+    """The smallest change of the loop gain, down or up, that destabilises the upright [dB]."""
+    if "gain_margin_low_db" not in t:
+        return t
+    return t.assign(gain_margin_nearer_db=np.minimum(-t["gain_margin_low_db"].to_numpy(float),
+                                                     t["gain_margin_high_db"].to_numpy(float)))
 
 
 def sweep_gain_figure(result, controller: str):
     """Six K_p x K_d maps for one controller; unstable-upright cells hatched, own gains starred."""
     from matplotlib.patches import Rectangle
 
-    t = result.table[result.table["controller"] == controller]
+    t = _with_nearer_gain_margin(result.table[result.table["controller"] == controller])
+    panels = GAIN_PANELS + tuple(p for p in MARGIN_PANELS if p[0] in t)
     kp, kd = result.axes["kp_Nm_rad"], result.axes["kd_Nms_rad"]
     logx, logy = _is_log(kp), _is_log(kd)
     ex, ey = _edges(kp, logx), _edges(kd, logy)
@@ -589,10 +605,11 @@ def sweep_gain_figure(result, controller: str):
     unstable = np.zeros((kd.size, kp.size), bool)
     unstable[ii, jj] = ~stable
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(2, 3, figsize=(15, 8.6), constrained_layout=True)
-        for ax, (col, scale, label, cmap) in zip(axes.ravel(), GAIN_PANELS):
+        n_rows = int(np.ceil(len(panels) / 3))
+        fig, axes = plt.subplots(n_rows, 3, figsize=(15, 4.3 * n_rows), constrained_layout=True)
+        for ax, (col, scale, label, cmap) in zip(axes.ravel(), panels):
             grid = np.full((kd.size, kp.size), np.nan)
-            grid[ii[stable], jj[stable]] = t[col].to_numpy(float)[stable] / scale
+            grid[ii[stable], jj[stable]] = t[col].to_numpy(float)[stable] / scale  # inf, nan: left blank
             norm = None
             if col == "ratio_measured_paper_q95":
                 from matplotlib.colors import TwoSlopeNorm
@@ -694,13 +711,17 @@ def sweep_gain_line_figure(result, controller: str):
 
 
 def _line_figure(t, col: str, xlabel: str, title: str, own: float | None = None, log: bool = False):
-    """Four panels against one swept value: roll with the bounds, torque (and wheel speed),
-    falls with their interval, and the share of runs exceeding each bound."""
+    """Panels against one swept value: roll with the bounds, torque (and wheel speed), falls
+    with their interval, the share of runs exceeding each bound and, where the table has
+    them, the linearised loop's phase and delay margins and its gain margins."""
     x = t[col].to_numpy()
     stable = t["upright_stable"].to_numpy()
     style = "-o" if x.size > 1 else "o"
+    margins = "phase_margin_deg" in t
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(2, 2, figsize=(12.5, 8), constrained_layout=True)
+        fig, grid = plt.subplots(2, 3 if margins else 2, figsize=(18.5 if margins else 12.5, 8),
+                                 constrained_layout=True)
+        axes = grid[:, :2]
         a = axes[0, 0]
         a.plot(x, t["theta_max_q95_rad"] / DEG, "k" + style, ms=3, label="measured, 95 % quantile")
         a.plot(x, t["theta_max_max_rad"] / DEG, "k:" if x.size > 1 else "kx", lw=1, label="measured, max over runs")
@@ -744,7 +765,9 @@ def _line_figure(t, col: str, xlabel: str, title: str, own: float | None = None,
         d.set_ylabel("share of runs exceeding the bound [-]")
         d.set_title("Violations of the bounds on |theta|")
         d.legend(fontsize=7)
-        for ax in axes.ravel():
+        if margins:
+            _margin_panels(grid[0, 2], grid[1, 2], t, x, style)
+        for ax in grid.ravel():
             ax.set_xlabel(xlabel)
             if log:
                 ax.set_xscale("log")
@@ -761,6 +784,36 @@ def _line_figure(t, col: str, xlabel: str, title: str, own: float | None = None,
                                 alpha=0.25, lw=0, hatch="///")
         fig.suptitle(title + ("; dashed: the scenario's gain" if own is not None else ""), fontsize=11)
     return fig
+
+
+def _margin_panels(e, f, t, x, style) -> None:
+    """Phase margin (and delay margin on a second axis) and the two gain margins against the
+    swept value; no upper gain bound is marked at the top of its panel."""
+    e.plot(x, t["phase_margin_deg"], style, ms=3, color="tab:blue", label="phase margin")
+    e.set_ylabel("phase margin [deg]", color="tab:blue")
+    e.set_title("Stability margins of the linearised loop")
+    e2 = e.twinx()
+    e2.plot(x, t["delay_margin_s"] * 1e3, "-s" if x.size > 1 else "s", ms=3, color="tab:purple",
+            label="delay margin")
+    e2.set_ylabel("delay margin [ms]", color="tab:purple")
+    e.legend(fontsize=7, loc="upper left")
+    e2.legend(fontsize=7, loc="upper right")
+    low = t["gain_margin_low_db"].to_numpy(float)
+    high = t["gain_margin_high_db"].to_numpy(float)
+    f.plot(x, low, style, ms=3, color="tab:orange", label="gain reduction tolerated (lower margin)")
+    fin = np.isfinite(high)
+    f.plot(x[fin], high[fin], "-^" if x.size > 1 else "^", ms=3, color="tab:brown",
+           label="gain increase tolerated (upper margin)")
+    if (~fin & np.isfinite(low)).any():
+        f.plot(x[~fin & np.isfinite(low)], np.ones((~fin & np.isfinite(low)).sum()), "^", ms=6, color="tab:brown",
+               mfc="none", transform=f.get_xaxis_transform(), clip_on=False)
+        f.text(0.01, 0.02, "open triangles at the top: no upper gain bound (any increase is tolerated)",
+               transform=f.transAxes,
+               fontsize=7, color="tab:brown")
+    f.axhline(0.0, color="0.4", lw=0.8)
+    f.set_ylabel("gain margin [dB]")
+    f.set_title("Gain margins (the loop stays stable between them)")
+    f.legend(fontsize=7, loc="upper right")
 
 
 def sweep_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:

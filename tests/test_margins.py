@@ -346,3 +346,27 @@ def test_summary_has_the_margins_and_they_agree_with_the_loop_as_implemented():
         assert math.isnan(s.loc[name, "phase_margin_deg"]) and "unstable" in s.loc[name, "margins_note"]
     assert "stable for loop-gain factors" in s.loc["SLOW", "margins_note"]
     assert s["margins_note"].loc[["PD", "SAMPLED"]].eq("").all()
+
+
+def test_sweeps_carry_the_margins_and_draw_them():
+    from escooter_cli import plots
+    from escooter_cli.sweep import sweep_gains
+
+    d = {"duration": 2.0, "inputs": {"path": {"type": "straight"}, "speed": {"type": "constant", "speed": 2.0}},
+         "initial": {"roll_deg": 1.0}, "analysis": {"settle_time": 0.5},
+         "controllers": [{"name": "S", "law": "pd", "kp": 300.0, "kd": 80.0, "control_rate_hz": 100.0}]}
+    sc = scenario_from_dict(d)
+    r = sweep_gains(sc, np.array([200.0, 400.0]), np.array([40.0, 80.0]))
+    t = r.table
+    for c in mg.COLUMNS:
+        assert c in t.columns
+    for _, row in t.iterrows():  # each point's margins are those of its own loop
+        own = simulate(scenario_from_dict({**d, "controllers": [{**d["controllers"][0], "kp": row["kp_Nm_rad"],
+                                                                 "kd": row["kd_Nms_rad"]}]})).summary.iloc[0]
+        for c in ("phase_margin_deg", "gain_margin_high_db", "delay_margin_s"):
+            assert row[c] == own[c]
+    titles = [ax.get_title() for ax in plots.sweep_gain_figure(r, "S").axes]
+    assert "phase margin [deg]" in titles and "delay margin [ms]" in titles
+    line = sweep_gains(sc, np.array([200.0, 400.0]), np.array([80.0]))
+    titles = [ax.get_title() for ax in plots.sweep_gain_line_figure(line, "S").axes]
+    assert "Stability margins of the linearised loop" in titles
