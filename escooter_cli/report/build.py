@@ -20,6 +20,7 @@ from .md_render import render_md
 from .montecarlo import _glance_mc, montecarlo_section
 from .provenance import provenance_table
 from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
+from .recover import recover_glance, recover_section
 from .stability import stability_glance, stability_scenario, stability_section
 from .sweep import _glance_sweep, _sweep_axis, sweep_section
 from .writing import _check_out, _check_out_of_studies, _commit
@@ -43,7 +44,7 @@ def other_tables(st: Study, limit: int = 40) -> list[Table]:
 
 
 KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep",
-              "stability": "free-steer stability"}
+              "stability": "free-steer stability", "recover": "recoverable lean"}
 
 
 def study_section(st: Study, idx: int, b: Builder) -> None:
@@ -60,7 +61,8 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
         b.add(Bullets(alert, cls="alert"))
     glance = (_glance_det(st) if st.kind == "deterministic" else
               _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else
-              stability_glance(st) if st.kind == "stability" else _glance_sweep(st))
+              stability_glance(st) if st.kind == "stability" else
+              recover_glance(st) if st.kind == "recover" else _glance_sweep(st))
     b.add(Bullets(glance, cls="glance"))
     b.heading(3, "Scenario", f"{a}-scenario")
     if st.scenario is not None and st.kind == "stability":
@@ -72,6 +74,9 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
             b.add(*uncertainty_blocks(st.scenario, st.manifest))
         if st.kind == "sweep":
             b.add(P("The sweep changes the swept values of this scenario; all else is as listed."))
+        if st.kind == "recover":
+            b.add(P("As run: straight running (no steering), each run from its own initial state; all else is as "
+                    "listed."))
     if st.kind == "deterministic":
         deterministic_section(st, idx, b)
     elif st.kind == "montecarlo":
@@ -79,6 +84,8 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
         deterministic_section(st, idx, b, nominal=True)
     elif st.kind == "stability":
         stability_section(st, idx, b)
+    elif st.kind == "recover":
+        recover_section(st, idx, b)
     else:
         sweep_section(st, idx, b)
     others = other_tables(st)

@@ -95,11 +95,43 @@ def _poles_cell(r: pd.Series) -> Cell:
     return Cell([_poles(r)] + ([Br(), f"z: {z}"] if z else []), num=True)
 
 
+def _db(v) -> str:
+    x = _float(v)
+    if x is None or math.isnan(x):
+        return DASH
+    if math.isinf(x):
+        return "+∞" if x > 0 else "−∞"
+    return ("+" if x > 0 else "") + fnum(x, 3)
+
+
+def _margins_cell(r: pd.Series) -> Cell:
+    """The linearised loop's margins (margins columns of summary.csv): the gain factors the
+    upright tolerates (down, up) in dB, the phase margin at the crossover, the delay margin."""
+    pm = _float(r.get("phase_margin_deg"))
+    note = str(r.get("margins_note", "") or "").strip()
+    if note == "nan":
+        note = ""
+    if pm is None or math.isnan(pm):
+        if _float(r.get("delay_margin_s")) is None or math.isnan(_float(r.get("delay_margin_s"))):
+            return cell(note or DASH, "na")
+    parts: list[Inline] = [f"gain {_db(r.get('gain_margin_low_db'))} to {_db(r.get('gain_margin_high_db'))} dB"]
+    if pm is not None and not math.isnan(pm):
+        parts += [Br(), f"phase {fnum(pm, 3)}° at {fnum(r.get('crossover_rad_s'), 3)} rad/s"]
+    dm = _float(r.get("delay_margin_s"))
+    if dm is not None and not math.isnan(dm):
+        parts += [Br(), f"delay {fnum(1e3 * dm, 3)} ms" if math.isfinite(dm) else "delay: any"]
+    if note:
+        parts += [Br(), note]
+    return Cell(parts, num=True)
+
+
 def summary_table(st: Study, nominal: bool) -> Table:
     s = st.tables["summary.csv"]
     status = status_words(s)
+    margins = "phase_margin_deg" in s.columns
     heads = ["controller", "status", "K_p, K_d\n[N m/rad,\nN m s/rad]", labels.label("k_eff", sep="\n")] + [
-        "ζ\n[-]", "poles\n[1/s]", "upright", "settle\ntime [s]", labels.label("theta_max", sep="\n"), "at t\n[s]",
+        "ζ\n[-]", "poles\n[1/s]", "upright"] + (["stability\nmargins"] if margins else []) + [
+        "settle\ntime [s]", labels.label("theta_max", sep="\n"), "at t\n[s]",
         labels.label("theta_dot_max", sep="\n"), labels.label("tau_peak", sep="\n"), labels.label("tau_rms", sep="\n")]
     rows = []
     h = _float((st.scenario or {}).get("time_step"))
@@ -115,7 +147,8 @@ def summary_table(st: Study, nominal: bool) -> Table:
             _status_cell(r, status[i], h),
             cell(f"{fnum(r.get('kp_Nm_rad'))}, {fnum(r.get('kd_Nms_rad'))}", num=True),
             cell(fnum(r.get("k_eff_Nm_rad")), num=True), cell(fnum(r.get("damping_ratio"), 3), num=True),
-            _poles_cell(r), _upright_cell(r), cell(fnum(r.get("settle_time_s"), 3), num=True),
+            _poles_cell(r), _upright_cell(r), *([_margins_cell(r)] if margins else []),
+            cell(fnum(r.get("settle_time_s"), 3), num=True),
             measured(fdeg(r.get("theta_max_rad"))), measured(fnum(r.get("theta_max_time_s"))),
             measured(fdeg(r.get("theta_dot_max_rad_s"))), measured(fnum(r.get("tau_peak_Nm"))),
             measured(fnum(r.get("tau_rms_Nm"))),
@@ -125,6 +158,12 @@ def summary_table(st: Study, nominal: bool) -> Table:
               "M θ̈ + K_d θ̇ + K_eff θ = d (G = m g h, Ĝ the controller's estimate of it for FL-PD, 0 for PD); "
               "ζ its damping ratio. Peaks of |θ| and |dθ/dt| are taken after the settle time; peak and RMS "
               "torque over the whole run."]]
+    if margins:
+        notes.append(["Stability margins of the linearised loop opened at the actuator input (with the lag, the "
+                      "sampling and the delay; README, \u201cStability margins\u201d): the upright stays stable while "
+                      "the whole loop gain changes by a factor between the two gain margins (the lower one below 0 dB "
+                      "because the scooter alone is unstable; +∞: no upper bound); the phase margin at the gain "
+                      "crossover; the extra sensing delay the loop tolerates."])
     if (status == NOT_COMPUTED).any():
         notes.append([Strong("NOT COMPUTED"), ": the state became non-finite (a numerical failure, not a fall); "
                       "such a run has no measured peaks (—) and its bounds are not computed. The loop columns come "

@@ -46,7 +46,7 @@ class Image:
 class Study:
     path: Path
     manifest: dict
-    kind: str  # deterministic | montecarlo | sweep | stability
+    kind: str  # deterministic | montecarlo | sweep | stability | recover
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     scenario: dict | None = None
     texts: dict[str, str] = field(default_factory=dict)
@@ -77,6 +77,10 @@ REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
     "rare_levels.csv": ("controller", "event", "level", "threshold", "probability"),
     "eigenvalues.csv": ("speed_m_s", "mode", "real_1_s", "imag_rad_s", "stable"),
     "stability_summary.csv": ("quantity", "value"),
+    "recover.csv": ("controller", "direction_deg", "radius_ok_deg", "radius_fail_deg", "theta0_ok_deg",
+                    "theta_dot0_ok_deg_s", "censored"),
+    "recover_summary.csv": ("controller", "upright_stable", "lean_ok_pos_deg", "lean_fail_pos_deg", "lean_ok_neg_deg",
+                            "lean_fail_neg_deg", "rate_ok_pos_deg_s", "rate_ok_neg_deg_s", "resolution_deg"),
 }
 
 
@@ -92,11 +96,14 @@ NUMERIC_COLUMNS: dict[str, tuple[str, ...]] = {
     "rare_levels.csv": ("level", "threshold", "probability"),
     "eigenvalues.csv": ("speed_m_s", "real_1_s", "imag_rad_s"),
     "stability_summary.csv": ("value",),
+    "recover.csv": ("direction_deg", "radius_ok_deg", "radius_fail_deg", "theta0_ok_deg", "theta_dot0_ok_deg_s"),
+    "recover_summary.csv": ("lean_ok_pos_deg", "lean_fail_pos_deg", "lean_ok_neg_deg", "lean_fail_neg_deg",
+                            "rate_ok_pos_deg_s", "rate_ok_neg_deg_s", "resolution_deg"),
 }
 
 
 NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.csv", "rare_events.csv",
-            "rare_levels.csv", "eigenvalues.csv", "stability_summary.csv"}
+            "rare_levels.csv", "eigenvalues.csv", "stability_summary.csv", "recover.csv", "recover_summary.csv"}
 
 
 TABLES = {
@@ -104,10 +111,11 @@ TABLES = {
     "montecarlo": ("summary.csv", "bounds.csv", "warnings.csv", "mc_summary.csv", "sensitivity.csv", "runs.csv"),
     "sweep": ("sweep.csv", "recommended.csv"),
     "stability": ("eigenvalues.csv", "stability_summary.csv"),
+    "recover": ("recover.csv", "recover_summary.csv"),
 }
 
 
-NOTES = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt"}
+NOTES = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt", "recover": "recover_notes.txt"}
 
 
 SKIP_TABLES = {"timeseries.csv"}  # large; its content is in the figures
@@ -171,7 +179,7 @@ def _check_manifest_fields(p: Path, m: dict) -> None:
         if twice:
             raise _fail(p, f"controllers names {twice[0]!r} twice")
     for key, least in (("runs", 1), ("reservoir_runs", 0), ("workers", 1), ("sobol_base_runs", 1),
-                       ("rare_event_runs", 0)):
+                       ("rare_event_runs", 0), ("directions", 4), ("rounds", 1)):
         v = m.get(key)
         if v is not None and (not _is_int(v) or v < least):
             raise _fail(p, f"{key} is {_short(v)}, not a whole number of at least {least}")
@@ -183,7 +191,8 @@ def _check_manifest_fields(p: Path, m: dict) -> None:
         v = m.get(key)
         if v is not None and not isinstance(v, str):
             raise _fail(p, f"{key} is {_short(v)}, not a text")
-    for key in ("wall_time_s", "simulation_wall_time_s", "weave_speed_m_s", "capsize_speed_m_s"):
+    for key in ("wall_time_s", "simulation_wall_time_s", "weave_speed_m_s", "capsize_speed_m_s", "resolution_deg",
+                "tolerance_deg"):
         v = m.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             raise _fail(p, f"{key} is {_short(v)}, not a number")
@@ -221,8 +230,10 @@ def _study_kind(d: Path, m: dict) -> str:
         return "sweep"
     if kind == "stability":
         return "stability"
+    if kind == "recover":
+        return "recover"
     raise _fail(d / MANIFEST, f"kind {kind!r}, mode {mode!r}: not a study this escooter can report "
-                              f"(simulate, deterministic or Monte Carlo, sweep and stability)")
+                              f"(simulate, deterministic or Monte Carlo, sweep, stability and recover)")
 
 
 def _check_csv_shape(p: Path, text: str) -> None:
@@ -541,6 +552,16 @@ def _check_rows(st: Study) -> None:
         _check_rare_events(st, names)
     if st.kind == "stability":
         _check_stability(st)
+    if st.kind == "recover":
+        names = m.get("controllers") or list(dict.fromkeys(st.tables["recover_summary.csv"]["controller"]))
+        _complete(st, "recover_summary.csv", names, (), [()], "controllers")
+        n_dir = m.get("directions")
+        if n_dir:
+            _complete(st, "recover.csv", names, ("direction_deg",),
+                      # as escooter_cli.recover writes them (to 9 decimals) and the CSV keeps them (10 digits)
+                      [(float(f"{round(i * (2.0 * math.pi / n_dir) / (math.pi / 180.0), 9):.10g}"),)
+                       for i in range(n_dir)],
+                      f"{n_dir} rays 0 to {360.0 * (n_dir - 1) / n_dir:g} deg of the {n_dir} directions in {MANIFEST}")
     if st.kind == "sweep":
         names = m.get("controllers") or list(dict.fromkeys(st.tables["sweep.csv"]["controller"]))
         axes = m.get("axes")

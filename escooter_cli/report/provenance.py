@@ -13,7 +13,8 @@ from .loading import Study
 KNOWN_MANIFEST = {"tool", "format_version", "kind", "mode", "tool_version", "command", "created_utc", "wall_time_s",
                   "versions", "platform", "scenario_file", "scenario_sha256", "runs", "seed", "plan", "workers",
                   "simulation_wall_time_s", "reservoir_runs", "sweep_kind", "key", "axes", "controllers", "files",
-                  "sobol_base_runs", "rare_event_runs", "plant", "speeds", "weave_speed_m_s", "capsize_speed_m_s"}
+                  "sobol_base_runs", "rare_event_runs", "plant", "speeds", "weave_speed_m_s", "capsize_speed_m_s",
+                  "directions", "resolution_deg", "tolerance_deg", "rounds"}
 
 
 PLANS = {"random": "random", "latin_hypercube": "Latin hypercube", "sobol": "scrambled Sobol sequence",
@@ -58,6 +59,10 @@ def provenance_table(st: Study) -> Table:
         if k in m:
             rows.append(row(words, f"{fnum(m.get(k), 8)} m/s" if fnum(m.get(k)) != DASH else
                         "none in the speed range"))
+    if st.kind == "recover":
+        rows.append(row("bisection", f"{fint(m.get('directions'))} rays, {fint(m.get('rounds'))} rounds, brackets at "
+                                     f"most {fnum(m.get('resolution_deg'))} deg; settled within "
+                                     f"{fnum(m.get('tolerance_deg'))} deg"))
     if "reservoir_runs" in m:
         rows.append(row("runs stored for the envelope figure", fint(m.get("reservoir_runs"))))
     if "workers" in m:
