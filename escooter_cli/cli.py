@@ -987,7 +987,7 @@ def recover(
         with _open_output(target, force) as od:  # checked and locked before the runs
             executor = make_executor(workers)
             with numerical_warnings() as numeric:
-                result = _run_with_progress(executor, "bisection rounds", None, lambda progress: recoverable_region(
+                result = _run_with_progress(executor, "batches of runs", None, lambda progress: recoverable_region(
                     sc, controller, resolution_deg, directions, duration, tolerance_deg, max_rate_deg_s, executor,
                     chunk_size, progress))
             result.notes += numeric
@@ -1003,7 +1003,8 @@ def recover(
                 rounds=result.rounds, runs=result.runs, workers=result.workers,
                 simulation_wall_time_s=round(result.wall_time_s, 3)))
         print_recover(result)
-        out_console.print(f"{result.runs} runs in {result.rounds} bisection rounds ({result.wall_time_s:.1f} s on "
+        out_console.print(f"{result.runs} runs in {result.rounds + 2} batches (the bound, {result.rounds} bisection rounds, "
+                          f"the interior check; {result.wall_time_s:.1f} s on "
                           f"{result.workers} worker(s)); wrote {target}/ (recover.csv, recover_summary.csv, "
                           f"{', '.join(f'recover.{f}' for f in formats)}, recover_notes.txt, scenario.resolved.yaml, "
                           f"manifest.json)", markup=False)
