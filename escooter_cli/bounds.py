@@ -47,7 +47,7 @@ def l1_norm_position(M, D, K):
     .. math:: \\|h\\|_1 = 1/K \\ (\\zeta \\ge 1), \\quad
               \\coth\\left(\\frac{\\pi\\zeta}{2\\sqrt{1-\\zeta^2}}\\right) / K \\ (\\zeta < 1),
 
-    zeta = D / (2 sqrt(K M)) (MODEL.md). [s^2 / kg m^2 * ... = rad / (N m)]
+    zeta = D / (2 sqrt(K M)) (docs/model.md, section 5.2). [s^2 / kg m^2 * ... = rad / (N m)]
     """
     M, D, K = _arr(M, D, K)
     zeta = D / (2.0 * np.sqrt(K * M))
@@ -77,7 +77,8 @@ def l1_norm_rate(M, D, K):
     beta = np.arctan2(w, sigma)
     val_u = 2.0 * np.exp(-sigma * beta / w) / (M * wn * (1.0 - np.exp(-sigma * np.pi / w)))
     # overdamped: h = (e^{p1 t} - e^{p2 t}) / (M (p1 - p2)), maximum at ln(p2/p1) / (p1 - p2)
-    rd = np.sqrt(np.where(over, disc, 1.0))
+    # (elsewhere rd = D/2 keeps both poles negative, so the unused branch stays finite)
+    rd = np.sqrt(np.where(over, disc, 0.25 * D * D))
     p1 = (-D + rd) / (2.0 * M)
     p2 = (-D - rd) / (2.0 * M)
     ts = np.log(p2 / p1) / (p1 - p2)

@@ -14,6 +14,7 @@ import numpy as np
 
 from . import engine
 from .engine import P
+from .errors import ScenarioError
 
 NOISE_KEY = 1  # spawn-key prefix of the per-run noise streams (see uncertainty.py)
 
@@ -133,6 +134,8 @@ def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk_size
                tag: int = 0, run_ids: np.ndarray | None = None) -> list[Task]:
     """The chunks of a batch: chunk_size runs each, or automatic (from the runs and the
     workers); each with the reservoir runs it holds."""
+    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1):
+        raise ScenarioError([("--chunk-size", f"must be a whole number of runs >= 1, got {chunk_size}")])
     runs = params.shape[1]
     chunk = int(chunk_size or default_chunk_size(runs, getattr(executor, "workers", 1)))
     tasks = []

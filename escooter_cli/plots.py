@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import Callable
 
@@ -11,6 +12,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+
+from . import labels  # noqa: E402
+from .pareto import pareto_front  # noqa: E402
 
 DEG = np.pi / 180.0
 STYLE = {
@@ -42,10 +46,26 @@ def save(fig, path_stem: Path, formats=("png",), register: Callable[[str], Path]
     return names
 
 
+def _controller_names(result) -> list[str]:
+    """Every controller of a result, in scenario order, whether or not it has samples (a run
+    that fell at t = 0 has none)."""
+    return [c.name for c in result.scenario.controllers]
+
+
+def _no_samples_label(result, name: str) -> str:
+    """Legend text for a controller without samples: why there is nothing to draw."""
+    s = result.summary.set_index("controller")
+    if name in s.index and s.loc[name].get("status") == "not computed":
+        return f"{name}: not computed (non-finite state), nothing to draw"
+    if name in s.index and bool(s.loc[name, "fallen"]):
+        return f"{name}: fell at t = {s.loc[name, 'fall_time_s']:.3g} s, no samples"
+    return f"{name}: no samples"
+
+
 def inputs_figure(result):
     """The paper's Fig. 2: path with the travelled trajectory, speed and steering angle."""
     ts = result.timeseries
-    names = list(dict.fromkeys(ts["controller"]))
+    names = _controller_names(result)
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
         fig = plt.figure(figsize=(10, 6.2))
@@ -70,12 +90,19 @@ def inputs_figure(result):
         ax_p.set_ylabel("y [m]")
         ax_p.set_title("(a) path and travelled trajectory")
         ax_p.legend(loc="best")
-        first = ts[ts["controller"] == names[0]]
-        ax_v.plot(first["time_s"], first["v_m_s"], color="k", lw=1.3)
+        with_samples = [n for n in names if (ts["controller"] == n).any()]
+        if with_samples:
+            first = ts[ts["controller"] == with_samples[0]]
+            ax_v.plot(first["time_s"], first["v_m_s"], color="k", lw=1.3)
+        else:
+            for ax in (ax_v, ax_d):
+                ax.set_xlim(0, result.scenario.duration)
+                ax.text(0.5, 0.5, "no samples: every run ended at t = 0", transform=ax.transAxes, ha="center",
+                        va="center", fontsize=9, color="0.3")
         ax_v.set_ylabel("speed v [m/s]")
         ax_v.set_title("(b) speed and steering angle commanded by the planner")
         seen = {}
-        for n in names:
+        for n in with_samples:
             d = ts[ts["controller"] == n]
             key = tuple(np.round(d["delta_rad"].to_numpy()[::50], 12))
             if key in seen:
@@ -129,7 +156,7 @@ def _bound_lines(ax, bounds: pd.DataFrame | None, controller: str, quantity: str
 def response_figure(result, column: str, ylabel: str, scale: float, title: str, quantity: str | None = None):
     """One quantity over time for all controllers; bound lines for theta and theta_dot."""
     ts = result.timeseries
-    names = list(dict.fromkeys(ts["controller"]))
+    names = _controller_names(result)
     colors = controller_colors(names)
     bounds = getattr(result, "bounds", None)
     summary = result.summary.set_index("controller")
@@ -139,6 +166,9 @@ def response_figure(result, column: str, ylabel: str, scale: float, title: str, 
         drawn: dict[bytes, str] = {}
         for n in names:
             d = ts[ts["controller"] == n]
+            if d.empty:  # a run that ended at once: say so in the legend, draw nothing
+                ax.plot([], [], lw=1.2, ls=":", color=colors[n], label=_no_samples_label(result, n))
+                continue
             y = d[column].to_numpy()
             same = drawn.get(y.tobytes())
             if same is not None:  # identical trajectory (PD ignores model errors): say so, draw once
@@ -258,9 +288,14 @@ def mc_envelope_figure(mc):
     return fig
 
 
+def _computed_runs(runs: pd.DataFrame) -> pd.DataFrame:
+    """The runs that are results: those not computed (non-finite states) are left out."""
+    return runs[runs["status"] != "not computed"] if "status" in runs else runs
+
+
 def mc_ecdf_figure(mc):
     """ECDF of measured max |theta| per controller, with ECDFs of the per-run bounds."""
-    runs = mc.runs
+    runs = _computed_runs(mc.runs)
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
@@ -274,7 +309,7 @@ def mc_ecdf_figure(mc):
                 if x.size:
                     ax.step(x, np.arange(1, x.size + 1) / x.size, where="post", color=colors[n], ls=ls, lw=1.2,
                             label=f"{n} {label}")
-        ax.set_xlabel("max |theta| after the settle time [deg]")
+        ax.set_xlabel(labels.label("theta_max", " after the settle time", plain=True))
         ax.set_ylabel("fraction of runs [-]")
         ax.set_title(f"ECDF over {mc.design.runs} runs: measured peak (solid), per-run paper (dashed) and tight "
                      f"(dotted) bounds")
@@ -306,7 +341,7 @@ def mc_scatter_figure(mc):
             ax.set_xlim(0, hi * 1.05)
             ax.set_ylim(0, hi * 1.05)
             ax.set_xlabel(f"{title} bound (incl. free response) [deg]")
-            ax.set_ylabel("measured max |theta| [deg]")
+            ax.set_ylabel("measured " + labels.label("theta_max", plain=True))
             ax.set_title(f"{title}: {n_viol} violation(s)")
         axes[0].legend(loc="upper left", fontsize=7)
         fig.suptitle(f"Measured peak against bound, one point per run and controller ({mc.design.runs} runs)",
@@ -319,7 +354,7 @@ def mc_convergence_figure(mc):
     """Running mean of max |theta| and running violation / fall probabilities with 95 % bands."""
     from .stats import Z95, wilson_interval
 
-    runs = mc.runs
+    runs = _computed_runs(mc.runs)
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
@@ -344,7 +379,7 @@ def mc_convergence_figure(mc):
         for ax in (a1, a2):
             ax.set_xscale("log")
             ax.set_xlabel("number of runs [-]")
-        a1.set_ylabel("running mean of max |theta| [deg]")
+        a1.set_ylabel("running mean of " + labels.label("theta_max", plain=True))
         a1.set_title("Running mean with 95 % interval (s / sqrt n)")
         a2.set_ylabel("running probability [-]")
         a2.set_title("Running probabilities with 95 % Wilson intervals")
@@ -364,7 +399,9 @@ def mc_sensitivity_figure(mc):
         n_in = max(sens.groupby("controller")["input"].nunique())
         fig, axes = plt.subplots(len(names), 2, figsize=(12, 0.45 * n_in * len(names) + 1.6), squeeze=False)
         for row, n in zip(axes, names):
-            for ax, out, label in zip(row, ("theta_max_rad", "tau_peak_Nm"), ("max |theta|", "peak |tau|")):
+            for ax, out, label in zip(row, ("theta_max_rad", "tau_peak_Nm"),
+                                         (labels.label("theta_max", plain=True, unit=False),
+                                          labels.label("tau_peak", plain=True, unit=False))):
                 s = sens[(sens["controller"] == n) & (sens["output"] == out)].copy()
                 s = s.assign(order=s["spearman"].abs().fillna(0)).sort_values("order")
                 y = np.arange(len(s))
@@ -384,11 +421,119 @@ def mc_sensitivity_figure(mc):
     return fig
 
 
+SOBOL_OUTPUTS = (("theta_max_rad", "max |theta|"), ("theta_dot_max_rad_s", "max |theta_dot|"),
+                 ("tau_peak_Nm", "peak |tau|"), ("fallen", "fall indicator"))
+
+
+def mc_sobol_figure(mc):
+    """First-order (S1) and total (ST) Sobol indices with their 95 % intervals, per
+    controller and output; estimates below 0 drawn as estimated, hatched."""
+    sens = mc.sensitivity
+    if "S1" not in sens.columns:
+        return None
+    names = [c.name for c in mc.scenario.controllers if c.name in set(sens["controller"])]
+    if not names:
+        return None
+    n_in = int(sens.groupby("controller")["input"].nunique().max())
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(len(names), len(SOBOL_OUTPUTS), figsize=(16, (0.5 * n_in + 1.3) * len(names) + 1.0),
+                                 squeeze=False, sharey="row")
+        negative = False
+        for row, n in zip(axes, names):
+            g = sens[sens["controller"] == n]
+            inputs = list(dict.fromkeys(g["input"]))
+            y = np.arange(len(inputs))[::-1]
+            for ax, (out, label) in zip(row, SOBOL_OUTPUTS):
+                s = g[g["output"] == out].set_index("input").reindex(inputs)
+                ax.set_title(f"{n}: {label}")
+                ax.axvline(0, color="k", lw=0.6)
+                if s["S1"].isna().all():
+                    note = str(s["sobol_note"].dropna().iloc[0]) if s["sobol_note"].notna().any() else "not computed"
+                    ax.text(0.5, 0.5, textwrap.fill(note, 34), transform=ax.transAxes, ha="center", va="center",
+                            fontsize=8)
+                    ax.set_xlim(-0.1, 1.05)
+                else:
+                    for off, col, colour, lab in ((0.18, "S1", "tab:blue", "S1 (first order)"),
+                                                  (-0.18, "ST", "tab:orange", "ST (total)")):
+                        v = s[col].to_numpy(float)
+                        lo, hi = s[f"{col}_low"].to_numpy(float), s[f"{col}_high"].to_numpy(float)
+                        err = np.vstack([np.maximum(v - lo, 0.0), np.maximum(hi - v, 0.0)])
+                        bars = ax.barh(y + off, v, height=0.34, xerr=err, color=colour, alpha=0.8, capsize=2,
+                                       label=lab, error_kw={"lw": 0.8})
+                        for b, val in zip(bars, v):
+                            if val < 0:
+                                b.set_hatch("////")
+                                b.set_edgecolor("k")
+                                negative = True
+                    lo = float(np.nanmin(s[["S1_low", "ST_low"]].to_numpy(float)))
+                    hi = float(np.nanmax(s[["S1_high", "ST_high"]].to_numpy(float)))
+                    ax.set_xlim(min(-0.05, lo - 0.03), max(1.0, hi + 0.03))
+                ax.set_xlabel("Sobol index [-]")
+                ax.set_yticks(y, [lab.replace(f"controllers.{n}.", "") for lab in inputs], fontsize=7)
+            row[0].legend(loc="lower right", fontsize=7)
+        runs = mc.design.runs
+        base = mc.design.saltelli.base_runs if mc.design.saltelli is not None else runs
+        title = (f"Sobol indices from {base} base samples ({runs} runs); bars: BCa bootstrap 95 % intervals; "
+                 f"a fall enters max |theta| at the fall angle")
+        if negative:
+            title += "\nhatched: estimated below 0, shown as estimated (an effect too small to resolve)"
+        fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+    return fig
+
+
+def rare_event_figure(rare):
+    """P(metric > b) at every level of each subset simulation, the estimate and its 95 %
+    interval at the event's threshold; one panel per event."""
+    lev, tab = rare.levels, rare.table
+    if tab.empty:
+        return None
+    events = list(dict.fromkeys(tab["event"]))
+    names = list(dict.fromkeys(tab["controller"]))
+    colors = controller_colors([c.name for c in rare.scenario.controllers])
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(1, len(events), figsize=(5.6 * len(events), 4.4), squeeze=False)
+        for ax, ev in zip(axes[0], events):
+            for n in names:
+                g = lev[(lev["controller"] == n) & (lev["event"] == ev)].sort_values("level")
+                r = tab[(tab["controller"] == n) & (tab["event"] == ev)].iloc[0]
+                inter = g[~g["final"].astype(bool)]
+                ax.plot(inter["threshold"], inter["probability"], "o-", color=colors[n], ms=4, lw=1.0,
+                        label=f"{n}: levels")
+                if r["resolved"]:
+                    p = r["probability"]
+                    ax.errorbar([r["threshold"]], [p], yerr=[[p - r["ci_low"]], [r["ci_high"] - p]], fmt="s",
+                                color=colors[n], capsize=4, ms=6,
+                                label=f"{n}: P = {p:.3g} [{r['ci_low']:.3g}, {r['ci_high']:.3g}]")
+                    if len(inter):
+                        ax.plot([inter["threshold"].iloc[-1], r["threshold"]], [inter["probability"].iloc[-1], p],
+                                ":", color=colors[n], lw=1.0)
+                else:
+                    ax.plot([r["threshold"]], [r["probability_below"]], "v", color=colors[n], ms=8,
+                            label=f"{n}: P < {r['probability_below']:.3g} (not resolved)")
+                ax.axvline(r["threshold"], color="0.4", lw=0.8, ls="--")
+            ax.set_yscale("log")
+            ax.set_xlabel(str(lev[lev["event"] == ev]["quantity"].iloc[0]))
+            ax.set_ylabel("probability of exceeding [-]")
+            ax.set_title(f"P({ev})", fontsize=9)
+            ax.legend(fontsize=7, loc="lower left")
+        per = int(tab["runs_per_level"].iloc[0])
+        fig.suptitle(f"Subset simulation, {per} runs per level: each level's threshold and P(metric > it); "
+                     f"dashed: the event's threshold", fontsize=10)
+        fig.tight_layout()
+    return fig
+
+
+def rare_figures(rare, stem_dir: Path, formats=("png",), register=None) -> list[str]:
+    fig = rare_event_figure(rare)
+    return save(fig, stem_dir / "rare_events", formats, register) if fig is not None else []
+
+
 def montecarlo_figures(mc, stem_dir: Path, formats=("png",), register=None) -> list[str]:
     files = simulation_figures(mc.nominal, stem_dir, formats, register)
     for name, make in (("mc_envelope", mc_envelope_figure), ("mc_max_roll_ecdf", mc_ecdf_figure),
                        ("mc_measured_vs_bound", mc_scatter_figure), ("mc_convergence", mc_convergence_figure),
-                       ("mc_sensitivity", mc_sensitivity_figure)):
+                       ("mc_sensitivity", mc_sensitivity_figure), ("mc_sobol", mc_sobol_figure)):
         fig = make(mc)
         if fig is not None:
             files += save(fig, stem_dir / name, formats, register)
@@ -419,20 +564,36 @@ def _is_log(v: np.ndarray) -> bool:
 
 
 GAIN_PANELS = (
-    ("theta_max_q95_rad", DEG, "measured max |theta|, 95 % quantile [deg]", "viridis"),
+    ("theta_max_q95_rad", DEG, "measured " + labels.label("theta_max", ", 95 % quantile", plain=True), "viridis"),
     ("theta_paper_bound_q95_rad", DEG, "paper's |theta|max (Theorem 1) [deg]", "viridis"),
     ("theta_tight_bound_q95_rad", DEG, "tight bound on |theta| [deg]", "viridis"),
     ("ratio_measured_paper_q95", 1.0, "measured / paper bound, 95 % quantile [-]", "coolwarm"),
-    ("tau_peak_q95_Nm", 1.0, "peak |tau|, 95 % quantile [N m]", "magma"),
+    ("tau_peak_q95_Nm", 1.0, labels.label("tau_peak", ", 95 % quantile", plain=True), "magma"),
     ("theta_paper_violation_rate", 1.0, "share of runs exceeding the paper's bound [-]", "Reds"),
 )
+#: the linearised loop's stability margins, one map each (escooter_cli.margins)
+MARGIN_PANELS = (
+    ("phase_margin_deg", 1.0, "phase margin [deg]", "viridis"),
+    ("delay_margin_s", 1e-3, "delay margin [ms]", "viridis"),
+    ("gain_margin_nearer_db", 1.0, "gain margin: the smaller of the tolerated gain reduction and increase [dB]",
+     "viridis"),
+)
+
+
+def _with_nearer_gain_margin(t: pd.DataFrame) -> pd.DataFrame:
+    """The smallest change of the loop gain, down or up, that destabilises the upright [dB]."""
+    if "gain_margin_low_db" not in t:
+        return t
+    return t.assign(gain_margin_nearer_db=np.minimum(-t["gain_margin_low_db"].to_numpy(float),
+                                                     t["gain_margin_high_db"].to_numpy(float)))
 
 
 def sweep_gain_figure(result, controller: str):
     """Six K_p x K_d maps for one controller; unstable-upright cells hatched, own gains starred."""
     from matplotlib.patches import Rectangle
 
-    t = result.table[result.table["controller"] == controller]
+    t = _with_nearer_gain_margin(result.table[result.table["controller"] == controller])
+    panels = GAIN_PANELS + tuple(p for p in MARGIN_PANELS if p[0] in t)
     kp, kd = result.axes["kp_Nm_rad"], result.axes["kd_Nms_rad"]
     logx, logy = _is_log(kp), _is_log(kd)
     ex, ey = _edges(kp, logx), _edges(kd, logy)
@@ -444,10 +605,11 @@ def sweep_gain_figure(result, controller: str):
     unstable = np.zeros((kd.size, kp.size), bool)
     unstable[ii, jj] = ~stable
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(2, 3, figsize=(15, 8.6), constrained_layout=True)
-        for ax, (col, scale, label, cmap) in zip(axes.ravel(), GAIN_PANELS):
+        n_rows = int(np.ceil(len(panels) / 3))
+        fig, axes = plt.subplots(n_rows, 3, figsize=(15, 4.3 * n_rows), constrained_layout=True)
+        for ax, (col, scale, label, cmap) in zip(axes.ravel(), panels):
             grid = np.full((kd.size, kp.size), np.nan)
-            grid[ii[stable], jj[stable]] = t[col].to_numpy(float)[stable] / scale
+            grid[ii[stable], jj[stable]] = t[col].to_numpy(float)[stable] / scale  # inf, nan: left blank
             norm = None
             if col == "ratio_measured_paper_q95":
                 from matplotlib.colors import TwoSlopeNorm
@@ -479,24 +641,13 @@ def sweep_gain_figure(result, controller: str):
                 ax.set_yscale("log")
             ax.set_xlim(ex[0], ex[-1])
             ax.set_ylim(ey[0], ey[-1])
-            ax.set_xlabel("K_p [N m/rad]")
-            ax.set_ylabel("K_d [N m s/rad]")
+            ax.set_xlabel(labels.label("kp", plain=True))
+            ax.set_ylabel(labels.label("kd", plain=True))
             ax.set_title(label)
         axes[0, 0].legend(loc="upper left", fontsize=7)
         runs = f"{result.runs} runs per point" if result.runs > 1 else "one deterministic run per point"
         fig.suptitle(f"{controller}: gain map ({runs}); hatched: upright unstable in the linearised loop", fontsize=11)
     return fig
-
-
-def pareto_front(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Indices of the non-dominated points when both x and y are to be small."""
-    order = np.lexsort((y, x))
-    front, best = [], np.inf
-    for i in order:
-        if y[i] < best:
-            front.append(i)
-            best = y[i]
-    return np.array(front, dtype=int)
 
 
 def sweep_pareto_figure(result):
@@ -521,47 +672,88 @@ def sweep_pareto_figure(result):
                        else f"{g[list(result.axes)[0]].iloc[i]:.4g}")
                 ax.annotate(lab, (x[i], y[i]), textcoords="offset points", xytext=(4, 3), fontsize=7,
                             color=colors[n])
-        ax.set_xlabel("peak |tau|, 95 % quantile over runs [N m]")
-        ax.set_ylabel("max |theta| after the settle time, 95 % quantile [deg]")
+        ax.set_xlabel(labels.label("tau_peak", ", 95 % quantile over runs", plain=True))
+        ax.set_ylabel(labels.label("theta_max", " after the settle time, 95 % quantile", plain=True))
         what = "K_p/K_d" if result.kind == "gains" else result.key
         ax.set_title(f"Roll against torque over the sweep (labels: {what})")
-        ax.legend(loc="upper right")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="upper right")
+        else:  # every point unstable or falling: nothing to rank
+            ax.text(0.5, 0.5, "no stable, fall-free grid point", transform=ax.transAxes, ha="center", va="center",
+                    color="0.3")
         fig.tight_layout()
     return fig
 
 
 def sweep_param_figure(result, controller: str):
     """Measured peaks, bounds, torque, falls and violations against the swept value."""
-    t = result.table[result.table["controller"] == controller].sort_values(list(result.axes)[0])
     col = list(result.axes)[0]
+    t = result.table[result.table["controller"] == controller].sort_values(col)
+    runs = f"{result.runs} runs per value" if result.runs > 1 else "one deterministic run per value"
+    return _line_figure(t, col, f"{result.key} [scenario units]",
+                        f"{controller}: sweep of {result.key} ({runs}); grey: upright unstable")
+
+
+def sweep_gain_line_figure(result, controller: str):
+    """A gain sweep along one axis (K_p at a fixed K_d, or K_d at a fixed K_p): the
+    quantities of the gain maps as lines, the scenario's own gain marked."""
+    kp, kd = result.axes["kp_Nm_rad"], result.axes["kd_Nms_rad"]
+    along_kp = kp.size > 1 or kd.size == 1
+    col, fixed = ("kp_Nm_rad", "kd_Nms_rad") if along_kp else ("kd_Nms_rad", "kp_Nm_rad")
+    label = "K_p [N m/rad]" if along_kp else "K_d [N m s/rad]"
+    fixed_text = (f"K_d = {kd[0]:.4g} N m s/rad" if along_kp else f"K_p = {kp[0]:.4g} N m/rad")
+    t = result.table[result.table["controller"] == controller].sort_values(col)
+    own = result.scenario.controller(controller)
+    runs = f"{result.runs} runs per point" if result.runs > 1 else "one deterministic run per point"
+    return _line_figure(t, col, label, f"{controller}: {label.split(' ')[0]} sweep at {fixed_text} ({runs}); "
+                                       f"grey: upright unstable",
+                        own=own.kp if along_kp else own.kd, log=_is_log(result.axes[col]))
+
+
+def _line_figure(t, col: str, xlabel: str, title: str, own: float | None = None, log: bool = False):
+    """Panels against one swept value: roll with the bounds, torque (and wheel speed), falls
+    with their interval, the share of runs exceeding each bound and, where the table has
+    them, the linearised loop's phase and delay margins and its gain margins."""
     x = t[col].to_numpy()
     stable = t["upright_stable"].to_numpy()
+    style = "-o" if x.size > 1 else "o"
+    margins = "phase_margin_deg" in t
     with plt.rc_context(STYLE):
-        fig, axes = plt.subplots(2, 2, figsize=(12.5, 8), constrained_layout=True)
+        fig, grid = plt.subplots(2, 3 if margins else 2, figsize=(18.5 if margins else 12.5, 8),
+                                 constrained_layout=True)
+        axes = grid[:, :2]
         a = axes[0, 0]
-        a.plot(x, t["theta_max_q95_rad"] / DEG, "k-o", ms=3, label="measured, 95 % quantile")
-        a.plot(x, t["theta_max_max_rad"] / DEG, "k:", lw=1, label="measured, max over runs")
+        a.plot(x, t["theta_max_q95_rad"] / DEG, "k" + style, ms=3, label="measured, 95 % quantile")
+        a.plot(x, t["theta_max_max_rad"] / DEG, "k:" if x.size > 1 else "kx", lw=1, label="measured, max over runs")
         for fam, ls in (("paper", "--"), ("l1", "-."), ("tight", ":")):
-            a.plot(x, t[f"theta_{fam}_bound_q95_rad"] / DEG, ls, lw=1.4, label=f"{fam} bound (95 % quantile)")
-        a.set_ylabel("max |theta| [deg]")
+            a.plot(x, t[f"theta_{fam}_bound_q95_rad"] / DEG, ls if x.size > 1 else "s", lw=1.4, ms=4,
+                   label=f"{fam} bound (95 % quantile)")
+        a.set_ylabel(labels.label("theta_max", plain=True))
         a.set_title("Roll angle after the settle time")
         a.legend(fontsize=7)
         b = axes[0, 1]
-        b.plot(x, t["tau_peak_q95_Nm"], "-o", ms=3, label="peak |tau|, 95 % quantile")
-        b.plot(x, t["tau_rms_q95_Nm"], "-s", ms=3, label="RMS tau, 95 % quantile")
+        b.plot(x, t["tau_peak_q95_Nm"], style, ms=3,
+               label=labels.label("tau_peak", ", 95 % quantile", plain=True, unit=False))
+        b.plot(x, t["tau_rms_q95_Nm"], "-s" if x.size > 1 else "s", ms=3,
+               label=labels.label("tau_rms", ", 95 % quantile", plain=True, unit=False))
         b.set_ylabel("torque [N m]")
         b.set_title("Balancing torque" + (" and wheel speed use" if "wheel_speed_use_q95" in t else ""))
         b.legend(fontsize=7, loc="upper left")
         if "wheel_speed_use_q95" in t:
             b2 = b.twinx()
-            b2.plot(x, t["wheel_speed_use_q95"], "-^", ms=3, color="tab:green",
+            b2.plot(x, t["wheel_speed_use_q95"], "-^" if x.size > 1 else "^", ms=3, color="tab:green",
                     label="wheel speed / limit, 95 % quantile")
             b2.axhline(1.0, color="tab:green", ls=":", lw=0.9)
             b2.set_ylabel("wheel speed use [-]")
             b2.legend(fontsize=7, loc="upper right")
         c = axes[1, 0]
-        c.plot(x, t["fall_rate"], "-o", ms=3, color="tab:red", label="fall rate")
-        c.fill_between(x, t["fall_rate_low"], t["fall_rate_high"], color="tab:red", alpha=0.2, lw=0,
+        c.plot(x, t["fall_rate"], style, ms=3, color="tab:red", label="fall rate")
+        if x.size > 1:
+            c.fill_between(x, t["fall_rate_low"], t["fall_rate_high"], color="tab:red", alpha=0.2, lw=0,
+                           label="95 % Wilson interval")
+        else:
+            c.errorbar(x, t["fall_rate"], yerr=[t["fall_rate"] - t["fall_rate_low"], t["fall_rate_high"] -
+                                                t["fall_rate"]], fmt="none", ecolor="tab:red",
                        label="95 % Wilson interval")
         c.set_ylabel("share of runs [-]")
         c.set_ylim(-0.02, 1.02)
@@ -569,27 +761,152 @@ def sweep_param_figure(result, controller: str):
         c.legend(fontsize=7)
         d = axes[1, 1]
         for fam in ("paper", "l1", "tight"):
-            d.plot(x, t[f"theta_{fam}_violation_rate"], "-o", ms=3, label=f"{fam}")
+            d.plot(x, t[f"theta_{fam}_violation_rate"], style, ms=3, label=f"{fam}")
         d.set_ylabel("share of runs exceeding the bound [-]")
         d.set_title("Violations of the bounds on |theta|")
         d.legend(fontsize=7)
-        for ax in axes.ravel():
-            ax.set_xlabel(f"{result.key} [scenario units]")
+        if margins:
+            _margin_panels(grid[0, 2], grid[1, 2], t, x, style)
+        for ax in grid.ravel():
+            ax.set_xlabel(xlabel)
+            if log:
+                ax.set_xscale("log")
+            if x.size == 1:  # one value: a narrow window around it, not matplotlib's +-0.05
+                half = 0.1 * abs(x[0]) if x[0] else 0.5
+                ax.set_xlim(x[0] - half, x[0] + half)
+            if own is not None:
+                ax.axvline(own, color="0.3", ls="--", lw=0.8, label="_scenario's gain")
             for xi, s in zip(x, stable):
                 if not s:
                     ax.axvspan(xi, xi, color="0.5", alpha=0.6)
-            if (~stable).any():
+            if (~stable).any() and x.size > 1:
                 ax.fill_between(x, 0, 1, where=~stable, transform=ax.get_xaxis_transform(), color="0.5",
                                 alpha=0.25, lw=0, hatch="///")
-        runs = f"{result.runs} runs per value" if result.runs > 1 else "one deterministic run per value"
-        fig.suptitle(f"{controller}: sweep of {result.key} ({runs}); grey: upright unstable", fontsize=11)
+        fig.suptitle(title + ("; dashed: the scenario's gain" if own is not None else ""), fontsize=11)
     return fig
+
+
+def _margin_panels(e, f, t, x, style) -> None:
+    """Phase margin (and delay margin on a second axis) and the two gain margins against the
+    swept value; no upper gain bound is marked at the top of its panel."""
+    e.plot(x, t["phase_margin_deg"], style, ms=3, color="tab:blue", label="phase margin")
+    e.set_ylabel("phase margin [deg]", color="tab:blue")
+    e.set_title("Stability margins of the linearised loop")
+    e2 = e.twinx()
+    e2.plot(x, t["delay_margin_s"] * 1e3, "-s" if x.size > 1 else "s", ms=3, color="tab:purple",
+            label="delay margin")
+    e2.set_ylabel("delay margin [ms]", color="tab:purple")
+    e.legend(fontsize=7, loc="upper left")
+    e2.legend(fontsize=7, loc="upper right")
+    low = t["gain_margin_low_db"].to_numpy(float)
+    high = t["gain_margin_high_db"].to_numpy(float)
+    f.plot(x, low, style, ms=3, color="tab:orange", label="gain reduction tolerated (lower margin)")
+    fin = np.isfinite(high)
+    f.plot(x[fin], high[fin], "-^" if x.size > 1 else "^", ms=3, color="tab:brown",
+           label="gain increase tolerated (upper margin)")
+    if (~fin & np.isfinite(low)).any():
+        f.plot(x[~fin & np.isfinite(low)], np.ones((~fin & np.isfinite(low)).sum()), "^", ms=6, color="tab:brown",
+               mfc="none", transform=f.get_xaxis_transform(), clip_on=False)
+        f.text(0.01, 0.02, "open triangles at the top: no upper gain bound (any increase is tolerated)",
+               transform=f.transAxes,
+               fontsize=7, color="tab:brown")
+    f.axhline(0.0, color="0.4", lw=0.8)
+    f.set_ylabel("gain margin [dB]")
+    f.set_title("Gain margins (the loop stays stable between them)")
+    f.legend(fontsize=7, loc="upper right")
 
 
 def sweep_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
     files = []
     for n in dict.fromkeys(result.table["controller"]):
-        fig = sweep_gain_figure(result, n) if result.kind == "gains" else sweep_param_figure(result, n)
+        if result.kind != "gains":
+            fig = sweep_param_figure(result, n)
+        elif min(result.axes["kp_Nm_rad"].size, result.axes["kd_Nms_rad"].size) == 1:
+            fig = sweep_gain_line_figure(result, n)  # a line of gains: an ordinary sweep, not a map
+        else:
+            fig = sweep_gain_figure(result, n)
         files += save(fig, stem_dir / f"sweep_{n}", formats, register)
     files += save(sweep_pareto_figure(result), stem_dir / "pareto", formats, register)
     return files
+
+
+# ----------------------------------------------------------------------------- recoverable lean
+
+
+def _energy_limit(theta_star: float, G: float, M: float, tau_max: float, theta: np.ndarray) -> np.ndarray:
+    """theta_dot [rad/s] on the boundary of what any controller with |tau| <= tau_max can
+    recover, through the saturated equilibrium theta* (G sin theta* = tau_max): under the
+    full push-back torque the energy M theta_dot^2 / 2 + G cos theta + tau_max theta is
+    conserved, and the states that just reach theta* at rest have its value there."""
+    f = lambda x: G * np.cos(x) + tau_max * x  # noqa: E731
+    gap = np.maximum(f(theta_star) - f(theta), 0.0)
+    return np.sign(theta_star - theta) * np.sqrt(2.0 * gap / M)
+
+
+def recover_figure(result):
+    """The recoverable region in the (theta_0, theta_dot_0) plane, one panel per controller:
+    the runs on the boundary that recovered (filled region) and the nearest that did not
+    (dashed), with the limit of any controller under the torque limit."""
+    sc = result.scenario
+    b, s = result.boundary, result.summary.set_index("controller")
+    names = list(dict.fromkeys(b["controller"]))
+    n = len(names)
+    cols = min(3, n)
+    rows = int(np.ceil(n / cols))
+    sco = sc.scooter
+    M = sco.roll_inertia + sco.mass * sco.com_height ** 2
+    G = sco.mass * sc.gravity * sco.com_height
+    fall = sc.analysis.fall_angle_deg
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 4.6 * rows), squeeze=False, constrained_layout=True)
+        for ax, name in zip(axes.ravel(), names):
+            g = b[b["controller"] == name].sort_values("direction_deg")
+            r = s.loc[name]
+            x = np.append(g["theta0_ok_deg"].to_numpy(), g["theta0_ok_deg"].iloc[0])
+            y = np.append(g["theta_dot0_ok_deg_s"].to_numpy(), g["theta_dot0_ok_deg_s"].iloc[0])
+            ax.fill(x, y, color="tab:green", alpha=0.25, lw=0, label="recovers (largest run that did, per ray)")
+            ax.plot(x, y, "-", color="tab:green", lw=1.2)
+            fx = g["theta0_fail_deg"].to_numpy()
+            fy = g["theta_dot0_fail_deg_s"].to_numpy()
+            ax.plot(np.append(fx, fx[0]), np.append(fy, fy[0]), "--", color="tab:red", lw=1.0,
+                    label="does not (nearest run that fell or did not settle)")
+            cen = g["censored"].to_numpy(bool)
+            if cen.any():
+                ax.plot(g["theta0_ok_deg"][cen], g["theta_dot0_ok_deg_s"][cen], "o", mfc="none", color="tab:green",
+                        ms=5, label="recovers at the bound of the search")
+            tmax = float(r["torque_max_Nm"])
+            if np.isfinite(tmax) and 0 < tmax < G:
+                th_star = float(np.arcsin(tmax / G))
+                th = np.linspace(-fall, fall, 601) * DEG
+                for sign in (1.0, -1.0):
+                    yd = sign * _energy_limit(th_star, G, M, tmax, sign * th)
+                    ax.plot(th / DEG, yd / DEG, ":", color="0.25", lw=1.2,
+                            label=f"limit of any controller with |tau| <= {tmax:.4g} N m" if sign > 0 else None)
+            ax.axvline(fall, color="0.5", lw=0.8)
+            ax.axvline(-fall, color="0.5", lw=0.8)
+            ax.axhline(0, color="0.6", lw=0.6)
+            ax.axvline(0, color="0.6", lw=0.6)
+            if not bool(r["upright_stable"]):
+                head = "upright unstable: no lean is recoverable"
+            elif bool(r["lean_censored_pos"]) and bool(r["lean_censored_neg"]):
+                head = f"from rest: every lean up to the fall angle ({fall:g} deg)"
+            else:
+                side = "pos" if r["lean_ok_pos_deg"] <= r["lean_ok_neg_deg"] else "neg"
+                head = (f"from rest: a lean of {r[f'lean_ok_{side}_deg']:.4g} deg recovers, "
+                        f"{r[f'lean_fail_{side}_deg']:.4g} deg does not")
+            ax.set_title(f"{name} ({r['law']}, {r['actuator']})\n{head}")
+            ax.set_xlabel("initial roll angle theta_0 [deg]")
+            ax.set_ylabel("initial roll rate dtheta/dt_0 [deg/s]")
+            lim = max(float(np.nanmax(np.abs(np.concatenate([g["theta_dot0_ok_deg_s"], fy[np.isfinite(fy)]])))), 1.0)
+            ax.set_ylim(-1.1 * lim, 1.1 * lim)
+            ax.set_xlim(-1.05 * fall, 1.05 * fall)
+            ax.legend(fontsize=7, loc="upper right")
+        for ax in axes.ravel()[n:]:
+            ax.set_visible(False)
+        fig.suptitle(f"Recoverable initial states, straight running ({len(b) // max(n, 1)} rays, bracket <= "
+                     f"{result.resolution_deg:g} deg; grey lines: the fall angle)", fontsize=11)
+    return fig
+
+
+def recover_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
+    return save(recover_figure(result), stem_dir / "recover", formats, register)

@@ -15,58 +15,102 @@ The reference printed by ``escooter schema`` is generated from these models
 from __future__ import annotations
 
 import csv
+import io
 import math
+import re
+import reprlib
 import types
 import typing
 from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, model_validator
+from pydantic import (BaseModel, Field, ValidationError, ValidationInfo, field_validator, model_serializer,
+                      model_validator)
 
+from . import readers
+from ._fields import MAX_TABLE_ROWS, F, StrictModel  # shared with the input kinds and the plant models
+from .control import ACTUATORS, LAWS, applies_to
 from .errors import ScenarioError
+# the kinds' models are importable from here too (scenario.TableSpeed, ...)
+from .inputs.paths import (PATHS, CirclePath, LaneChangePath, LemniscatePath, StraightPath,  # noqa: F401
+                           WaypointsPath)
+from .inputs.speeds import SPEEDS, ConstantSpeed, SinusoidSpeed, TableSpeed, TrapezoidSpeed  # noqa: F401
+from .inputs.steering import (STEERING, ChirpSteering, ConstantSteering, RampSteering, SineSteering,  # noqa: F401
+                              StepSteering, TableSteering, TriangleSteering)
+from .plants.params import PaperPlant, Plant
 
 # ----------------------------------------------------------------------------- helpers
-
-
-class StrictModel(BaseModel):
-    """Base: unknown keys rejected, strict types, finite numbers, immutable."""
-
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
-
-
-def F(default: Any, unit: str, description: str, **constraints: Any) -> Any:
-    """A field with its unit recorded for the scenario reference."""
-    return Field(default, description=description, json_schema_extra={"unit": unit}, **constraints)
-
 
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=40)]
 
 
+#: most runs of a Monte Carlo study (and grid points x runs of a sweep): every run's
+#: summary and parameters are held in memory until the tables are written
+MAX_RUNS = 1_000_000
+#: most integration steps of a run (duration / time_step): the input series and the
+#: recorded time series are held in memory
+MAX_STEPS = 10_000_000
+
+
+def _quote(text: str, limit: int = 40) -> str:
+    """A short, printable rendering of text taken from a user's file."""
+    text = str(text)
+    if text.isprintable() and len(text) <= limit:
+        return text
+    return repr(text[:limit]) + ("..." if len(text) > limit else "")
+
+
+def _short_repr(text: str, limit: int = 20) -> str:
+    return repr(text) if len(text) <= limit else repr(text[:limit]) + "..."
+
+
 def _read_csv_columns(path: Path, columns: tuple[str, ...]) -> dict[str, list[float]]:
-    """Read named numeric columns of a CSV file (header row required)."""
+    """Read named numeric columns of a CSV table (header row required).
+
+    Only a regular file of at most :data:`readers.MAX_CSV_BYTES` is read (a FIFO or a device
+    would block), UTF-8 with or without a byte-order mark. Nothing of a file that is not a
+    table (a header of at least two fields, every row as long) is quoted in a message.
+    """
+    need = ", ".join(columns)
     try:
-        with path.open(newline="") as fh:
-            reader = csv.DictReader(fh)
-            header = reader.fieldnames or []
-            missing = [c for c in columns if c not in header]
-            if missing:
-                raise ValueError(
-                    f"CSV file {path} lacks column(s) {', '.join(missing)}; "
-                    f"it has {', '.join(header) or 'no header'}"
-                )
-            out: dict[str, list[float]] = {c: [] for c in columns}
-            for lineno, row in enumerate(reader, start=2):
-                for c in columns:
-                    try:
-                        value = float(row[c])
-                    except (TypeError, ValueError):
-                        raise ValueError(f"CSV file {path} line {lineno}: {c}={row[c]!r} is not a number") from None
-                    if not math.isfinite(value):
-                        raise ValueError(f"CSV file {path} line {lineno}: {c}={row[c]!r} is not finite")
-                    out[c].append(value)
+        text = readers.read_text(path, readers.MAX_CSV_BYTES)
+    except UnicodeDecodeError as exc:
+        raise ValueError(f"CSV file {path} is not UTF-8 text (at byte {exc.start}); need a table with columns "
+                         f"{need}") from None
     except OSError as exc:
         raise ValueError(f"cannot read CSV file {path}: {exc.strerror or exc}") from None
+    try:
+        reader = csv.reader(io.StringIO(text, newline=""), skipinitialspace=True)
+        rows, lines = [], []
+        for r in reader:
+            if r:
+                rows.append(r)
+                lines.append(reader.line_num)
+    except csv.Error as exc:
+        raise ValueError(f"CSV file {path} is not a CSV table ({exc}); need columns {need}") from None
+    header = [h.strip() for h in rows[0]] if rows else []
+    if len(header) < 2 or any(len(r) != len(header) for r in rows[1:]):
+        raise ValueError(f"CSV file {path} is not a CSV table (a header row naming the columns, then rows "
+                         f"with as many comma-separated fields); need columns {need}")
+    missing = [c for c in columns if c not in header]
+    if missing:
+        shown = ", ".join(_quote(h) for h in header[:12]) + (f" and {len(header) - 12} more" if len(header) > 12 else "")
+        raise ValueError(f"CSV file {path} lacks column(s) {', '.join(missing)}; it has {shown}")
+    if len(rows) - 1 > MAX_TABLE_ROWS:
+        raise ValueError(f"CSV file {path} has {len(rows) - 1:,} rows; at most {MAX_TABLE_ROWS:,} are allowed")
+    index = [header.index(c) for c in columns]
+    out: dict[str, list[float]] = {c: [] for c in columns}
+    for lineno, row in zip(lines[1:], rows[1:]):
+        for c, i in zip(columns, index):
+            try:
+                value = float(row[i])
+            except ValueError:
+                raise ValueError(f"CSV file {path} line {lineno}: {c}={_short_repr(row[i])} is not a number") \
+                    from None
+            if not math.isfinite(value):
+                raise ValueError(f"CSV file {path} line {lineno}: {c}={_short_repr(row[i])} is not finite")
+            out[c].append(value)
     return out
 
 
@@ -84,18 +128,6 @@ def _inline_csv(data: Any, info: ValidationInfo, columns: tuple[str, ...]) -> An
     path = Path(name) if Path(name).is_absolute() else base / name
     data.update(_read_csv_columns(path, columns))
     return data
-
-
-def _check_table(times: list[float], values: list[float], tname: str, vname: str) -> None:
-    if len(times) != len(values):
-        raise ValueError(f"{tname} has {len(times)} entries but {vname} has {len(values)}")
-    if len(times) < 4:
-        raise ValueError(f"a table needs at least 4 rows for a cubic spline, got {len(times)}")
-    for i in range(1, len(times)):
-        if not times[i] > times[i - 1]:
-            raise ValueError(
-                f"{tname} must increase strictly: row {i + 1} has {times[i]} after {times[i - 1]}"
-            )
 
 
 # ----------------------------------------------------------------------------- scooter
@@ -150,40 +182,44 @@ class Measurement(StrictModel):
         return any(getattr(self, k) > 0 for k in type(self).model_fields if "noise_std" in k)
 
 
+#: the registered actuator types and control laws (escooter_cli.control)
+ActuatorType = ACTUATORS.literal()
+LawName = LAWS.literal()
+
+
+def _actuator_key(default: Any, unit: str, meaning: str, key: str, **constraints: Any) -> Any:
+    """A key of the actuator section; its description says which actuator types need or accept it."""
+    return F(default, unit, f"{meaning} ({applies_to(key)})", **constraints)
+
+
 class Actuator(StrictModel):
     """What turns the commanded torque into torque on the frame.
 
-    ideal: the paper's (any torque, instantly). saturated: |tau| <= torque_max.
-    lag: first-order lag of the (limited) command, time constant time_constant.
-    momentum_wheel: a rotor spinning about an axis parallel to the roll axis; the motor
-    applies tau_m to the wheel and -tau_m to the frame, |tau_m| <= torque_max, and at
-    |wheel speed relative to the frame| = speed_max_rpm the motor can only slow the wheel.
-    The scooter's mass, COM and roll_inertia include the wheel's mass and its inertia
-    about the roll axis as if it did not spin; its spin inertia about its own axis is
-    `inertia` here.
+    The types, the keys that apply to each and their meaning are registered in
+    :data:`escooter_cli.control.ACTUATORS`. For a momentum wheel, the scooter's mass, COM
+    and roll_inertia include the wheel's mass and its inertia about the roll axis as if it
+    did not spin; its spin inertia about its own axis is `inertia` here.
     """
 
-    type: Literal["ideal", "saturated", "lag", "momentum_wheel"] = Field("ideal", description="actuator model")
-    torque_max: float | None = F(None, "N m", "torque limit (saturated: required; lag, momentum_wheel: optional)", gt=0)
-    time_constant: float | None = F(None, "s", "lag: first-order time constant", gt=0)
-    inertia: float | None = F(None, "kg m^2", "momentum_wheel: spin inertia of the wheel about its axis", gt=0)
-    speed_max_rpm: float | None = F(None, "rpm", "momentum_wheel: largest wheel speed relative to the frame "
-                                                 "(omitted: unlimited)", gt=0)
-    initial_speed_rpm: float = F(0.0, "rpm", "momentum_wheel: wheel speed relative to the frame at t = 0")
+    type: ActuatorType = Field("ideal", description="actuator model: " + "; ".join(
+        f"{a.name}: {a.description}" for a in ACTUATORS))
+    torque_max: float | None = _actuator_key(None, "N m", "torque limit", "torque_max", gt=0)
+    time_constant: float | None = _actuator_key(None, "s", "first-order time constant", "time_constant", gt=0)
+    inertia: float | None = _actuator_key(None, "kg m^2", "spin inertia of the wheel about its axis", "inertia",
+                                          gt=0)
+    speed_max_rpm: float | None = _actuator_key(None, "rpm", "largest wheel speed relative to the frame, omitted: "
+                                                             "unlimited", "speed_max_rpm", gt=0)
+    initial_speed_rpm: float = _actuator_key(0.0, "rpm", "wheel speed relative to the frame at t = 0",
+                                             "initial_speed_rpm")
 
     @model_validator(mode="after")
     def _fields_fit_the_type(self) -> "Actuator":
-        allowed = {"ideal": set(), "saturated": {"torque_max"}, "lag": {"time_constant", "torque_max"},
-                   "momentum_wheel": {"inertia", "torque_max", "speed_max_rpm", "initial_speed_rpm"}}[self.type]
-        required = {"saturated": {"torque_max"}, "lag": {"time_constant"}, "momentum_wheel": {"inertia"}}.get(
-            self.type, set())
-        given = {k for k in ("torque_max", "time_constant", "inertia", "speed_max_rpm") if getattr(self, k) is not None}
-        if self.initial_speed_rpm != 0:
-            given.add("initial_speed_rpm")
-        extra = sorted(given - allowed)
+        kind = ACTUATORS[self.type]
+        given = {k for k, f in type(self).model_fields.items() if k != "type" and getattr(self, k) != f.default}
+        extra = sorted(given - set(kind.keys))
         if extra:
             raise ValueError(f"{', '.join(extra)} do(es) not apply to an actuator of type {self.type}")
-        missing = sorted(required - given)
+        missing = sorted(set(kind.required) - given)
         if missing:
             raise ValueError(f"an actuator of type {self.type} needs {', '.join(missing)}")
         if self.speed_max_rpm is not None and abs(self.initial_speed_rpm) > self.speed_max_rpm:
@@ -195,9 +231,7 @@ class Controller(StrictModel):
     """One balancing controller. PD uses only roll and roll rate; FL-PD uses everything."""
 
     name: Name = Field(description="unique name, used in tables, plots and keys such as controllers.NAME.kp")
-    law: Literal["pd", "pd_fl"] = Field(
-        description="pd: tau = -Kd dtheta - Kp theta; pd_fl adds -C^ cos theta - G^ sin theta"
-    )
+    law: LawName = Field(description="; ".join(f"{law.name}: {law.description}" for law in LAWS))
     kp: float = F(300.0, "N m/rad", "proportional gain K_p", gt=0)
     kd: float = F(80.0, "N m s/rad", "derivative gain K_d", gt=0)
     estimates: Estimates = Field(default_factory=Estimates, description="the controller's parameter estimates")
@@ -216,251 +250,13 @@ class Controller(StrictModel):
     actuator: Actuator = Field(default_factory=Actuator, description="actuator model")
 
 
-# ----------------------------------------------------------------------------- inputs: speed
-
-
-class ConstantSpeed(StrictModel):
-    type: Literal["constant"] = Field(description="selects this kind: constant")
-    speed: float = F(3.0, "m/s", "speed v", ge=0)
-
-
-class SinusoidSpeed(StrictModel):
-    """v = mean + amplitude * sin(angular_frequency * t + phase); the paper's profile by default."""
-
-    type: Literal["sinusoid"] = Field(description="selects this kind: sinusoid")
-    mean: float = F(2.5, "m/s", "mean speed", ge=0)
-    amplitude: float = F(2.5, "m/s", "amplitude of the speed oscillation", ge=0)
-    angular_frequency_rad_s: float = F(0.5, "rad/s", "angular frequency", ge=0)
-    phase_deg: float = F(270.0, "deg", "phase at t = 0")
-
-    @model_validator(mode="after")
-    def _non_negative(self) -> "SinusoidSpeed":
-        if self.amplitude > self.mean:
-            raise ValueError(
-                f"amplitude {self.amplitude} m/s exceeds mean {self.mean} m/s: the speed would go negative"
-            )
-        return self
-
-
-class TrapezoidSpeed(StrictModel):
-    """Accelerate from start_speed to cruise_speed, cruise, and brake to final_speed.
-
-    Corners are smoothed by a quintic (minimum-jerk) transition whose peak acceleration
-    equals the given limit, so v, dv/dt and d2v/dt2 are continuous.
-    """
-
-    type: Literal["trapezoid"] = Field(description="selects this kind: trapezoid")
-    start_speed: float = F(0.0, "m/s", "speed at t = 0", ge=0)
-    cruise_speed: float = F(4.0, "m/s", "cruise speed", gt=0)
-    acceleration: float = F(1.0, "m/s^2", "largest acceleration while speeding up", gt=0)
-    deceleration: float = F(1.0, "m/s^2", "largest deceleration while braking", gt=0)
-    start_time: float = F(0.0, "s", "time the acceleration begins", ge=0)
-    brake_time: float | None = F(None, "s", "time braking begins; omitted: no braking", ge=0)
-    final_speed: float = F(0.0, "m/s", "speed after braking", ge=0)
-
-    def ramp_times(self) -> tuple[float, float]:
-        up = 1.875 * abs(self.cruise_speed - self.start_speed) / self.acceleration
-        down = 1.875 * abs(self.cruise_speed - self.final_speed) / self.deceleration
-        return up, down
-
-    @model_validator(mode="after")
-    def _ordered(self) -> "TrapezoidSpeed":
-        up, _ = self.ramp_times()
-        if self.brake_time is not None and self.brake_time < self.start_time + up:
-            raise ValueError(
-                f"brake_time {self.brake_time} s is before the end of the acceleration phase "
-                f"at {self.start_time + up:.4g} s"
-            )
-        return self
-
-
-class TableSpeed(StrictModel):
-    """Speed from a table (cubic spline; its derivative gives dv/dt). CSV columns time_s, speed_m_s."""
-
-    type: Literal["table"] = Field(description="selects this kind: table")
-    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]")
-    speed_m_s: list[float] = F(..., "m/s", "speeds at the sample times")
-
-    @model_validator(mode="before")
-    @classmethod
-    def _file(cls, data: Any, info: ValidationInfo) -> Any:
-        return _inline_csv(data, info, ("time_s", "speed_m_s"))
-
-    @model_validator(mode="after")
-    def _check(self) -> "TableSpeed":
-        _check_table(self.time_s, self.speed_m_s, "time_s", "speed_m_s")
-        if min(self.speed_m_s) < 0:
-            raise ValueError(f"speeds must be >= 0, got {min(self.speed_m_s)}")
-        return self
-
-
-Speed = Annotated[
-    Union[ConstantSpeed, SinusoidSpeed, TrapezoidSpeed, TableSpeed], Field(discriminator="type")
-]
-
-# ----------------------------------------------------------------------------- inputs: paths
-
-
-class LemniscatePath(StrictModel):
-    """Lemniscate of Bernoulli r^2 = a^2 cos 2phi, from the crossing, first lobe counter-clockwise."""
-
-    type: Literal["lemniscate"] = Field(description="selects this kind: lemniscate")
-    a: float = F(15.0, "m", "half-width a of the lemniscate (vertex curvature 3/a)", gt=0)
-    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
-
-
-class CirclePath(StrictModel):
-    type: Literal["circle"] = Field(description="selects this kind: circle")
-    radius: float = F(10.0, "m", "radius", gt=0)
-    direction: Literal["left", "right"] = Field("left", description="left: counter-clockwise (delta > 0)")
-    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
-
-
-class StraightPath(StrictModel):
-    type: Literal["straight"] = Field(description="selects this kind: straight")
-    heading_deg: float = F(0.0, "deg", "heading")
-
-
-class LaneChangePath(StrictModel):
-    """Straight lead-in, a minimum-jerk lateral shift y = offset (10 q^3 - 15 q^4 + 6 q^5), then straight."""
-
-    type: Literal["lane_change"] = Field(description="selects this kind: lane_change")
-    offset: float = F(3.0, "m", "lateral shift, positive to the left")
-    length: float = F(20.0, "m", "longitudinal length of the shift", gt=0)
-    start: float = F(10.0, "m", "straight distance before the shift begins", ge=0)
-    heading_deg: float = F(0.0, "deg", "heading psi(0) at the start")
-
-    @model_validator(mode="after")
-    def _nonzero(self) -> "LaneChangePath":
-        if self.offset == 0:
-            raise ValueError("offset must not be 0 (use type: straight)")
-        return self
-
-
-class WaypointsPath(StrictModel):
-    """Waypoints through a parametric smoothing spline of degree 5 (curvature rate continuous).
-
-    CSV columns x_m, y_m. The scooter starts at the first waypoint along the spline's tangent.
-    """
-
-    type: Literal["waypoints"] = Field(description="selects this kind: waypoints")
-    x_m: list[float] = F(..., "m", "x coordinates")
-    y_m: list[float] = F(..., "m", "y coordinates")
-    smoothing: float = F(
-        0.05, "m", "allowed RMS distance of the spline from the waypoints (0: interpolate)", ge=0
-    )
-    closed: bool = Field(False, description="true: a closed loop driven repeatedly")
-
-    @model_validator(mode="before")
-    @classmethod
-    def _file(cls, data: Any, info: ValidationInfo) -> Any:
-        return _inline_csv(data, info, ("x_m", "y_m"))
-
-    @model_validator(mode="after")
-    def _check(self) -> "WaypointsPath":
-        if len(self.x_m) != len(self.y_m):
-            raise ValueError(f"x_m has {len(self.x_m)} entries but y_m has {len(self.y_m)}")
-        if len(self.x_m) < 6:
-            raise ValueError(f"a degree-5 spline needs at least 6 waypoints, got {len(self.x_m)}")
-        for i in range(1, len(self.x_m)):
-            if self.x_m[i] == self.x_m[i - 1] and self.y_m[i] == self.y_m[i - 1]:
-                raise ValueError(f"waypoints {i} and {i + 1} coincide")
-        return self
-
-
-Path_ = Annotated[
-    Union[LemniscatePath, CirclePath, StraightPath, LaneChangePath, WaypointsPath],
-    Field(discriminator="type"),
-]
-
-# ----------------------------------------------------------------------------- inputs: steering
-
-
-class ConstantSteering(StrictModel):
-    type: Literal["constant"] = Field(description="selects this kind: constant")
-    angle_deg: float = F(5.0, "deg", "steering angle", gt=-60, lt=60)
-
-
-class StepSteering(StrictModel):
-    """A smooth step: delta = angle * S((t - time) / transition_time), S the quintic smoothstep."""
-
-    type: Literal["step"] = Field(description="selects this kind: step")
-    angle_deg: float = F(5.0, "deg", "final steering angle", gt=-60, lt=60)
-    time: float = F(1.0, "s", "start of the transition", ge=0)
-    transition_time: float = F(0.5, "s", "duration of the transition", gt=0)
-
-
-class RampSteering(StrictModel):
-    """A ramp from 0 to angle between start_time and end_time, corners smoothed over transition_time."""
-
-    type: Literal["ramp"] = Field(description="selects this kind: ramp")
-    angle_deg: float = F(5.0, "deg", "final steering angle", gt=-60, lt=60)
-    start_time: float = F(1.0, "s", "start of the ramp", ge=0)
-    end_time: float = F(5.0, "s", "end of the ramp", gt=0)
-    transition_time: float = F(0.5, "s", "smoothing of each corner", gt=0)
-
-    @model_validator(mode="after")
-    def _order(self) -> "RampSteering":
-        if self.end_time - self.start_time < self.transition_time:
-            raise ValueError(
-                f"end_time - start_time = {self.end_time - self.start_time} s must be at least "
-                f"transition_time {self.transition_time} s"
-            )
-        return self
-
-
-class SineSteering(StrictModel):
-    type: Literal["sine"] = Field(description="selects this kind: sine")
-    amplitude_deg: float = F(5.0, "deg", "amplitude", ge=0, lt=60)
-    frequency_hz: float = F(0.2, "Hz", "frequency", gt=0)
-    phase_deg: float = F(0.0, "deg", "phase at t = 0")
-    offset_deg: float = F(0.0, "deg", "mean steering angle", gt=-60, lt=60)
-
-
-class TriangleSteering(StrictModel):
-    """Triangle wave starting at 0 and rising; its rate is a square wave (finite, discontinuous)."""
-
-    type: Literal["triangle"] = Field(description="selects this kind: triangle")
-    amplitude_deg: float = F(5.0, "deg", "amplitude", ge=0, lt=60)
-    period: float = F(4.0, "s", "period", gt=0)
-
-
-class ChirpSteering(StrictModel):
-    """delta = amplitude sin(2 pi (f0 t + (f1 - f0) t^2 / (2 sweep_time))), frequency held after the sweep."""
-
-    type: Literal["chirp"] = Field(description="selects this kind: chirp")
-    amplitude_deg: float = F(3.0, "deg", "amplitude", ge=0, lt=60)
-    start_frequency_hz: float = F(0.05, "Hz", "frequency at t = 0", ge=0)
-    end_frequency_hz: float = F(1.0, "Hz", "frequency at sweep_time", ge=0)
-    sweep_time: float = F(30.0, "s", "duration of the sweep", gt=0)
-
-
-class TableSteering(StrictModel):
-    """Steering from a table (cubic spline). CSV columns time_s, steering_deg."""
-
-    type: Literal["table"] = Field(description="selects this kind: table")
-    time_s: list[float] = F(..., "s", "sample times, strictly increasing, covering [0, duration]")
-    steering_deg: list[float] = F(..., "deg", "steering angles at the sample times")
-
-    @model_validator(mode="before")
-    @classmethod
-    def _file(cls, data: Any, info: ValidationInfo) -> Any:
-        return _inline_csv(data, info, ("time_s", "steering_deg"))
-
-    @model_validator(mode="after")
-    def _check(self) -> "TableSteering":
-        _check_table(self.time_s, self.steering_deg, "time_s", "steering_deg")
-        if max(abs(x) for x in self.steering_deg) >= 60:
-            raise ValueError("steering angles must lie within (-60, 60) deg")
-        return self
-
-
-Steering = Annotated[
-    Union[
-        ConstantSteering, StepSteering, RampSteering, SineSteering, TriangleSteering, ChirpSteering, TableSteering
-    ],
-    Field(discriminator="type"),
-]
+# ----------------------------------------------------------------------------- inputs
+
+#: the registered kinds (escooter_cli.inputs: paths, speeds, steering), one model each
+Speed = SPEEDS.union()
+Path_ = PATHS.union()
+Steering = STEERING.union()
+_INPUT_KINDS = {"path": PATHS, "steering": STEERING, "speed": SPEEDS}
 
 
 class Inputs(StrictModel):
@@ -469,6 +265,17 @@ class Inputs(StrictModel):
     path: Path_ | None = Field(None, description="path to follow (give path or steering, not both)")
     steering: Steering | None = Field(None, description="steering angle as a function of time")
     speed: Speed = Field(description="speed profile")
+
+    @field_validator("path", "steering", "speed", mode="before")
+    @classmethod
+    def _file(cls, data: Any, info: ValidationInfo) -> Any:
+        """A kind that declares CSV_COLUMNS may give them as ``file: x.csv`` instead."""
+        kind = data.get("type") if isinstance(data, dict) else None
+        if kind in _INPUT_KINDS[info.field_name]:
+            columns = getattr(_INPUT_KINDS[info.field_name][kind].model, "CSV_COLUMNS", None)
+            if columns:
+                return _inline_csv(data, info, columns)
+        return data
 
     @model_validator(mode="after")
     def _one_of(self) -> "Inputs":
@@ -570,6 +377,126 @@ Distribution = Annotated[
 ]
 
 
+class SobolIndices(StrictModel):
+    """Variance-based sensitivity: first-order and total Sobol indices from a Saltelli design.
+
+    The study runs base_runs x (d + 2) runs for its d sampled (not fixed) parameters: two
+    base samples A and B (the halves of one scrambled Sobol sequence in 2 d dimensions) and,
+    for each parameter i, A with column i taken from B. It replaces `runs`; `plan` and
+    `replicates` do not apply. S1 and ST of max |theta|, max |theta_dot|, peak |tau| and
+    the fall indicator go to sensitivity.csv, with bootstrap 95 % intervals.
+    """
+
+    base_runs: int = F(..., "1", "N, the number of base samples: a power of two (the Sobol points keep their "
+                                 "balance only then), e.g. 512", ge=8, le=2**16)
+    bootstrap: int = F(1000, "1", "bootstrap resamples of the base samples for the 95 % intervals", ge=100,
+                       le=100_000)
+
+    @field_validator("base_runs")
+    @classmethod
+    def _power_of_two(cls, n: int) -> int:
+        if n & (n - 1):
+            lo = 1 << (n.bit_length() - 1)
+            raise ValueError(f"base_runs must be a power of two (the Sobol points keep their balance only then), "
+                             f"got {n}; use {lo} or {2 * lo}")
+        return n
+
+
+#: Per-run metrics a rare event can name: metric -> (unit of its threshold, meaning).
+RARE_METRICS: dict[str, tuple[str, str]] = {
+    "fall": ("", "the run falls: |theta| passes analysis.fall_angle_deg, or the state stops being finite"),
+    "theta_max_deg": ("deg", "max |theta| after the settle time"),
+    "theta_dot_max_deg_s": ("deg/s", "max |theta_dot| after the settle time"),
+    "tau_peak_Nm": ("N m", "peak |tau| over the run"),
+    **{f"{q}_{fam}_{sup}_ratio": ("1", f"measured max |{q}| / its {fam} bound (a {word} supremum)")
+       for q in ("theta", "theta_dot") for fam in ("paper", "l1", "tight")
+       for sup, word in (("post", "posteriori"), ("prior", "priori"))},
+}
+_RARE_STEMS = {"theta_max": "theta_max_deg", "theta_dot_max": "theta_dot_max_deg_s", "tau_peak": "tau_peak_Nm"}
+
+
+class RareEvent(StrictModel):
+    """One event: a fall, or a per-run metric above a threshold in the unit its name carries.
+
+    A run that falls exceeds every threshold. A bound ratio whose bound is not available in
+    a run (see bounds.csv) counts as exceeded there: without a bound there is no guarantee.
+    """
+
+    metric: str = Field(description=(
+        "fall: |theta| passes analysis.fall_angle_deg (or the state stops being finite); theta_max_deg: max |theta| "
+        "after the settle time [deg]; theta_dot_max_deg_s: max |theta_dot| after it [deg/s]; tau_peak_Nm: peak "
+        "|tau| [N m]; a bound ratio, measured peak / bound as the *_ratio columns of runs.csv: "
+        "theta[_dot]_{paper,l1,tight}_{post,prior}_ratio, e.g. theta_paper_post_ratio (above 1: the bound is "
+        "exceeded). A run that falls exceeds every threshold; a ratio whose bound is not available counts as "
+        "exceeded"))
+    above: float | None = F(None, "metric unit", "the threshold: the event is metric > above (deg, deg/s, N m or "
+                                                 "a ratio, as the metric's name says); omitted for fall", gt=0)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _unit_in_the_name(cls, data: Any) -> Any:
+        if not isinstance(data, dict) or not isinstance(data.get("metric"), str):
+            return data
+        m = data["metric"]
+        if m not in RARE_METRICS:
+            stem = next((s for s in sorted(_RARE_STEMS, key=len, reverse=True) if m == s or m.startswith(s + "_")),
+                        None)
+            if stem is not None:
+                want = _RARE_STEMS[stem]
+                raise ValueError(f"metric {m!r}: wrong unit; thresholds on {stem} are given in "
+                                 f"{RARE_METRICS[want][0]}: use metric {want}")
+            raise ValueError(f"unknown metric {m!r}; use fall, theta_max_deg, theta_dot_max_deg_s, tau_peak_Nm or a "
+                             f"bound ratio theta[_dot]_{{paper,l1,tight}}_{{post,prior}}_ratio")
+        unit = RARE_METRICS[m][0]
+        above = data.get("above")
+        if m == "fall":
+            if above is not None:
+                raise ValueError("metric fall takes no threshold (above): the fall angle is analysis.fall_angle_deg")
+        elif above is None:
+            raise ValueError(f"metric {m} needs a threshold: above: VALUE (in {unit})")
+        elif isinstance(above, str):
+            raise ValueError(f"above: give a plain number in {unit}, the unit of {m}, got {above!r}")
+        elif isinstance(above, (int, float)) and not isinstance(above, bool) and above <= 0:
+            raise ValueError(f"above: {above!r} {unit}: must be > 0; {RARE_METRICS[m][1]} is never negative, so "
+                             f"every run would exceed it")
+        return data
+
+    @property
+    def label(self) -> str:
+        """The event in words, e.g. ``theta_max_deg > 12``."""
+        return "fall" if self.metric == "fall" else f"{self.metric} > {self.above:g}"
+
+
+class RareEvents(StrictModel):
+    """Rare-event probabilities by subset simulation (Au and Beck 2001).
+
+    Each event of each controller gets its own estimate: runs_per_level runs sampled from
+    the distributions, then levels of intermediate thresholds, each reached by the top
+    conditional_probability share of the runs, whose next runs are Markov chains started
+    there. Reported: the probability, its coefficient of variation, a 95 % interval, the
+    runs used and every level. Sensor noise is not supported (every random input must be
+    part of the sampled state).
+    """
+
+    events: list[RareEvent] = Field(min_length=1, description="the events to estimate, e.g. {metric: fall} or "
+                                                               "{metric: theta_max_deg, above: 12}")
+    controllers: list[Name] | None = Field(None, description="controllers to estimate for (omitted: all)")
+    runs_per_level: int = F(2000, "1", "N, runs per level (the first level is plain Monte Carlo)", ge=100,
+                            le=1_000_000)
+    conditional_probability: float = F(0.1, "1", "p0: the share of a level's runs above its intermediate "
+                                                 "threshold, the seeds of the next level", ge=0.02, le=0.5)
+    max_levels: int = F(10, "1", "most levels; a threshold not reached within them is reported as below what the "
+                                 "runs resolve", ge=1, le=40)
+
+    @model_validator(mode="after")
+    def _whole_chains(self) -> "RareEvents":
+        chains = self.runs_per_level * self.conditional_probability
+        if abs(chains - round(chains)) > 1e-9 * chains or round(chains) < 10:
+            raise ValueError(f"runs_per_level x conditional_probability = {chains:g} must be a whole number of "
+                             f"Markov chains, at least 10")
+        return self
+
+
 class Uncertainty(StrictModel):
     """Monte Carlo over parameter and measurement errors (`escooter simulate` then samples runs).
 
@@ -580,7 +507,8 @@ class Uncertainty(StrictModel):
     factor when relative). Quantities are sampled independently.
     """
 
-    runs: int = F(1000, "1", "number of sampled runs", ge=1, le=10_000_000)
+    runs: int = F(1000, "1", "number of sampled runs (not with sobol_indices, whose design sets them; the memory a "
+                             "study needs is checked before it starts)", ge=1, le=MAX_RUNS)
     seed: int = F(0, "1", "seed of numpy's SeedSequence: same seed, same numbers", ge=0)
     plan: Literal["random", "latin_hypercube", "sobol"] = Field(
         "random", description="sampling plan: independent random, Latin hypercube or scrambled Sobol (scipy.stats.qmc)"
@@ -599,6 +527,35 @@ class Uncertainty(StrictModel):
     parameters: dict[str, Distribution] = Field(
         default_factory=dict, description="distribution of each uncertain quantity, by scenario key"
     )
+    sobol_indices: SobolIndices | None = Field(
+        None, description="first-order and total Sobol indices from a Saltelli design of base_runs x (d + 2) runs "
+                          "(replaces runs)")
+    rare_events: RareEvents | None = Field(
+        None, description="probabilities of rare events (falls, metrics above thresholds) by subset simulation, "
+                          "after the Monte Carlo runs")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _runs_or_sobol(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("sobol_indices") is not None and "runs" in data:
+            raise ValueError("runs cannot be given together with sobol_indices: the Saltelli design runs base_runs "
+                             "x (d + 2) runs for d sampled parameters; remove runs")
+        return data
+
+    @model_validator(mode="after")
+    def _something_to_sample(self) -> "Uncertainty":
+        sampled = [k for k, dist in self.parameters.items() if not isinstance(dist, FixedDist)]
+        for key, section in (("sobol_indices", self.sobol_indices), ("rare_events", self.rare_events)):
+            if section is not None and not sampled:
+                raise ValueError(f"{key} needs at least one sampled (not fixed) parameter")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _without_derived_runs(self, handler):
+        data = handler(self)
+        if self.sobol_indices is not None and isinstance(data, dict):
+            data.pop("runs", None)  # follows from base_runs; written, it would make the file invalid
+        return data
 
 
 
@@ -617,7 +574,7 @@ class Scenario(StrictModel):
 
     title: str = Field("", description="short title used in outputs")
     description: str = Field("", description="free text")
-    duration: float = F(30.0, "s", "simulated time", gt=0)
+    duration: float = F(30.0, "s", f"simulated time (at most {MAX_STEPS:,} time steps)", gt=0)
     time_step: float = F(0.001, "s", "integration step (fixed-step RK4)", gt=0)
     gravity: float = F(9.81, "m/s^2", "gravitational acceleration g", gt=0)
     model: Literal["corrected", "paper-as-printed"] = Field(
@@ -626,6 +583,10 @@ class Scenario(StrictModel):
         "paper-as-printed uses (v - h psi_dot sin theta); applied to plant and controllers",
     )
     scooter: Scooter = Field(default_factory=Scooter, description="the true scooter")
+    plant: Plant = Field(
+        default_factory=lambda: PaperPlant(type="paper"),
+        description="the equations of the true scooter: paper (one body, the default), karnopp (one body with "
+                    "its yaw-pitch inertia term) or whipple (multibody); `model` stays the controllers' model")
     initial: Initial = Field(default_factory=Initial, description="initial state")
     inputs: Inputs = Field(description="the planner's commands")
     analysis: Analysis = Field(default_factory=Analysis, description="analysis settings")
@@ -645,8 +606,9 @@ class Scenario(StrictModel):
                 problems.append(
                     f"duration {self.duration} s must be a whole number of time steps of {self.time_step} s"
                 )
-            elif round(n) > 50_000_000:
-                problems.append(f"duration / time_step = {round(n)} steps; at most 50,000,000 are allowed")
+            elif round(n) > MAX_STEPS:
+                problems.append(f"duration / time_step = {round(n):,} steps; at most {MAX_STEPS:,} are allowed "
+                                f"(for example {MAX_STEPS * self.time_step:g} s at a time_step of {self.time_step:g} s)")
             k = self.analysis.output_interval / self.time_step
             if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
                 problems.append(
@@ -683,6 +645,34 @@ class Scenario(StrictModel):
                 msg = check_uncertain_key(key, names_set)
                 if msg:
                     problems.append(f"uncertainty.parameters.{key}: {msg}")
+            if u.rare_events is not None:
+                for name in u.rare_events.controllers or []:
+                    if name not in names_set:
+                        problems.append(f"uncertainty.rare_events.controllers: no controller named {name!r} "
+                                        f"(have {', '.join(sorted(names_set))})")
+                chosen = set(u.rare_events.controllers or names_set)
+                noisy = [f"controllers.{c.name}.measurement" for c in self.controllers
+                         if c.name in chosen and c.measurement.has_noise()]
+                noisy += [f"uncertainty.parameters.{k}" for k, dist in u.parameters.items() if "noise_std" in k
+                          and not (isinstance(dist, FixedDist) and dist.value == 0)]
+                if noisy:
+                    problems.append(f"uncertainty.rare_events: sensor noise ({', '.join(noisy)}) is not supported: "
+                                    f"subset simulation needs every random input in its sampled state; set the "
+                                    f"noise to zero or leave its controllers out (rare_events.controllers)")
+        for label, spec, instead in (("path", self.inputs.path, "another path type"),
+                                     ("steering", self.inputs.steering, "sine, chirp, a table or a path")):
+            why = getattr(spec, "RATE_JUMPS", None)  # declared by the kind (escooter_cli.inputs)
+            if self.plant.type == "whipple" and why:
+                problems.append(f"inputs.{label}: {why}, and the whipple plant's roll equation contains the steer "
+                                f"acceleration; use {instead}")
+        if self.plant.type == "karnopp":
+            from .plants.params import check_principal_moments
+
+            try:
+                check_principal_moments((self.scooter.roll_inertia, self.plant.pitch_inertia, self.plant.yaw_inertia),
+                          "scooter.roll_inertia with plant.pitch_inertia and plant.yaw_inertia")
+            except ValueError as exc:
+                problems.append(f"plant: {exc}")
         names = [c.name for c in self.controllers]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -794,61 +784,99 @@ def field_limits(field) -> list[tuple[str, float]]:
 # ----------------------------------------------------------------------------- loading
 
 
-def _loc_to_path(loc: tuple, data: Any) -> str:
+#: schema tags pydantic puts into an error location for a member of a plain union
+#: (``settle_time: auto | number`` gives ``literal['auto']`` and ``constrained-float``)
+_MEMBER_TAG = re.compile(r"^(?:constrained-)?(?:str|int|float|bool|bytes|none|(?:list|dict|set|tuple|literal|nullable"
+                         r"|union|tagged-union)\[.*\]|[A-Z][A-Za-z0-9]*)$")
+#: tags of validator wrappers (not union members)
+_WRAPPER_TAG = re.compile(r"^function-(?:after|before|wrap|plain)(?:\[.*\])?$")
+
+
+def _loc_to_path(loc: tuple, data: Any) -> tuple[str, bool]:
     """Turn a pydantic error location into a dotted field path a user can find in the file.
 
-    Discriminator tags that pydantic inserts (``inputs.path.lemniscate.a``) are dropped, and
-    list positions of controllers are shown by name when the entry has one.
+    Discriminator tags that pydantic inserts (``inputs.path.lemniscate.a``) and the schema
+    tags of union members and validators are dropped, and list positions of controllers are
+    shown by name when the entry has one. Returns the path and whether the error concerns
+    one member of a union (to be merged with its siblings into one message).
     """
     parts: list[str] = []
+    member = False
     node = data
     for item in loc:
-        if isinstance(node, dict):
-            if item in node:
-                node = node[item]
-                parts.append(str(item))
-            elif isinstance(item, str) and node.get("type") == item:
-                continue  # discriminator tag
-            else:
-                parts.append(str(item))
-                node = None
+        if isinstance(node, dict) and item in node:
+            node = node[item]
+            parts.append(str(item))
+        elif isinstance(node, dict) and isinstance(item, str) and item in (node.get("type"), node.get("distribution")):
+            continue  # discriminator tag
         elif isinstance(node, list) and isinstance(item, int) and 0 <= item < len(node):
             entry = node[item]
             name = entry.get("name") if isinstance(entry, dict) else None
             parts.append(str(name) if isinstance(name, str) and name else str(item))
             node = entry
+        elif isinstance(item, str) and _WRAPPER_TAG.match(item):
+            continue
+        elif isinstance(item, str) and _MEMBER_TAG.match(item) and not (isinstance(node, dict) and item in node):
+            member = True
         else:
-            if isinstance(item, str) and item.endswith("]") or item in ("function-after", "function-before"):
-                continue
             parts.append(str(item))
             node = None
-    return ".".join(parts)
+    return ".".join(parts), member
+
+
+_REPR = reprlib.Repr()
+_REPR.maxstring, _REPR.maxother, _REPR.maxlist, _REPR.maxdict, _REPR.maxset, _REPR.maxlevel = 40, 40, 4, 3, 4, 2
 
 
 def _describe_input(value: Any) -> str:
-    text = repr(value)
+    """A short rendering of a value from the file (never the whole of a large one)."""
+    text = _REPR.repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
 
 def format_validation_error(exc: ValidationError, data: Any) -> list[tuple[str, str]]:
-    """One ``(path, message)`` per problem, naming the value given where it helps."""
-    problems = []
+    """One ``(path, message)`` per problem, naming the value given where it helps.
+
+    The errors pydantic reports for each member of a union (``auto`` or a number) become
+    one message listing what is allowed.
+    """
+    problems: list[tuple[str, str]] = []
+    unions: dict[str, tuple[int, list[str], Any]] = {}
     for err in exc.errors(include_url=False):
-        path = _loc_to_path(tuple(err["loc"]), data)
+        path, member = _loc_to_path(tuple(err["loc"]), data)
         msg = err["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
         etype = err["type"]
+        if member:
+            if path not in unions:
+                unions[path] = (len(problems), [], err.get("input"))
+                problems.append((path, ""))
+            alt = msg[len("Input should be "):] if msg.startswith("Input should be ") else msg
+            if alt not in unions[path][1]:
+                unions[path][1].append(alt)
+            continue
         if etype == "missing":
             msg = "required key is missing"
         elif etype == "extra_forbidden":
             msg = "unknown key (see `escooter schema` for the keys allowed here)"
-        elif "input" in err and etype not in ("value_error", "union_tag_invalid", "model_type", "dict_type") \
-                and not isinstance(err["input"], (dict, list)):
-            msg = f"{msg}, got {_describe_input(err['input'])}"
-        elif etype in ("model_type", "dict_type"):
+        elif etype in ("model_type", "dict_type", "model_attributes_type"):
             msg = f"expected a mapping of keys, got {_describe_input(err.get('input'))}"
+        elif etype == "union_tag_invalid" and err.get("ctx"):
+            c = err["ctx"]
+            key = str(c.get("discriminator", "type")).strip("'")
+            msg = f"{_describe_input(c.get('tag'))} is not one of {c.get('expected_tags')}"
+            path = f"{path}.{key}" if path else key
+        elif etype == "union_tag_not_found" and err.get("ctx"):
+            key = str(err["ctx"].get("discriminator", "type")).strip("'")
+            msg = f"needs a {key} key saying which kind this is (see `escooter schema`)"
+        elif etype == "invalid_key":
+            msg = f"keys must be names (text), got {_describe_input(err.get('input'))}"
+        elif "input" in err and etype not in ("value_error", "union_tag_invalid"):
+            msg = f"{msg}, got {_describe_input(err['input'])}"
         problems.append((path, msg))
+    for path, (i, alts, value) in unions.items():
+        problems[i] = (path, f"Input should be {' or '.join(alts)}, got {_describe_input(value)}")
     return problems
 
 
@@ -869,43 +897,36 @@ def scenario_from_dict(data: Any, base_dir: str | Path = ".", source: str | None
     return scenario.resolved()
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """SafeLoader that rejects a key given twice in one mapping (YAML would keep the last)."""
-
-
-def _construct_mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    seen = set()
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=deep)
-        if key in seen:
-            raise yaml.constructor.ConstructorError(
-                None, None, f"key {key!r} appears twice", key_node.start_mark
-            )
-        seen.add(key)
-    return loader.construct_mapping(node, deep=deep)
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-
-
 def read_yaml(path: str | Path) -> Any:
-    """Read a YAML file, turning I/O and syntax errors into :class:`ScenarioError`."""
+    """Read a YAML file, turning I/O, syntax and limit errors into :class:`ScenarioError`.
+
+    The file must be a regular file of at most :data:`readers.MAX_YAML_BYTES`; nesting,
+    aliases, keys and values are bounded as :func:`readers.load_yaml` says.
+    """
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = readers.read_text(p, readers.MAX_YAML_BYTES)
     except FileNotFoundError:
         raise ScenarioError([("", "file not found")], str(p)) from None
     except IsADirectoryError:
         raise ScenarioError([("", "is a directory, not a scenario file")], str(p)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError([("", f"cannot read file: {getattr(exc, 'strerror', None) or exc}")], str(p)) from None
+    except UnicodeDecodeError as exc:
+        raise ScenarioError([("", f"cannot read file: not UTF-8 text (at byte {exc.start})")], str(p)) from None
+    except OSError as exc:
+        raise ScenarioError([("", f"cannot read file: {exc.strerror or exc}")], str(p)) from None
     try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)
+        return readers.load_yaml(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ScenarioError([("", f"YAML syntax error at {where}{problem}")], str(p)) from None
+        raise ScenarioError([("", _yaml_problem(exc))], str(p)) from None
+
+
+def _yaml_problem(exc: yaml.YAMLError) -> str:
+    """One line for a YAML error: where, and what."""
+    mark = getattr(exc, "problem_mark", None)
+    where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+    problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
+    kind = "YAML error" if isinstance(exc, readers.LimitError) else "YAML syntax error"
+    return f"{kind}{where}: {problem}"
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -932,7 +953,16 @@ def dump_scenario(scenario: Scenario) -> str:
         "# Resolved scenario written by escooter: every default is explicit and tables are inline.\n"
         "# It loads again to the same scenario (escooter validate / simulate accept it as is).\n"
     )
-    return header + yaml.safe_dump(scenario_to_dict(scenario), sort_keys=False, allow_unicode=True, width=100)
+    return header + yaml.dump(scenario_to_dict(scenario), Dumper=_PlainDumper, sort_keys=False, allow_unicode=True,
+                              width=100)
+
+
+class _PlainDumper(yaml.SafeDumper):
+    """SafeDumper that writes every value out (no anchors and aliases: the file must load
+    again within the alias budget of :mod:`readers`)."""
+
+    def ignore_aliases(self, data: Any) -> bool:
+        return True
 
 
 # ----------------------------------------------------------------------------- reference
@@ -948,6 +978,9 @@ def _constraints(field) -> str:
                 out.append(f"{sym} {v}")
         if getattr(meta, "min_length", None):
             out.append(f"at least {meta.min_length} entries")
+        if getattr(meta, "max_length", None):
+            what = "entries" if typing.get_origin(field.annotation) is list else "characters"
+            out.append(f"at most {meta.max_length:,} {what}")
         if getattr(meta, "pattern", None):
             out.append(f"matches {meta.pattern}")
     return ", ".join(out)
@@ -1068,6 +1101,14 @@ def schema_reference() -> str:
         "Unknown keys are errors. `omitted` estimates mean the true scooter's value.",
         "A `file:` key in a table or waypoints section reads the columns from a CSV file",
         "(path relative to the scenario file); the resolved scenario holds the values inline.",
+        "",
+        f"Limits: a run has at most {MAX_STEPS:,} time steps (duration / time_step), a table at most",
+        f"{MAX_TABLE_ROWS:,} rows, a Monte Carlo study at most {MAX_RUNS:,} runs (a sweep: grid points x runs);",
+        f"a scenario file is at most {readers.MAX_YAML_BYTES // 2**20} MiB, a CSV file {readers.MAX_CSV_BYTES // 2**20} "
+        f"MiB, nested at most {readers.MAX_DEPTH} levels deep.",
+        "The memory a study needs (input series, recorded series, one row per run and controller) is",
+        "estimated before it starts; a study that would not fit in the memory available is refused,",
+        "saying what it would need.",
     ]
     _document(Scenario, "top level", "", lines)
     return "\n".join(lines) + "\n"

@@ -82,7 +82,7 @@ def test_the_paper_plants_are_the_paper_equations(paper_dict, variant, sign):
     d["controllers"] = [{"name": "PD", "law": "pd", "kp": 300.0, "kd": 80.0}]
     prep = prepare(scenario_from_dict(d))
     row = prep.params[0]
-    assert plants.from_code(row[engine.P["plant"]]).name == variant
+    assert plants.from_code(row[engine.P["plant"]]).name == "paper" and row[engine.P["sign"]] == sign
     rhs = engine.reference_rhs(row)
     m, h, r, wb, g, I = 14.0, 0.34, 0.63, 0.84, 9.81, 0.54
     rng = np.random.default_rng(3)
@@ -103,7 +103,7 @@ def test_the_paper_plants_are_the_paper_equations(paper_dict, variant, sign):
 def heading_plant(monkeypatch):
     """tests/plant_with_heading.py registered as a plant for the duration of a test."""
     entry = plants.Entry("with-heading", "the one-body plant with heading and distance", {
-        "module": plant_with_heading, "sign": model.CORRECTED})
+        "module": plant_with_heading})
     monkeypatch.setitem(plants.PLANTS._entries, entry.name, entry)
     return entry
 
@@ -134,7 +134,7 @@ def test_a_plant_with_further_states(heading_plant):
 def test_specialisations_are_cached_under_their_sources():
     """numba's cache checks only the file that defines a function: the cached name carries a
     digest of the model, the plant and the kernel."""
-    a = engine.compiled_kernel("corrected", tuple(sorted({"LEAN": True}.items())))
+    a = engine.compiled_kernel("paper", tuple(sorted({"LEAN": True}.items())))
     assert a.tag.startswith("one_body_lean_") and a.tag.endswith(kernel._source_digest(plants.one_body))
     assert kernel._source_digest(plants.one_body) != kernel._source_digest(plant_with_heading)
     with pytest.raises(ValueError, match="unknown kernel flags"):

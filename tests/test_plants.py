@@ -16,16 +16,17 @@ def test_plant_registry_codes_and_interface():
         for name in plants.COMPILED + ("constants", "linear_terms"):
             assert callable(getattr(entry.module, name)), (entry.name, name)
         assert set(entry.module.PARAMETERS) <= set(engine.P)
-    assert plants.PLANTS.names() == ["corrected", "paper-as-printed"]
+    # the registry's names are the scenario's plant.type values that the engine runs
+    assert plants.PLANTS.names() == ["paper"]
     assert plants.parameter_names() == ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase", "gravity")
-    with pytest.raises(ValueError, match="plant code 7.0 is not one of 0..1"):
+    with pytest.raises(ValueError, match="plant code 7.0 is not one of 0..0"):
         plants.from_code(7.0)
     with pytest.raises(KeyError, match="unknown plant 'nope'"):
         plants.code("nope")
 
 
-@pytest.mark.parametrize("name, sign", [("corrected", 1.0), ("paper-as-printed", -1.0)])
-def test_one_body_plants_are_the_paper_equations(name, sign):
+@pytest.mark.parametrize("sign", [model.CORRECTED, model.PAPER_AS_PRINTED])
+def test_one_body_plants_are_the_paper_equations(sign):
     """M theta'' = tau + C cos theta + G sin theta, C = m h r psi'' + m h psi' (v + sigma h psi' sin theta),
     psi' = v kappa, psi'' = v kappa' + v' kappa, kappa = alpha x / w_b; sigma = +1 corrected,
     -1 as printed. The plant's functions, called as plain numpy functions."""
@@ -33,8 +34,9 @@ def test_one_body_plants_are_the_paper_equations(name, sign):
     n = 50
     cols = {"mass": rng.uniform(8, 30, n), "com_height": rng.uniform(0.2, 0.6, n),
             "com_distance": rng.uniform(0.3, 0.9, n), "roll_inertia": rng.uniform(0.2, 1.5, n),
-            "wheelbase": rng.uniform(0.6, 1.2, n), "gravity": np.full(n, 9.81), "alpha": rng.uniform(0.6, 1.2, n)}
-    entry = plants.PLANTS[name]
+            "wheelbase": rng.uniform(0.6, 1.2, n), "gravity": np.full(n, 9.81), "alpha": rng.uniform(0.6, 1.2, n),
+            "sign": np.full(n, sign)}
+    entry = plants.PLANTS["paper"]
     P = plants.constant_table(entry, cols.__getitem__)
     m, h, r, wb, g, I, alpha = (cols[k] for k in ("mass", "com_height", "com_distance", "wheelbase", "gravity",
                                                  "roll_inertia", "alpha"))

@@ -1,9 +1,18 @@
-"""Plants: the equations of the vehicle that the controllers balance.
+"""Plants: the equations of the true vehicle that the controllers balance.
+
+The scenario's ``plant.type`` chooses the plant (the simulated truth); ``model``
+(``corrected`` or ``paper-as-printed``) stays the controllers' model and the sign of the
+speed term of the one-body equation, carried per run in the parameter column ``sign``.
+The package holds numerics only (no yaml or matplotlib, so that the engine's workers can
+import it cheaply), besides :mod:`~escooter_cli.plants.params`, the scenario's plant
+models. The multibody modules (:mod:`~escooter_cli.plants.whipple`, its generated
+equations, :mod:`~escooter_cli.plants.stability`) are not registered as engine plants yet:
+simulate and sweep refuse ``plant.type`` other than ``paper``.
 
 The engine integrates every plant with the same kernel; it reaches a plant only through
 the functions below. A plant is a module of plain functions plus one entry in
-:data:`PLANTS` (``PLANTS.add(name, description, module=..., **options)``); nothing else
-changes when one is added. The scenario's ``model`` key names the entry.
+:data:`PLANTS` (``PLANTS.add(name, description, module=..., **options)``), named like the
+scenario's ``plant.type``; nothing else changes when one is added.
 
 The module declares
 
@@ -46,6 +55,12 @@ and, compiled by the engine (run ``i``, its constants in column ``i`` of ``P``):
 ``external_torque(P, i, c, sin_theta, cos_theta) -> D``
     the roll torque on the frame besides the actuator's [N m] (a momentum wheel at its
     speed limit may only slow down, which depends on it).
+
+What a multibody plant needs beyond this (not built yet; nothing here stands in its way):
+its roll equation contains the steer acceleration, so the input grid carries one more
+series (the planner's steering series differentiated once more, beside x and y) and
+``coefficients`` receives it in ``u``; the steer torque the servo must supply is one
+more value returned by ``acceleration``, recorded and summarised like C.
 """
 
 from __future__ import annotations
@@ -57,13 +72,21 @@ from ..registry import Entry, Registry
 from . import one_body
 
 PLANTS = Registry("plant")
-PLANTS.add("corrected", "the paper's one-body roll equation with the sign of the speed term re-derived from the "
-           "paper's centre-of-mass kinematics", module=one_body, sign=model.CORRECTED)
-PLANTS.add("paper-as-printed", "the paper's one-body roll equation as printed (the opposite sign of the speed "
-           "term)", module=one_body, sign=model.PAPER_AS_PRINTED)
+PLANTS.add("paper", "the paper's one-body roll equation M theta'' = tau + C cos theta + G sin theta; the "
+           "scenario's model (corrected or paper-as-printed) sets the sign of the speed term", module=one_body)
 
 #: The compiled plant interface (the engine compiles these functions of each plant module).
 COMPILED = ("initial_states", "coefficients", "acceleration", "disturbance_coefficients", "external_torque")
+
+
+def engine_plant(plant_type: str) -> str:
+    """The registry entry the engine integrates for the scenario's ``plant.type``.
+
+    A type the engine does not run yet (karnopp, whipple) is given the paper's plant, so
+    that the derived quantities and the step check of a scenario can still be computed
+    (``escooter validate``); simulate and sweep refuse such a scenario before any run.
+    """
+    return plant_type if plant_type in PLANTS else "paper"
 
 
 def code(name: str) -> float:

@@ -7,8 +7,9 @@ steering sets the yaw rate kinematically (:mod:`escooter_cli.model`):
           C = c_1 + c_2 \\sin\\theta,
 
 where c1 = m h (r psi'' + psi' v) and c2 = sigma m h^2 psi'^2 depend on the inputs only,
-so the engine evaluates them once per stage time. sigma (the registry entry's ``sign``)
-is +1 for the corrected model and -1 for the equation as printed in the paper.
+so the engine evaluates them once per stage time. sigma (the parameter column ``sign``,
+set by the scenario's ``model``) is +1 for the corrected model and -1 for the equation as
+printed in the paper.
 
 The functions follow the plant interface of :mod:`escooter_cli.plants`. They are plain
 functions; the engine compiles them.
@@ -21,6 +22,7 @@ from ..layout import Layout
 
 #: Parameter columns the plant reads (the true scooter, and gravity).
 PARAMETERS = ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase", "gravity")
+# (and the engine's columns alpha, the planner's steering factor, and sign, the model's sign)
 
 #: Rows of the plant's per-run constant table.
 CONSTANTS = Layout("CONSTANTS", ("total_inertia", "gravity_torque", "mass", "com_height", "com_distance",
@@ -34,7 +36,7 @@ COEFFICIENTS = ("c1", "c2")
 STATES = ()
 
 
-def constants(column, sign: float) -> dict:
+def constants(column) -> dict:
     """The plant's per-run constants from parameter columns (``column(name)`` -> array).
 
     ``curvature_per_input`` turns the planner's steering series into the curvature the
@@ -44,7 +46,8 @@ def constants(column, sign: float) -> dict:
     M, G = linear_terms(column)
     return {"total_inertia": M, "gravity_torque": G, "mass": column("mass"), "com_height": column("com_height"),
             "com_distance": column("com_distance"),
-            "curvature_per_input": model.kinematic_curvature(column("alpha"), column("wheelbase")), "sign": sign}
+            "curvature_per_input": model.kinematic_curvature(column("alpha"), column("wheelbase")),
+            "sign": column("sign")}
 
 
 def linear_terms(column):
