@@ -799,6 +799,109 @@ def schema(
         tmp.replace(out)
 
 
+@app.command()
+def tune(
+    scenario: ScenarioArg,
+    roll_limit_deg: Annotated[float, typer.Option("--roll-limit-deg", help="Roll limit X [deg]: a run violates when its max |θ| in the analysis window exceeds it (or it falls).")],
+    epsilon: Annotated[float, typer.Option("--epsilon", help="Allowed probability of a violation, 0 < epsilon < 1.")],
+    confidence: Annotated[float, typer.Option("--confidence", help="Confidence of the certificate, 0 < confidence < 1 (beta = 1 - confidence).")],
+    controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) to tune (default: all).")] = None,
+    objective: Annotated[str, typer.Option("--objective", help="q95-peak-torque (95 % quantile of peak |τ|) or rms-torque (95 % quantile of RMS τ).")] = "q95-peak-torque",
+    kp_range: Annotated[Optional[str], typer.Option("--kp-range", help="K_p bounds LOW:HIGH [N m/rad] (default: from stability).")] = None,
+    kd_range: Annotated[Optional[str], typer.Option("--kd-range", help="K_d bounds LOW:HIGH [N m s/rad] (default: a tenth to ten times the scenario's).")] = None,
+    grid: Annotated[int, typer.Option("--grid", help="Points per axis of the coarse grid.")] = 7,
+    tolerance: Annotated[float, typer.Option("--tolerance", help="Relative step at which the local refinement stops.")] = 0.01,
+    design_runs: Annotated[Optional[int], typer.Option("--design-runs", help="Runs of the design sample (default: ceil(20 / epsilon)).")] = None,
+    verify_runs: Annotated[Optional[int], typer.Option("--verify-runs", help="Runs of the verification sample (default: the least with --power).")] = None,
+    power: Annotated[float, typer.Option("--power", help="Wanted chance of certifying a design whose violation probability is epsilon/2.")] = 0.9,
+    settle_time_s: Annotated[Optional[float], typer.Option("--settle-time-s", help="Start of the fixed analysis window [s] (default: the scenario's, or the automatic one of its own gains).")] = None,
+    seed: SeedOpt = None,
+    verify_seed: Annotated[Optional[int], typer.Option("--verify-seed", help="Seed of the verification sample (default: derived from the seed).")] = None,
+    max_designs: Annotated[int, typer.Option("--max-designs", help="Most designs evaluated per controller.")] = 400,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>_tune).")] = None,
+    force: ForceOpt = False,
+    fmt: ExtraFormatOpt = [],  # noqa: B006
+    workers: WorkersOpt = None,
+    chunk_size: ChunkOpt = None,
+    scheduler: SchedulerOpt = None,
+    executor_name: ExecutorOpt = None,
+):
+    """Tune K_p and K_d for the least actuator torque under P(max |θ| > X or fall) <= epsilon; certify them."""
+
+    def body():
+        from . import outputs
+        from .executor import make_executor
+        from .scenario import dump_scenario, load_scenario
+        from .tune import TuneRequest, check_request, chosen_yaml, manifest_entries, parse_range, plan_text
+        from .tune import tune as run_tune
+        from .tune_plots import tune_figures
+
+        started = time.perf_counter()
+        sc = load_scenario(scenario)
+        refuse_plant(sc, "tune")
+        target = out if out is not None else Path("out") / f"{scenario.stem}_tune"
+        outputs.check_output_dir(target, force)
+        req = TuneRequest(roll_limit_deg, epsilon, confidence, objective, tuple(controller) if controller else None,
+                          parse_range(kp_range, "--kp-range"), parse_range(kd_range, "--kd-range"), grid, tolerance,
+                          design_runs, verify_runs, power, settle_time_s, seed, verify_seed, max_designs)
+        check_request(sc, req)  # every option, before a worker starts
+        formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        out_console.print(plan_text(req), markup=False)
+        executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
+        result = _run_with_progress(executor, "runs", None, lambda progress: run_tune(
+            sc, req, executor=executor, chunk_size=chunk_size, progress=progress))
+        with outputs.output_dir(target, force) as od:
+            od.write_csv("tune.csv", result.table)
+            od.write_csv("certificate.csv", result.certificates)
+            od.write_text("chosen.yaml", chosen_yaml(result, dump_scenario))
+            od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
+            od.write_text("tune_notes.txt", "\n".join(result.notes) + "\n")
+            tune_figures(result, od.tmp, formats, od.path)
+            od.commit(outputs.base_manifest(
+                "tune", scenario, started, mode="tune", controllers=list(result.certificates["controller"]),
+                workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
+                **manifest_entries(result)))
+        print_tune(result)
+        out_console.print(f"{result.runs_simulated:,} runs in {result.wall_time_s:.1f} s on {result.workers} "
+                          f"worker(s); wrote {target}/ (tune.csv, certificate.csv, chosen.yaml, tune_*.png, "
+                          f"manifest.json)", markup=False)
+
+    run_guarded(body)
+
+
+def print_tune(result) -> None:
+    """Per tuned controller: the scenario's gains, the LQR design and the chosen one on the
+    design sample, then the certificate in words."""
+    top = [n for n in result.notes if n.startswith("NOT COMPUTED")]
+    for note in top:
+        out_console.print(note, markup=False)
+    req = result.request
+    t = result.table
+    obj = "q95 peak |τ|" if req.objective == "q95-peak-torque" else "q95 RMS τ"
+    for _, c in result.certificates.iterrows():
+        name = c["controller"]
+        g = t[t["controller"] == name]
+        table = Table(title=f"{name}: P(max |θ| > {req.roll_limit_deg:g} deg or fall) <= {req.epsilon:g}, least "
+                            f"{obj} ({result.design_runs:,} design runs)")
+        for h in ("design", "K_p\n[N m/rad]", "K_d\n[N m s/rad]", f"{obj}\n[N m]",
+                  "max |θ|, (1 - ε/2)\nquantile [deg]", "violations\n(design)", "meets it"):
+            table.add_column(escape(h), justify="left" if h == "design" else "right")
+        for phase, label in (("scenario", "scenario's gains"), ("lqr", "LQR"), ("chosen", "chosen")):
+            rows = g[g["chosen"]] if phase == "chosen" else g[g["phase"] == phase]
+            for _, r in rows.iterrows():
+                ran = r["step_check"] == "ok"
+                table.add_row(escape(label), _fmt(r["kp_Nm_rad"]), _fmt(r["kd_Nms_rad"]),
+                              _fmt(r["objective_Nm"]) if ran else "-",
+                              _fmt(r["theta_max_quantile_rad"] * 57.29577951308232) if ran else "-",
+                              f"{int(r['violations'])} of {int(r['runs'])}" if ran else f"step check: {r['step_check']}",
+                              "yes" if r["feasible"] else "no")
+        out_console.print(table)
+        out_console.print(f"{name}: {c['verdict']}", markup=False)
+    for note in result.notes:
+        if note not in top:
+            out_console.print(f"note: {note}", markup=False)
+
+
 def _study_files():
     root = resources.files("escooter_cli") / "studies"
     return sorted((p for p in root.iterdir() if p.name.endswith(".yaml")), key=lambda p: p.name)

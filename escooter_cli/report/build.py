@@ -20,6 +20,7 @@ from .montecarlo import _glance_mc, montecarlo_section
 from .provenance import provenance_table
 from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
 from .sweep import _glance_sweep, _sweep_axis, sweep_section
+from .tune import _glance_tune, tune_section
 from .writing import _check_out, _check_out_of_studies, _commit
 
 
@@ -40,7 +41,8 @@ def other_tables(st: Study, limit: int = 40) -> list[Table]:
     return out
 
 
-KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep"}
+KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep",
+              "tune": "tuning under a chance constraint"}
 
 
 def study_section(st: Study, idx: int, b: Builder) -> None:
@@ -53,13 +55,14 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
     b.add(P("Directory ", Code(str(st.path)), f", written {fdate(st.manifest.get('created_utc'))} by ",
             Code(str(st.manifest.get("command", "escooter"))), "."))
     glance = (_glance_det(st) if st.kind == "deterministic" else
-              _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else _glance_sweep(st))
+              _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else
+              _glance_tune(st) if st.kind == "tune" else _glance_sweep(st))
     b.add(Bullets(glance, cls="glance"))
     b.heading(3, "Scenario", f"{a}-scenario")
     if st.scenario is not None:
         b.add(*scenario_sentences(st.scenario))
         b.add(parameter_table(st.scenario))
-        if st.kind == "montecarlo":
+        if st.kind in ("montecarlo", "tune"):
             b.add(*uncertainty_blocks(st.scenario, st.manifest))
         if st.kind == "sweep":
             b.add(P("The sweep changes the swept values of this scenario; all else is as listed."))
@@ -68,6 +71,8 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
     elif st.kind == "montecarlo":
         montecarlo_section(st, idx, b)
         deterministic_section(st, idx, b, nominal=True)
+    elif st.kind == "tune":
+        tune_section(st, idx, b)
     else:
         sweep_section(st, idx, b)
     others = other_tables(st)

@@ -47,7 +47,7 @@ class Image:
 class Study:
     path: Path
     manifest: dict
-    kind: str  # deterministic | montecarlo | sweep
+    kind: str  # deterministic | montecarlo | sweep | tune
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     scenario: dict | None = None
     texts: dict[str, str] = field(default_factory=dict)
@@ -73,6 +73,10 @@ REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
     "sweep.csv": ("point", "controller", "upright_stable", "theta_max_q95_rad", "tau_peak_q95_Nm", "fall_rate"),
     "recommended.csv": ("controller", "found"),
     "sizing.csv": ("controller", "found"),
+    "tune.csv": ("controller", "design", "phase", "kp_Nm_rad", "kd_Nms_rad", "step_check", "feasible",
+                 "objective_Nm", "theta_max_quantile_rad", "on_path", "path_step", "chosen"),
+    "certificate.csv": ("controller", "found", "certified", "kp_Nm_rad", "kd_Nms_rad", "verify_runs", "violations",
+                        "allowed_violations", "upper_bound", "power", "verdict"),
 }
 
 
@@ -83,20 +87,24 @@ NUMERIC_COLUMNS: dict[str, tuple[str, ...]] = {
     "sensitivity.csv": ("spearman",),
     "runs.csv": ("run", "theta_max_rad"),
     "sweep.csv": ("point", "theta_max_q95_rad", "tau_peak_q95_Nm", "fall_rate"),
+    "tune.csv": ("design", "kp_Nm_rad", "kd_Nms_rad", "objective_Nm", "theta_max_quantile_rad", "path_step"),
+    "certificate.csv": ("kp_Nm_rad", "kd_Nms_rad", "verify_runs", "violations", "allowed_violations",
+                        "upper_bound", "power"),
 }
 
 
-NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.csv"}
+NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.csv", "tune.csv", "certificate.csv"}
 
 
 TABLES = {
     "deterministic": ("summary.csv", "bounds.csv", "warnings.csv"),
     "montecarlo": ("summary.csv", "bounds.csv", "warnings.csv", "mc_summary.csv", "sensitivity.csv", "runs.csv"),
     "sweep": ("sweep.csv", "recommended.csv"),
+    "tune": ("tune.csv", "certificate.csv"),
 }
 
 
-NOTES = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt"}
+NOTES = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt", "tune": "tune_notes.txt"}
 
 
 SKIP_TABLES = {"timeseries.csv"}  # large; its content is in the figures
@@ -176,6 +184,18 @@ def _check_manifest_fields(p: Path, m: dict) -> None:
         v = m.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             raise _fail(p, f"{key} is {_short(v)}, not a number")
+    for key in ("roll_limit_deg", "epsilon", "confidence", "settle_time_s", "tolerance"):
+        v = m.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+            raise _fail(p, f"{key} is {_short(v)}, not a number")
+    for key in ("verify_runs", "verify_seed"):
+        v = m.get(key)
+        if v is not None and (not _is_int(v) or v < (1 if key == "verify_runs" else 0)):
+            raise _fail(p, f"{key} is {_short(v)}, not a whole number")
+    designs = m.get("designs")
+    if designs is not None and (not isinstance(designs, dict) or not all(_is_int(v) and v >= 1
+                                                                         for v in designs.values())):
+        raise _fail(p, f"designs is {_short(designs)}, not a count of designs per controller")
     versions = m.get("versions")
     if versions is not None and not isinstance(versions, dict):
         raise _fail(p, f"versions is {_short(versions)}, not a mapping of library versions")
@@ -204,8 +224,10 @@ def _study_kind(d: Path, m: dict) -> str:
         return "deterministic"
     if kind == "sweep":
         return "sweep"
+    if kind == "tune":
+        return "tune"
     raise _fail(d / MANIFEST, f"kind {kind!r}, mode {mode!r}: not a study this escooter can report "
-                              f"(simulate, deterministic or Monte Carlo, and sweep)")
+                              f"(simulate, deterministic or Monte Carlo, sweep and tune)")
 
 
 def _check_csv_shape(p: Path, text: str) -> None:
@@ -385,6 +407,8 @@ def load_study(d: Path) -> Study:
             st.texts[note] = (d / note).read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise _fail(d / note, f"unreadable ({exc})") from None
+    if kind == "tune":
+        st.texts[CHOSEN] = _read_chosen(d)
     names = listed if listed is not None else sorted(x.name for x in d.iterdir() if x.is_file())
     for name in names:
         if name.lower().endswith(".png"):
@@ -394,6 +418,31 @@ def load_study(d: Path) -> Study:
 
 
 RESOLVED = "scenario.resolved.yaml"
+CHOSEN = "chosen.yaml"
+
+
+def _read_chosen(d: Path) -> str:
+    """The chosen scenario of a tuning, as text, checked to be a valid scenario."""
+    from ..scenario import scenario_from_dict
+
+    p = d / CHOSEN
+    if not p.is_file():
+        raise _fail(p, "missing (every tuning output has it); the directory is incomplete")
+    try:
+        text = p.read_text(encoding="utf-8")
+        data = yaml.safe_load(text)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise _fail(p, f"unreadable ({first})") from None
+    except RecursionError:
+        raise _fail(p, "unreadable (nested too deeply)") from None
+    if not isinstance(data, dict):
+        raise _fail(p, "not a scenario (expected a mapping)")
+    try:
+        scenario_from_dict(data, base_dir=d)
+    except ScenarioError as exc:
+        raise _fail(p, f"not a valid scenario ({exc.lines()[0]})") from None
+    return text
 
 
 def _read_scenario(d: Path) -> dict:
@@ -522,3 +571,10 @@ def _check_rows(st: Study) -> None:
                       f"grid in {MANIFEST}")
         _complete(st, "recommended.csv", names, (), [()], "controllers")
         _complete(st, "sizing.csv", names, (), [()], "controllers")
+    if st.kind == "tune":
+        names = m.get("controllers") or list(dict.fromkeys(st.tables["certificate.csv"]["controller"]))
+        _complete(st, "certificate.csv", names, (), [()], "controllers")
+        designs = m.get("designs")
+        if isinstance(designs, dict):
+            per = {n: [(i,) for i in range(int(designs.get(n, 0)))] for n in names}
+            _complete(st, "tune.csv", names, ("design",), per, f"designs each controller evaluated ({MANIFEST})")

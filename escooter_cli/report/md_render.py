@@ -77,7 +77,9 @@ def md_block(b, files_dir: str) -> str:
     if isinstance(b, Bullets):
         return "\n".join(f"- {md_inline(i, line_start=True)}" for i in b.items)
     if isinstance(b, Pre):
-        return f"```\n{b.text}\n```"
+        # a fence longer than any run of backticks in the text, so that no line of it closes the block
+        fence = "`" * max(3, max((len(r) for r in re.findall(r"`+", b.text)), default=0) + 1)
+        return f"{fence}\n{b.text}\n{fence}"
     if isinstance(b, Table):
         lines = []
         if b.caption:

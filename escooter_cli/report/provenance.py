@@ -12,7 +12,8 @@ from .loading import Study
 
 KNOWN_MANIFEST = {"tool", "format_version", "kind", "mode", "tool_version", "command", "created_utc", "wall_time_s",
                   "versions", "platform", "scenario_file", "scenario_sha256", "runs", "seed", "plan", "workers",
-                  "simulation_wall_time_s", "reservoir_runs", "sweep_kind", "key", "axes", "controllers", "files"}
+                  "simulation_wall_time_s", "reservoir_runs", "sweep_kind", "key", "axes", "controllers", "files",
+                  "certificate", "bounds", "grids", "designs"}  # the tuning's: shown in its section
 
 
 def provenance_table(st: Study) -> Table:
