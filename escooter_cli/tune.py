@@ -516,6 +516,7 @@ class GainSearch:
         self.j = j
         self.lo = np.log([kp_bounds[0], kd_bounds[0]])
         self.hi = np.log([kp_bounds[1], kd_bounds[1]])
+        self._ends = (np.array([kp_bounds[0], kd_bounds[0]], float), np.array([kp_bounds[1], kd_bounds[1]], float))
         self.grid = int(grid)
         self.step = (self.hi - self.lo) / (self.grid - 1)
         self.min_step = math.log1p(tolerance)
@@ -531,12 +532,19 @@ class GainSearch:
         self._pending: list[tuple[float, float, str]] = []
         self._poll: list[np.ndarray] = []
         self._stage = "grid"
-        axes = [np.exp(np.linspace(self.lo[0], self.hi[0], self.grid)),
-                np.exp(np.linspace(self.lo[1], self.hi[1], self.grid))]
+        axes = [self._gains(np.linspace(self.lo[0], self.hi[0], self.grid), 0),
+                self._gains(np.linspace(self.lo[1], self.hi[1], self.grid), 1)]
         self.kp_axis, self.kd_axis = axes
         for kd in axes[1]:
             for kp in axes[0]:
                 self._pending.append((float(kp), float(kd), "grid"))
+
+    def _gains(self, x, axis=None):
+        """exp(x), with the bounds themselves where x is at a bound (not exp(ln 800) = 799.99...)."""
+        x = np.asarray(x, float)
+        lo, hi = (self.lo, self.hi) if axis is None else (self.lo[axis], self.hi[axis])
+        elo, ehi = self._ends if axis is None else (self._ends[0][axis], self._ends[1][axis])
+        return np.where(x <= lo, elo, np.where(x >= hi, ehi, np.exp(x)))
 
     @staticmethod
     def _key(kp: float, kd: float) -> tuple:
@@ -591,7 +599,7 @@ class GainSearch:
             self._poll = pts
             new = []
             for p in pts:
-                kp, kd = float(np.exp(p[0])), float(np.exp(p[1]))
+                kp, kd = (float(v) for v in self._gains(p))
                 if self._key(kp, kd) not in self._index and (kp, kd) not in [(a, b) for a, b, _ in new]:
                     new.append((kp, kd, "refine"))
             if new and len(self.evals) + len(new) > self.max_designs:
@@ -619,7 +627,7 @@ class GainSearch:
         """After a poll: move to the best improving neighbour, or halve the step (stop below
         the tolerance)."""
         inc = self.evals[self.incumbent]
-        idx = [self._index[self._key(float(np.exp(p[0])), float(np.exp(p[1])))] for p in self._poll]
+        idx = [self._index[self._key(*(float(v) for v in self._gains(p)))] for p in self._poll]
         best = None
         for i in idx:
             if best is None or _better(self.evals[i], self.evals[best]):
@@ -687,7 +695,7 @@ def analysis_window(sc: Scenario, ctrl_idx: list[int], settle_time: float | None
     t, c = max(times, key=lambda x: x[0])
     return float(t), (f"the automatic settle time of the scenario's own gains on the nominal scooter (controller "
                       f"{c.name}, K_p = {c.kp:g} N m/rad, K_d = {c.kd:g} N m s/rad: five time constants of its slowest "
-                      f"pole; the largest of the tuned controllers'), fixed for every design")
+                      f"pole; the largest of the tuned controllers')")
 
 
 def gain_bounds(sc: Scenario, j: int, rows: np.ndarray, req: TuneRequest) -> tuple[tuple, tuple, str]:
@@ -922,7 +930,8 @@ def _certificate_row(name: str, s: GainSearch, vst: dict | None, req: TuneReques
 def chosen_yaml(result: TuneResult, dump) -> str:
     """chosen.yaml: a header saying what changed, then the scenario (``dump``: scenario -> YAML)."""
     lines = ["# Scenario with the gains chosen by `escooter tune`, ready to simulate.",
-             f"# The analysis window starts at {result.settle_time:.10g} s (fixed: {result.settle_origin}).",
+             f"# The analysis window starts at {result.settle_time:.10g} s, as for every design of the tuning "
+             f"({result.settle_origin}).",
              f"# The uncertainty section is the certificate's verification sample ({result.verify_runs} runs, "
              f"plan random, seed {result.verify_seed}):",
              "# `escooter simulate` of this file reruns the certificate's runs (runs.csv: theta_max_rad and fallen).",

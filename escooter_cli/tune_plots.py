@@ -81,18 +81,20 @@ def tune_figure(table: pd.DataFrame, controller: str, grid: dict, roll_limit_deg
             ax.plot(ref["kp_Nm_rad"], ref["kd_Nms_rad"], "o", color="w", mec="k", mew=0.6, ms=3.5,
                     label=f"designs of the refinement ({len(ref)})")
             if len(path):
-                ax.plot(path["kp_Nm_rad"], path["kd_Nms_rad"], "-o", color="c", mec="k", ms=4, lw=1.6,
+                ax.plot(path["kp_Nm_rad"], path["kd_Nms_rad"], "-o", color="c", mec="k", ms=4, lw=2.0, zorder=5,
                         label="path of the search")
+                ax.plot(path["kp_Nm_rad"].iloc[:1], path["kd_Nms_rad"].iloc[:1], "s", ms=9, color="c", mec="k",
+                        zorder=5, ls="none", label="start of the refinement")
             for phase, marker, size, color, text in (("scenario", "*", 15, "w", "scenario's gains"),
                                                      ("lqr", "D", 8, "tab:orange", "LQR design")):
                 p = t[t["phase"] == phase]
                 if len(p):
                     ax.plot(p["kp_Nm_rad"], p["kd_Nms_rad"], marker, ms=size, color=color, mec="k", ls="none",
-                            label=text)
+                            zorder=4, label=text)
             ch = t[t["chosen"]]
             if len(ch):
                 ax.plot(ch["kp_Nm_rad"], ch["kd_Nms_rad"], "o", ms=13, mfc="none", mec="r", mew=2.2, ls="none",
-                        label="chosen")
+                        zorder=6, label="chosen")
             ax.set_xscale("log")
             ax.set_yscale("log")
             lo_x = min(ex[0], t["kp_Nm_rad"].min() / 1.1)
@@ -107,7 +109,7 @@ def tune_figure(table: pd.DataFrame, controller: str, grid: dict, roll_limit_deg
         handles, texts = axes[0].get_legend_handles_labels()
         handles += [a for a in axes[0].artists if isinstance(a, Line2D)]
         texts += [a.get_label() for a in axes[0].artists if isinstance(a, Line2D)]
-        fig.legend(handles, texts, loc="outside lower center", ncol=min(len(texts), 6), fontsize=8)
+        fig.legend(handles, texts, loc="outside lower center", ncol=min(len(texts), 7), fontsize=8)
         n = int(t["runs"].max()) if len(t) else 0
         head = (f"{controller}: search over the coarse grid ({n:,} design runs per design); hatched: the (1 - {eps}/2)"
                 f" quantile of max |theta| exceeds {roll_limit_deg:g} deg; crossed: refused by the step check")

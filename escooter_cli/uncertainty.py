@@ -11,7 +11,10 @@ Every random number of a study descends from one ``numpy.random.SeedSequence(see
 * the noise of the nominal run (and of a noisy scenario without uncertainty): ``(3, controller)``;
 * a Saltelli design for Sobol indices: child ``(4,)`` (its bootstrap: ``(4, 1)``); its rows
   draw their noise from the streams of their base sample (see :func:`saltelli_design`);
-* the subset simulations of rare events: ``(5, controller, event)``.
+* the subset simulations of rare events: ``(5, controller, event)``;
+* the verification seed of ``escooter tune``: ``(6,)``, turned into a new integer seed
+  (:func:`escooter_cli.tune.derived_verify_seed`), whose own design and noise streams are
+  then independent of those of the design sample.
 
 The same scenario and seed therefore give the same numbers on any number of workers and
 for any chunk size.

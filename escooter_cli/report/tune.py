@@ -168,8 +168,9 @@ def tune_section(st: Study, idx: int, b: Builder) -> None:
                     f"{n}: the search over the map of its coarse grid. Left: {q['objective']} [N m]; right: the "
                     f"(1 − ε/2) quantile of max |θ| [deg]; both on the design sample. Hatched: grid points that do not "
                     f"meet the constraint; crossed: refused by the step check; dashed: the constraint boundary "
-                    f"interpolated on the grid; dots: the designs of the refinement; line: the path of the search; "
-                    f"star: the scenario's gains; diamond: the LQR design; circle: the chosen gains.",
+                    f"interpolated on the grid; dots: the designs of the refinement; line: the path of the search "
+                    f"(square: its start); star: the scenario's gains; diamond: the LQR design; circle: the chosen "
+                    f"gains.",
                     f"tuning path {n}")
         if f is not None:
             b.add(f)
