@@ -916,12 +916,13 @@ def _certificate_row(name: str, s: GainSearch, vst: dict | None, req: TuneReques
                    "allows")
         return {**base, "found": False, "certified": False, "kp_Nm_rad": np.nan, "kd_Nms_rad": np.nan,
                 "objective_Nm": np.nan, "design_violations": np.nan, "violations": np.nan, "falls": np.nan,
-                "not_computed": np.nan, "upper_bound": np.nan,
+                "not_computed": np.nan, "verify_theta_max_quantile_rad": np.nan, "upper_bound": np.nan,
                 "verdict": f"not certified: {why}", "reason": why}
     ok, upper, words = cert.verdict(vst["violations"], n_verify, req.epsilon, req.confidence)
     return {**base, "found": True, "certified": ok, "kp_Nm_rad": best["kp"], "kd_Nms_rad": best["kd"],
             "objective_Nm": best["objective"], "design_violations": best["violations"],
             "violations": vst["violations"], "falls": vst["falls"], "not_computed": vst["not_computed"],
+            "verify_theta_max_quantile_rad": vst["theta_max_quantile_rad"],
             "upper_bound": upper, "verdict": words,
             "reason": "least objective among the designs meeting the constraint on the design sample (pattern "
                       "search to the tolerance)"}

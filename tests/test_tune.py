@@ -420,3 +420,40 @@ def test_scenarios_the_tuner_cannot_use_are_refused(cli, tmp_path, change, where
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and where in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_the_rms_objective_is_the_95_percent_quantile_of_rms_torque():
+    sc = scenario_from_dict(circle_dict())
+    req = TuneRequest(X_DEG, EPS, CONF, objective="rms-torque", design_runs=60, verify_runs=400, grid=3,
+                      tolerance=0.05, kd_range=(20.0, 200.0))
+    res = tune(sc, req, SerialExecutor())
+    ran = res.table[res.table["step_check"] == "ok"]
+    assert np.array_equal(ran["objective_Nm"].to_numpy(), ran["tau_rms_q95_Nm"].to_numpy())
+    assert (ran["tau_rms_q95_Nm"] < ran["tau_peak_q95_Nm"]).all()
+
+
+def test_one_controller_of_several_with_sensor_noise_reruns_from_chosen_yaml():
+    """Tune the second of two controllers, whose roll sensor is noisy: the first keeps its
+    gains, and chosen.yaml simulated as a Monte Carlo study gives the certificate's count,
+    noise streams included."""
+    d = circle_dict()
+    d["controllers"] = [{"name": "A", "law": "pd", "kp": 250.0, "kd": 60.0},
+                        {"name": "B", "law": "pd", "kp": 300.0, "kd": 80.0,
+                         "measurement": {"roll_noise_std_deg": 0.2}}]
+    sc = scenario_from_dict(d)
+    req = TuneRequest(X_DEG, EPS, CONF, controllers=("B",), design_runs=40, verify_runs=300, grid=3,
+                      tolerance=0.05, kd_range=(20.0, 200.0))
+    res = tune(sc, req, SerialExecutor())
+    c = res.certificates.set_index("controller").loc["B"]
+    assert list(res.certificates["controller"]) == ["B"] and bool(c["found"])
+    assert res.chosen.controller("A").kp == 250.0 and res.chosen.controller("A").kd == 60.0
+    assert res.chosen.controller("B").kp == c["kp_Nm_rad"]
+    runs = run_montecarlo(res.chosen).runs
+    b = runs[runs["controller"] == "B"]
+    k = int(((b["theta_max_rad"] > math.radians(X_DEG)) | b["fallen"] | (b["status"] == "not computed")).sum())
+    assert k == c["violations"]
+    # run for run the same numbers: the (1 - epsilon/2) quantile of max |theta| bit for bit
+    x = math.radians(X_DEG)
+    theta = np.where(b["fallen"], np.maximum(b["theta_max_rad"], math.radians(90.0)), b["theta_max_rad"])
+    a = math.floor(300 * EPS / 2)
+    assert np.sort(theta - x)[300 - a - 1] + x == c["verify_theta_max_quantile_rad"]
