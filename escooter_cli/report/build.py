@@ -66,6 +66,11 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
             b.add(*uncertainty_blocks(st.scenario, st.manifest))
         if st.kind == "sweep":
             b.add(P("The sweep changes the swept values of this scenario; all else is as listed."))
+        if st.kind == "tune":
+            b.add(P("The tuning changes the gains of the tuned controllers and fixes the analysis window for every "
+                    "design (below); its design sample draws the distributions above as stated, its verification "
+                    "sample draws them again with another seed and independent random sampling; all else is as "
+                    "listed."))
     if st.kind == "deterministic":
         deterministic_section(st, idx, b)
     elif st.kind == "montecarlo":

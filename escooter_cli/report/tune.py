@@ -127,12 +127,29 @@ def tune_warnings(st: Study) -> list:
             items.append([Tag(n, "bad"), f": {int(nc.sum())} design runs at {int((nc > 0).sum())} designs were not "
                                          f"computed (non-finite states); they count as violations."])
     c = st.tables["certificate.csv"]
+    bounds = st.manifest.get("bounds") if isinstance(st.manifest.get("bounds"), dict) else {}
     for _, r in c.iterrows():
+        n = str(r["controller"])
         if not as_bool(r.get("found")):
-            items.append([Tag(str(r["controller"]), "bad"), f": {r.get('reason', '')}."])
+            items.append([Tag(n, "bad"), f": {r.get('reason', '')}."])
+            continue
+        if not as_bool(r.get("certified")):
+            items.append([Tag(n, "bad"), f": {r.get('verdict', '')}. The design sample's quantile is an estimate: "
+                                         f"more design runs (--design-runs) make a design whose violation probability "
+                                         f"exceeds ε/2 less likely to pass it."])
+        b = bounds.get(n) if isinstance(bounds.get(n), dict) else {}
+        for gain, col, key in (("K_p", "kp_Nm_rad", "kp_Nm_rad"), ("K_d", "kd_Nms_rad", "kd_Nms_rad")):
+            v, ends = _float(r.get(col)), b.get(key)
+            if v is None or not isinstance(ends, list) or len(ends) != 2:
+                continue
+            for end, x in zip(("lower", "upper"), ends):
+                x = _float(x)
+                if x and v > 0 and x > 0 and abs(v / x - 1.0) < 1e-9:
+                    items.append([Tag(n, "warn"), f": the chosen {gain} sits at its {end} bound {fnum(x)}: the bound "
+                                                  f"binds (a wider range may hold a better design)."])
     if not items:
         return [P("No warnings: every design the search evaluated was run, every run computed, and a design was "
-                  "found for every controller.", cls="ok")]
+                  "found and certified for every controller, within its gain bounds.", cls="ok")]
     return [Bullets(items)]
 
 
