@@ -99,12 +99,14 @@ def certification_power(n: int, epsilon: float, beta: float, p: float | None = N
     return 0.0 if k < 0 else float(stats.binom.cdf(k, int(n), p))
 
 
-def verification_runs(epsilon: float, beta: float, power: float, limit: int = 50_000_000) -> int:
-    """The least N from :func:`zero_failure_runs` on whose test certifies a design at epsilon / 2
-    with at least the given probability.
+def verification_runs(epsilon: float, beta: float, power: float, limit: int = 50_000_000,
+                      p: float | None = None) -> int:
+    """The least N from :func:`zero_failure_runs` on whose test certifies a design whose true
+    violation probability is p (default epsilon / 2) with at least the given probability.
 
     The power is a saw-tooth in N (it drops each time the allowed count steps up by one run
     too early), so the search walks N upwards: in growing blocks, each scored at once."""
+    p = epsilon / 2.0 if p is None else float(p)
     n0 = zero_failure_runs(epsilon, beta)
     start, block = n0, max(64, n0 // 4)
     while start <= limit:
@@ -113,10 +115,10 @@ def verification_runs(epsilon: float, beta: float, power: float, limit: int = 50
         cdf = stats.binom.cdf(k, n, epsilon)
         k = np.where(cdf > beta, k - 1, k)
         k = np.where(stats.binom.cdf(k + 1, n, epsilon) <= beta, k + 1, k)
-        pw = np.where(k >= 0, stats.binom.cdf(k, n, epsilon / 2.0), 0.0)
+        pw = np.where(k >= 0, stats.binom.cdf(k, n, p), 0.0)
         hit = np.nonzero(pw >= power)[0]
         for i in hit:  # confirm with the scalar functions (the vectorised ppf may sit one off)
-            if certification_power(int(n[i]), epsilon, beta) >= power:
+            if certification_power(int(n[i]), epsilon, beta, p) >= power:
                 return int(n[i])
         start += block
         block *= 2

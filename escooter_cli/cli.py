@@ -811,9 +811,10 @@ def tune(
     kd_range: Annotated[Optional[str], typer.Option("--kd-range", help="K_d bounds LOW:HIGH [N m s/rad] (default: a tenth to ten times the scenario's).")] = None,
     grid: Annotated[int, typer.Option("--grid", help="Points per axis of the coarse grid.")] = 7,
     tolerance: Annotated[float, typer.Option("--tolerance", help="Relative step at which the local refinement stops.")] = 0.01,
-    design_runs: Annotated[Optional[int], typer.Option("--design-runs", help="Runs of the design sample (default: ceil(20 / epsilon)).")] = None,
+    design_runs: Annotated[Optional[int], typer.Option("--design-runs", help="Runs of the design sample (default: ceil(10 / (F epsilon))).")] = None,
     verify_runs: Annotated[Optional[int], typer.Option("--verify-runs", help="Runs of the verification sample (default: the least with --power).")] = None,
-    power: Annotated[float, typer.Option("--power", help="Wanted chance of certifying a design whose violation probability is epsilon/2.")] = 0.9,
+    power: Annotated[float, typer.Option("--power", help="Wanted chance of certifying a design whose violation probability is the design's aim, F epsilon.")] = 0.9,
+    design_fraction: Annotated[float, typer.Option("--design-fraction", help="F: the design sample may violate in a fraction F epsilon of its runs (the (1 - F epsilon) quantile), 0 < F < 1.")] = 0.5,
     settle_time_s: Annotated[Optional[float], typer.Option("--settle-time-s", help="Start of the fixed analysis window [s] (default: the scenario's, or the automatic one of its own gains).")] = None,
     seed: SeedOpt = None,
     verify_seed: Annotated[Optional[int], typer.Option("--verify-seed", help="Seed of the verification sample (default: derived from the seed).")] = None,
@@ -832,7 +833,7 @@ def tune(
         from . import outputs
         from .executor import make_executor
         from .scenario import dump_scenario, load_scenario
-        from .tune import TuneRequest, check_request, chosen_yaml, manifest_entries, parse_range, plan_text
+        from .tune import TuneRequest, chosen_yaml, manifest_entries, parse_range, plan_text, plan_tuning
         from .tune import tune as run_tune
         from .tune_plots import tune_figures
 
@@ -843,13 +844,14 @@ def tune(
         outputs.check_output_dir(target, force)
         req = TuneRequest(roll_limit_deg, epsilon, confidence, objective, tuple(controller) if controller else None,
                           parse_range(kp_range, "--kp-range"), parse_range(kd_range, "--kd-range"), grid, tolerance,
-                          design_runs, verify_runs, power, settle_time_s, seed, verify_seed, max_designs)
-        check_request(sc, req)  # every option, before a worker starts
+                          design_runs, verify_runs, power, settle_time_s, seed, verify_seed, max_designs,
+                          design_fraction=design_fraction)
+        plan = plan_tuning(sc, req)  # every option, both samples, before a worker starts
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
         out_console.print(plan_text(req), markup=False)
         executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
         result = _run_with_progress(executor, "runs", None, lambda progress: run_tune(
-            sc, req, executor=executor, chunk_size=chunk_size, progress=progress))
+            sc, req, executor=executor, chunk_size=chunk_size, progress=progress, plan=plan))
         with outputs.output_dir(target, force) as od:
             od.write_csv("tune.csv", result.table)
             od.write_csv("certificate.csv", result.certificates)
@@ -884,7 +886,7 @@ def print_tune(result) -> None:
         table = Table(title=f"{name}: P(max |θ| > {req.roll_limit_deg:g} deg or fall) <= {req.epsilon:g}, least "
                             f"{obj} ({result.design_runs:,} design runs)")
         for h in ("design", "K_p\n[N m/rad]", "K_d\n[N m s/rad]", f"{obj}\n[N m]",
-                  "max |θ|, (1 - ε/2)\nquantile [deg]", "violations\n(design)", "meets it"):
+                  f"max |θ|, {1 - req.design_level:.6g}\nquantile [deg]", "violations\n(design)", "meets it"):
             table.add_column(escape(h), justify="left" if h == "design" else "right")
         for phase, label in (("scenario", "scenario's gains"), ("lqr", "LQR"), ("chosen", "chosen")):
             rows = g[g["chosen"]] if phase == "chosen" else g[g["phase"] == phase]

@@ -17,12 +17,17 @@ no result, so never a pass). The window is fixed for every pair: the automatic s
 time moves with the gains (five time constants of the slowest pole), and a tuner free to
 move it would start the window after whatever transient it wanted to hide.
 
-The constraint is on the empirical (1 - epsilon/2) quantile of the roll margin
-max |theta| - X over the design runs (a fall counts with at least the fall angle, a run not
-computed with +inf): the (n - a)-th smallest of the n margins, a = floor(n epsilon / 2), must
-not be positive, i.e. at most a design runs violate. The quantile moves continuously with
-the gains, where the count of violations is piecewise constant and gives a search nothing
-to follow. Aiming at epsilon / 2 leaves room for the verification below to succeed.
+The constraint is on the empirical (1 - f epsilon) quantile of the roll margin
+max |theta| - X over the design runs, f = ``design_fraction`` (default 1/2: the (1 - epsilon/2)
+quantile; a fall counts with at least the fall angle, a run not computed with +inf): the
+(n - a)-th smallest of the n margins, a = floor(n f epsilon), must not be positive, i.e. at
+most a design runs violate. The quantile moves continuously with the gains, where the count
+of violations is piecewise constant and gives a search nothing to follow. Aiming at
+f epsilon < epsilon leaves room for the verification below to succeed. The design sample's
+quantile is an estimate, and the search, which stops where the constraint just holds,
+favours designs on which that sample happens to be lucky: the chosen design's true
+violation probability tends to exceed f epsilon (the README measures it on the paper's
+case), which a smaller f or more design runs counter.
 
 The search. A coarse grid, log-spaced over the gain bounds, maps the objective and the
 constraint (the map of a K_p x K_d sweep); a pattern search in (ln K_p, ln K_d) refines the
@@ -46,7 +51,7 @@ refuses (RK4 unstable or inaccurate at the time step for some run) is infeasible
 error.
 
 The model-based start. LQR on the linearised loop M theta'' = (G - G^) theta + u with
-Bryson's weights, Q = diag(1 / X^2, 0) and R = 1 / W^2, W the (1 - epsilon/2) quantile over
+Bryson's weights, Q = diag(1 / X^2, 0) and R = 1 / W^2, W the (1 - f epsilon) quantile over
 the design runs of the a priori supremum of the disturbance C~ (the scenario's gains'
 evaluation gives it; it does not depend on the gains). It gives K_p = G~ + sqrt(G~^2 + (W/X)^2),
 whose quasi-static lean under W is at most X, and K_d = sqrt(2 K_p M) (damping ratio at
@@ -58,7 +63,7 @@ The certificate. The chosen gains run on a fresh sample of N runs drawn with ano
 ``random`` whatever the scenario's plan, since the binomial model behind the bound needs
 independent runs. k violations give the one-sided Clopper-Pearson bound on the violation
 probability and the verdict (:mod:`escooter_cli.certificate`); N is by default the least
-that certifies a design at epsilon / 2 with probability ``power``.
+that certifies a design at f epsilon with probability ``power``.
 """
 
 from __future__ import annotations
@@ -114,14 +119,16 @@ class TuneRequest:
     kp_range, kd_range : gain bounds [N m/rad], [N m s/rad] (None: from stability, see the module)
     grid : points per axis of the coarse grid
     tolerance : relative step at which the pattern search stops
-    design_runs : runs of the design sample (None: ceil(20 / epsilon), about ten runs beyond
-        the (1 - epsilon/2) quantile)
+    design_runs : runs of the design sample (None: ceil(10 / (f epsilon)), about ten runs beyond
+        the (1 - f epsilon) quantile)
     verify_runs : runs of the verification sample (None: the least with ``power``)
-    power : wanted probability of certifying a design whose violation probability is epsilon / 2
+    power : wanted probability of certifying a design whose violation probability is f epsilon
     settle_time : the analysis window's start [s] (None: the scenario's, or the automatic
         settle time of the scenario's gains)
     seed : design seed (None: uncertainty.seed); verify_seed: verification seed (None: derived)
     max_designs : most designs evaluated per controller
+    design_fraction : f: the design sample may violate in a fraction f epsilon of its runs
+        (the constraint is on the (1 - f epsilon) quantile), 0 < f < 1
     """
 
     roll_limit_deg: float
@@ -140,10 +147,21 @@ class TuneRequest:
     seed: int | None = None
     verify_seed: int | None = None
     max_designs: int = 400
+    design_fraction: float = 0.5
 
     @property
     def beta(self) -> float:
         return 1.0 - self.confidence
+
+    @property
+    def design_level(self) -> float:
+        """f epsilon: the violation probability the design aims at."""
+        return self.design_fraction * self.epsilon
+
+    def level_text(self) -> str:
+        """The constraint's quantile in words: ``(1 - epsilon/2) = 0.995``."""
+        f = "epsilon/2" if self.design_fraction == 0.5 else f"{self.design_fraction:g} epsilon"
+        return f"(1 - {f}) = {1.0 - self.design_level:.6g}"
 
 
 def parse_range(text: str | None, option: str) -> tuple[float, float] | None:
@@ -162,18 +180,18 @@ def parse_range(text: str | None, option: str) -> tuple[float, float] | None:
 
 def plan_text(req: TuneRequest) -> str:
     """What the tuning will run, said before it starts."""
-    n_design = req.design_runs or default_design_runs(req.epsilon)
-    n_verify = req.verify_runs or cert.verification_runs(req.epsilon, req.beta, req.power)
+    n_design = req.design_runs or default_design_runs(req.design_level)
+    n_verify = req.verify_runs or cert.verification_runs(req.epsilon, req.beta, req.power, p=req.design_level)
     k = cert.allowed_violations(n_verify, req.epsilon, req.beta)
-    pw = cert.certification_power(n_verify, req.epsilon, req.beta)
+    pw = cert.certification_power(n_verify, req.epsilon, req.beta, p=req.design_level)
     return (f"tune: {n_design:,} design runs per design (a {req.grid} x {req.grid} grid, then a pattern search to a "
             f"factor 1 + {req.tolerance:g}); certificate: {n_verify:,} fresh runs per controller, certified with at "
-            f"most {k} violation(s) (power {pw:.3f} at epsilon/2)")
+            f"most {k} violation(s) (power {pw:.3f} at a violation probability of {req.design_level:g})")
 
 
-def default_design_runs(epsilon: float) -> int:
-    """ceil(20 / epsilon): about ten design runs lie beyond the (1 - epsilon/2) quantile."""
-    return int(math.ceil(20.0 / epsilon - 1e-9))
+def default_design_runs(level: float) -> int:
+    """ceil(10 / level): about ten design runs lie beyond the (1 - level) quantile (level = f epsilon)."""
+    return int(math.ceil(10.0 / level - 1e-9))
 
 
 def derived_verify_seed(seed: int) -> int:
@@ -204,7 +222,8 @@ def check_request(scenario: Scenario, req: TuneRequest) -> None:
     def bad(option, msg):
         problems.append((option, msg))
 
-    for opt, v in (("--epsilon", req.epsilon), ("--confidence", req.confidence), ("--power", req.power)):
+    for opt, v in (("--epsilon", req.epsilon), ("--confidence", req.confidence), ("--power", req.power),
+                   ("--design-fraction", req.design_fraction)):
         if not _finite(v) or not 0.0 < v < 1.0:
             bad(opt, f"{v!r}: must be a number strictly between 0 and 1")
     fall = scenario.analysis.fall_angle_deg
@@ -262,7 +281,7 @@ def check_request(scenario: Scenario, req: TuneRequest) -> None:
                                                    f"epsilon = {req.epsilon:g} with confidence {req.confidence:g} "
                                                    f"even with no violation (N >= ln(1 - confidence) / "
                                                    f"ln(1 - epsilon))")])
-    for opt, n in (("--design-runs", req.design_runs or default_design_runs(req.epsilon)),
+    for opt, n in (("--design-runs", req.design_runs or default_design_runs(req.design_level)),
                    ("--verify-runs", req.verify_runs or 0)):
         if n > MAX_RUNS:
             given = opt == "--design-runs" and req.design_runs is not None or opt == "--verify-runs"
@@ -270,7 +289,7 @@ def check_request(scenario: Scenario, req: TuneRequest) -> None:
                                   f"{n:,} {opt[2:].replace('-', ' ')}: more than a sample may hold ({MAX_RUNS:,})")])
     if req.verify_runs is None:
         try:
-            cert.verification_runs(req.epsilon, req.beta, req.power, limit=MAX_RUNS)
+            cert.verification_runs(req.epsilon, req.beta, req.power, limit=MAX_RUNS, p=req.design_level)
         except ValueError:
             raise ScenarioError([("--power", f"{req.power:g}: no verification sample of at most {MAX_RUNS:,} runs "
                                              f"reaches it for epsilon = {req.epsilon:g}, confidence "
@@ -351,14 +370,14 @@ def screen(rows: np.ndarray, h: float) -> str:
     return "ok"
 
 
-def design_statistics(rows: np.ndarray, summary: np.ndarray, roll_limit_rad: float, epsilon: float,
+def design_statistics(rows: np.ndarray, summary: np.ndarray, roll_limit_rad: float, level: float,
                       objective: str) -> dict:
     """The statistics of one design over its runs (rows, summary: (n, ...)).
 
     A run violates when it was not computed, fell, or its max |theta| in the window exceeds
     the limit; its margin is max |theta| - X [rad] (a fall: at least the fall angle; not
-    computed: +inf). The constraint's quantile is the (n - a)-th smallest margin,
-    a = floor(n epsilon / 2); the objective is over the computed runs.
+    computed: +inf). The constraint's quantile, the (1 - level) quantile, is the (n - a)-th
+    smallest margin, a = floor(n level); the objective is over the computed runs.
     """
     n = rows.shape[0]
     status = run_status(summary)
@@ -368,7 +387,7 @@ def design_statistics(rows: np.ndarray, summary: np.ndarray, roll_limit_rad: flo
                      summary[:, S["theta_max"]])
     margin = np.where(failed, np.inf, theta - roll_limit_rad)
     violated = failed | fallen | (theta > roll_limit_rad)
-    a = design_allowance(n, epsilon)
+    a = design_allowance(n, level)
     q = float(np.sort(margin)[n - a - 1])
     peak, rms = summary[:, S["tau_peak"]], tau_rms(summary)
     ok = ~failed
@@ -386,10 +405,10 @@ def design_statistics(rows: np.ndarray, summary: np.ndarray, roll_limit_rad: flo
     return out
 
 
-def design_allowance(n: int, epsilon: float) -> int:
-    """a = floor(n epsilon / 2): the design runs that may violate (the (1 - epsilon/2) quantile
-    of n margins is the (n - a)-th smallest); a hair of slack against binary rounding of n epsilon / 2."""
-    return int(math.floor(n * epsilon / 2.0 + 1e-9))
+def design_allowance(n: int, level: float) -> int:
+    """a = floor(n level): the design runs that may violate (the (1 - level) quantile of n
+    margins is the (n - a)-th smallest); a hair of slack against binary rounding of n level."""
+    return int(math.floor(n * level + 1e-9))
 
 
 class Evaluator:
@@ -419,7 +438,7 @@ class Evaluator:
             if check != "ok":
                 out[i] = {"runs": 0, "step_check": check, "violations": math.nan, "falls": math.nan,
                           "not_computed": 0,
-                          "allowed_design_violations": design_allowance(n, self.req.epsilon),
+                          "allowed_design_violations": design_allowance(n, self.req.design_level),
                           "theta_max_quantile_rad": math.inf, "roll_margin_rad": math.inf, "feasible": False,
                           "objective": math.inf, "tau_peak_q95_Nm": math.nan, "tau_rms_q95_Nm": math.nan,
                           "theta_max_q95_rad": math.nan, "w_prior_quantile_Nm": math.nan}
@@ -454,7 +473,7 @@ class Evaluator:
                                       f"to go on with a partial evaluation")
             for k, i in enumerate(members):
                 sl = slice(k * n, (k + 1) * n)
-                st = design_statistics(params[sl], summary[sl], self.roll_limit_rad, self.req.epsilon,
+                st = design_statistics(params[sl], summary[sl], self.roll_limit_rad, self.req.design_level,
                                        self.req.objective)
                 st["step_check"] = "ok"
                 out[i] = st
@@ -691,11 +710,12 @@ def analysis_window(sc: Scenario, ctrl_idx: list[int], settle_time: float | None
         return float(settle_time), f"--settle-time-s {settle_time:g}"
     if sc.analysis.settle_time != "auto":
         return float(sc.analysis.settle_time), "the scenario's analysis.settle_time"
-    times = [(loop_info(sc, sc.controllers[j]).settle_time, sc.controllers[j]) for j in ctrl_idx]
+    # the largest over all the scenario's controllers: the window does not depend on which are tuned
+    times = [(loop_info(sc, c).settle_time, c) for c in sc.controllers]
     t, c = max(times, key=lambda x: x[0])
     return float(t), (f"the automatic settle time of the scenario's own gains on the nominal scooter (controller "
                       f"{c.name}, K_p = {c.kp:g} N m/rad, K_d = {c.kd:g} N m s/rad: five time constants of its slowest "
-                      f"pole; the largest of the tuned controllers')")
+                      f"pole; the largest of the scenario's controllers')")
 
 
 def gain_bounds(sc: Scenario, j: int, rows: np.ndarray, req: TuneRequest) -> tuple[tuple, tuple, str]:
@@ -730,23 +750,26 @@ def _with_gains(data: dict, name: str, kp: float, kd: float) -> None:
     set_key(data, f"controllers.{name}.kd", float(kd))
 
 
-def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | None = None,
-         progress=None) -> TuneResult:
-    """Tune the gains of the selected controllers of a scenario under a chance constraint,
-    and certify them on an independent sample (see the module).
+@dataclass
+class TunePlan:
+    """A checked request with everything drawn before the first run: the scenario with the
+    fixed window, its prepared inputs, the design sample and the verification sample."""
 
-    Parameters
-    ----------
-    scenario : a scenario with an ``uncertainty`` section
-    req : the request (:class:`TuneRequest`); checked first (:func:`check_request`)
-    executor : :mod:`escooter_cli.executor` executor (default: serial)
-    progress : callable(runs_done, None), called as chunks complete
+    scenario: Scenario          # the resolved scenario as given
+    fixed: Scenario             # with the fixed window and the design seed
+    request: TuneRequest
+    prepared: object
+    controllers: list[int]
+    settle_time: float
+    settle_origin: str
+    design: Sample
+    verify: Sample
 
-    Returns
-    -------
-    TuneResult
-    """
-    t0 = time.perf_counter()
+
+def plan_tuning(scenario: Scenario, req: TuneRequest) -> TunePlan:
+    """Check the request (:func:`check_request`), fix the window and draw both samples, so that
+    whatever the scenario cannot give (inputs it cannot drive, a sampled value outside its
+    range in either sample, a window outside the run) is refused before anything runs."""
     check_request(scenario, req)
     base = scenario.resolved()
     ctrl_idx = _selected(base, list(req.controllers) if req.controllers else None)
@@ -758,11 +781,38 @@ def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | 
     sc = with_runs_and_seed(sc, None, seed)
     prep = prepare(sc)       # the inputs, the nominal model and step checks, the window within the run
     path_mode = prep.planner.path_mode
-    n_design = int(req.design_runs or default_design_runs(req.epsilon))
-    n_verify = int(req.verify_runs or cert.verification_runs(req.epsilon, req.beta, req.power))
+    n_design = int(req.design_runs or default_design_runs(req.design_level))
+    n_verify = int(req.verify_runs or cert.verification_runs(req.epsilon, req.beta, req.power, p=req.design_level))
     v_seed = int(req.verify_seed if req.verify_seed is not None else derived_verify_seed(seed))
+    design = make_sample(sc, ctrl_idx, n_design, seed, path_mode)
+    verify = make_sample(sc, ctrl_idx, n_verify, v_seed, path_mode, plan="random")
+    return TunePlan(base, sc, req, prep, ctrl_idx, settle, origin, design, verify)
+
+
+def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | None = None,
+         progress=None, plan: TunePlan | None = None) -> TuneResult:
+    """Tune the gains of the selected controllers of a scenario under a chance constraint,
+    and certify them on an independent sample (see the module).
+
+    Parameters
+    ----------
+    scenario : a scenario with an ``uncertainty`` section
+    req : the request (:class:`TuneRequest`); checked first (:func:`plan_tuning`)
+    executor : :mod:`escooter_cli.executor` executor (default: serial)
+    progress : callable(runs_done, None), called as chunks complete
+    plan : the result of :func:`plan_tuning` for this scenario and request, when already made
+
+    Returns
+    -------
+    TuneResult
+    """
+    t0 = time.perf_counter()
+    plan = plan or plan_tuning(scenario, req)
+    base, sc, prep, ctrl_idx = plan.scenario, plan.fixed, plan.prepared, plan.controllers
+    settle, origin = plan.settle_time, plan.settle_origin
+    sample, vsample = plan.design, plan.verify
+    seed, n_design, n_verify, v_seed = sample.seed, sample.runs, vsample.runs, vsample.seed
     executor = executor or SerialExecutor()
-    sample = make_sample(sc, ctrl_idx, n_design, seed, path_mode)
     ev = Evaluator(sc, prep, sample, req, executor, chunk_size, progress)
     names = {j: sc.controllers[j].name for j in ctrl_idx}
     notes: list[str] = [f"the analysis window starts at {settle:.4g} s for every design: {origin}"]
@@ -787,7 +837,7 @@ def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | 
             kp_l, kd_l = lqr_gains(info.total_inertia, g_tilde, ev.roll_limit_rad, w)
             lqr_designs.append((j, kp_l, kd_l))
             notes.append(f"{c.name}: LQR (Q = diag(1/X^2, 0), R = 1/W^2, X = {req.roll_limit_deg:g} deg, W = "
-                         f"{w:.4g} N m the (1 - epsilon/2) quantile of the a priori supremum of C~ over the design "
+                         f"{w:.4g} N m the {req.level_text()} quantile of the a priori supremum of C~ over the design "
                          f"runs; M = {info.total_inertia:.4g} kg m^2, G - G^ = {g_tilde:.4g} N m/rad): K_p = "
                          f"{kp_l:.4g} N m/rad, K_d = {kd_l:.4g} N m s/rad")
         else:
@@ -822,7 +872,6 @@ def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | 
         if best is not None:
             _with_gains(chosen_data, names[j], best["kp"], best["kd"])
             to_verify.append((j, best["kp"], best["kd"]))
-    vsample = make_sample(sc, [j for j, _, _ in to_verify], n_verify, v_seed, path_mode, plan="random")
     vev = Evaluator(sc, prep, vsample, req, executor, chunk_size,
                     (lambda n, t: progress(ev.runs_done + n, None)) if progress else None)
     vstats = dict(zip([j for j, _, _ in to_verify], vev.evaluate(to_verify))) if to_verify else {}
@@ -833,7 +882,7 @@ def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | 
 
     rows, certs = [], []
     k_allowed = cert.allowed_violations(n_verify, req.epsilon, req.beta)
-    power = cert.certification_power(n_verify, req.epsilon, req.beta)
+    power = cert.certification_power(n_verify, req.epsilon, req.beta, p=req.design_level)
     for j, s in searches.items():
         name = names[j]
         for i, e in enumerate(s.evals):
@@ -857,9 +906,9 @@ def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | 
                          f"the tolerance")
     table = _table(rows, sc, ctrl_idx)
     certificates = pd.DataFrame(certs)
-    a = design_allowance(n_design, req.epsilon)
+    a = design_allowance(n_design, req.design_level)
     notes.insert(1, f"design sample: {n_design:,} runs ({sample.plan}, seed {seed}), the same for every design "
-                    f"(common random numbers); the constraint is on the (1 - epsilon/2) quantile of max |theta| - X, "
+                    f"(common random numbers); the constraint is on the {req.level_text()} quantile of max |theta| - X, "
                     f"the {n_design - a:,}-th smallest of the {n_design:,} margins: at most {a} design run(s) may "
                     f"violate" + (" (with so few runs the quantile is the largest margin)" if a == 0 else ""))
     notes.insert(2, f"search: a {req.grid} x {req.grid} log-spaced grid, then a pattern search in (ln K_p, ln K_d) "
@@ -867,7 +916,7 @@ def tune(scenario: Scenario, req: TuneRequest, executor=None, chunk_size: int | 
     notes.append(f"verification: {n_verify:,} fresh runs (plan random, seed {v_seed}, independent of the design "
                  f"sample); at most {k_allowed} violation(s) certify P(violation) <= {req.epsilon:g} with confidence "
                  f"{req.confidence:g}; the chance of certifying a design whose true violation probability is "
-                 f"epsilon/2 = {req.epsilon / 2:g} is {power:.3f}")
+                 f"{req.design_level:g} (the design's aim) is {power:.3f}")
     failed = table[table["not_computed"] > 0]
     if len(failed):
         notes.insert(0, f"NOT COMPUTED: {int(failed['not_computed'].sum())} design runs at {len(failed)} design(s) "
@@ -907,8 +956,8 @@ def _certificate_row(name: str, s: GainSearch, vst: dict | None, req: TuneReques
         if inc is None:
             why = "no design within the bounds can be run (the step check refuses every grid point)"
         elif math.isfinite(inc["theta_max_quantile_rad"]):
-            why = (f"no design meets it; the roll limit binds at {req.roll_limit_deg:g} deg: the least (1 - epsilon/2) "
-                   f"quantile of max |theta| found is {inc['theta_max_quantile_rad'] / DEG:.4g} deg (K_p = "
+            why = (f"no design meets it; the roll limit binds at {req.roll_limit_deg:g} deg: the least "
+                   f"{req.level_text()} quantile of max |theta| found is {inc['theta_max_quantile_rad'] / DEG:.4g} deg (K_p = "
                    f"{inc['kp']:.4g} N m/rad, K_d = {inc['kd']:.4g} N m s/rad, {inc['violations']} of "
                    f"{inc['runs']} design runs violate, {inc['falls']} of them falls)")
         else:
@@ -965,7 +1014,7 @@ def manifest_entries(result: TuneResult) -> dict:
             "objective": req.objective, "settle_time_s": result.settle_time, "settle_time_origin": result.settle_origin,
             "runs": result.design_runs, "seed": result.design_seed, "plan": result.design_plan,
             "verify_runs": result.verify_runs, "verify_seed": result.verify_seed, "grid": req.grid,
-            "tolerance": req.tolerance, "power_target": req.power, "bounds": result.bounds, "grids": result.grids,
+            "tolerance": req.tolerance, "power_target": req.power, "design_fraction": req.design_fraction, "bounds": result.bounds, "grids": result.grids,
             "runs_simulated": result.runs_simulated,
             "designs": {str(n): int(c) for n, c in result.table.groupby("controller", sort=False).size().items()},
             "certificate": certificate}

@@ -30,10 +30,11 @@ def _grid_values(g: pd.DataFrame, kp: np.ndarray, kd: np.ndarray, column: str, s
 
 
 def tune_figure(table: pd.DataFrame, controller: str, grid: dict, roll_limit_deg: float, objective: str,
-                verdict: str = "", epsilon: float | None = None):
+                verdict: str = "", level: float | None = None):
     """Two maps over the coarse grid of one controller, the objective and the constraint's
-    (1 - epsilon/2) quantile of max |theta|, with every design the search evaluated and the
-    path of its incumbents; infeasible grid cells hatched, cells the step check refuses crossed."""
+    (1 - level) quantile of max |theta| (level = f epsilon), with every design the search
+    evaluated and the path of its incumbents; infeasible grid cells hatched, cells the step
+    check refuses crossed."""
     from matplotlib.colors import LogNorm
     from matplotlib.lines import Line2D
     from matplotlib.patches import Rectangle
@@ -43,10 +44,9 @@ def tune_figure(table: pd.DataFrame, controller: str, grid: dict, roll_limit_deg
     ex, ey = _edges(kp, True), _edges(kd, True)
     g = t[t["phase"] == "grid"]
     ran = g["step_check"] == "ok"
-    eps = f"{epsilon:g}" if epsilon is not None else "epsilon"
+    q = f"{1.0 - level:.6g}" if level is not None else "constraint's"
     panels = (("objective_Nm", 1.0, OBJECTIVE_LABELS.get(objective, objective), "magma"),
-              ("theta_max_quantile_rad", DEG, f"max |theta|, (1 - {eps}/2) quantile over the design runs [deg]",
-               "viridis"))
+              ("theta_max_quantile_rad", DEG, f"max |theta|, {q} quantile over the design runs [deg]", "viridis"))
     path = t[t["on_path"]].sort_values("path_step")
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(1, 2, figsize=(14.5, 6.2), constrained_layout=True)
@@ -111,8 +111,8 @@ def tune_figure(table: pd.DataFrame, controller: str, grid: dict, roll_limit_deg
         texts += [a.get_label() for a in axes[0].artists if isinstance(a, Line2D)]
         fig.legend(handles, texts, loc="outside lower center", ncol=min(len(texts), 7), fontsize=8)
         n = int(t["runs"].max()) if len(t) else 0
-        head = (f"{controller}: search over the coarse grid ({n:,} design runs per design); hatched: the (1 - {eps}/2)"
-                f" quantile of max |theta| exceeds {roll_limit_deg:g} deg; crossed: refused by the step check")
+        head = (f"{controller}: search over the coarse grid ({n:,} design runs per design); hatched: the {q} "
+                f"quantile of max |theta| exceeds {roll_limit_deg:g} deg; crossed: refused by the step check")
         fig.suptitle(head + (f"\n{textwrap.fill(verdict, 160)}" if verdict else ""), fontsize=10)
     return fig
 
@@ -122,6 +122,6 @@ def tune_figures(result, stem_dir: Path, formats=("png",), register=None) -> lis
     cert = result.certificates.set_index("controller")
     for name in dict.fromkeys(result.table["controller"]):
         fig = tune_figure(result.table, name, result.grids[name], result.request.roll_limit_deg,
-                          result.request.objective, str(cert.loc[name, "verdict"]), result.request.epsilon)
+                          result.request.objective, str(cert.loc[name, "verdict"]), result.request.design_level)
         files += save(fig, stem_dir / f"tune_{name}", formats, register)
     return files

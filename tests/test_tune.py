@@ -5,14 +5,13 @@ constraint follows from the steady lean (the peak torque is the initial kick K_p
 
 from __future__ import annotations
 
+import copy
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
 from scipy import optimize, stats
 
 from escooter_cli import certificate as cert
@@ -167,18 +166,18 @@ def test_runs_not_computed_never_pass_and_falls_count_with_the_fall_angle():
     s[:, S["end_time"]] = 1.0
     s[:, S["tau_peak"]] = 5.0
     x = math.radians(2.0)
-    st = design_statistics(rows, s, x, 0.2, "q95-peak-torque")     # a = floor(10 * 0.1) = 1
+    st = design_statistics(rows, s, x, 0.1, "q95-peak-torque")     # a = floor(10 * 0.1) = 1
     assert st["feasible"] and st["violations"] == 0
     s[3, S["nonfinite"]] = s[3, S["fallen"]] = 1.0                  # a numerical failure: no result
-    st = design_statistics(rows, s, x, 0.2, "q95-peak-torque")
+    st = design_statistics(rows, s, x, 0.1, "q95-peak-torque")
     assert st["violations"] == 1 and st["not_computed"] == 1 and st["falls"] == 0 and st["feasible"]
-    st0 = design_statistics(rows, s, x, 0.1, "q95-peak-torque")     # a = 0: the largest margin, +inf
+    st0 = design_statistics(rows, s, x, 0.05, "q95-peak-torque")    # a = 0: the largest margin, +inf
     assert not st0["feasible"] and st0["roll_margin_rad"] == math.inf
     s[5, S["fallen"]] = 1.0                                        # a fall before the window: theta_max 0
     s[5, S["theta_max"]] = 0.0
-    st = design_statistics(rows, s, x, 0.4, "q95-peak-torque")      # a = 2
+    st = design_statistics(rows, s, x, 0.2, "q95-peak-torque")      # a = 2
     assert st["violations"] == 2 and st["falls"] == 1 and st["feasible"]
-    st = design_statistics(rows, s, x, 0.2, "q95-peak-torque")      # a = 1: the fall's margin decides
+    st = design_statistics(rows, s, x, 0.1, "q95-peak-torque")      # a = 1: the fall's margin decides
     assert not st["feasible"] and st["roll_margin_rad"] == pytest.approx(math.radians(28.0))
 
 
@@ -385,7 +384,8 @@ BAD = [
     (["--grid", "1"], "--grid"), (["--design-runs", "0"], "--design-runs"), (["--verify-runs", "10"], "--verify-runs"),
     (["--power", "1"], "--power"), (["--tolerance", "0"], "--tolerance"), (["--objective", "max-torque"], "--objective"),
     (["--controller", "NOPE"], "--controller"), (["--settle-time-s", "8"], "--settle-time-s"),
-    (["--epsilon", "1e-9"], "--epsilon"),
+    (["--epsilon", "1e-9"], "--epsilon"), (["--design-fraction", "1"], "--design-fraction"),
+    (["--design-fraction", "0"], "--design-fraction"),
 ]
 
 
@@ -457,3 +457,36 @@ def test_one_controller_of_several_with_sensor_noise_reruns_from_chosen_yaml():
     theta = np.where(b["fallen"], np.maximum(b["theta_max_rad"], math.radians(90.0)), b["theta_max_rad"])
     a = math.floor(300 * EPS / 2)
     assert np.sort(theta - x)[300 - a - 1] + x == c["verify_theta_max_quantile_rad"]
+
+
+def test_a_verification_sample_the_scenario_cannot_give_is_refused_before_any_run(cli, tmp_path):
+    """A normal mass with a wide spread: the 20 design runs stay positive, some of the 3,000
+    verification runs do not; the request is refused at once, not after the search."""
+    d = circle_dict()
+    d["uncertainty"]["parameters"]["scooter.mass"] = {"distribution": "normal", "mean": 14.0, "std": 5.0}
+    sc = scenario_from_dict(d)
+    d2 = copy.deepcopy(d)
+    d2["uncertainty"]["plan"] = "random"
+    assert (make_design(sc, runs=20, seed=5).values[:, 0] > 0).all()
+    assert (make_design(scenario_from_dict(d2), runs=3000, seed=derived_verify_seed(5)).values[:, 0] <= 0).any()
+    path = write_yaml(tmp_path / "wide.yaml", d)
+    res = cli("tune", path, "--roll-limit-deg", "3", "--epsilon", "0.02", "--confidence", "0.95", "--design-runs",
+              "20", "--verify-runs", "3000", "--workers", "1", "--out", tmp_path / "out")
+    assert res.exit_code == 2
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "uncertainty.parameters.scooter.mass" in lines[0], res.output
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_smaller_design_fraction_aims_lower_and_sizes_the_certificate_there():
+    sc = scenario_from_dict(circle_dict())
+    req = TuneRequest(X_DEG, EPS, CONF, design_runs=200, grid=3, tolerance=0.05, kd_range=(20.0, 200.0),
+                      design_fraction=0.25)
+    res = tune(sc, req, SerialExecutor())
+    assert (res.table["allowed_design_violations"] == 1).all()          # floor(200 * 0.25 * 0.02)
+    c = res.certificates.iloc[0]
+    n = cert.verification_runs(EPS, 1 - CONF, 0.9, p=0.25 * EPS)
+    assert c["verify_runs"] == n < cert.verification_runs(EPS, 1 - CONF, 0.9)   # a lower aim is easier to certify
+    assert c["power"] == pytest.approx(stats.binom.cdf(c["allowed_violations"], n, 0.25 * EPS), rel=1e-12)
+    chosen = res.table[res.table["chosen"]].iloc[0]
+    assert chosen["violations"] <= 1

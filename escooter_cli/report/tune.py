@@ -24,23 +24,34 @@ def _question(st: Study) -> dict:
     return {"X": _float(m.get("roll_limit_deg")), "eps": _float(m.get("epsilon")), "conf": _float(m.get("confidence")),
             "objective": long, "short": short, "settle": _float(m.get("settle_time_s")),
             "origin": str(m.get("settle_time_origin", "")), "runs": _float(m.get("runs")),
-            "verify": _float(m.get("verify_runs")), "seed": m.get("seed"), "verify_seed": m.get("verify_seed")}
+            "verify": _float(m.get("verify_runs")), "seed": m.get("seed"), "verify_seed": m.get("verify_seed"),
+            **_level(m)}
+
+
+def _level(m: dict) -> dict:
+    """The design's aim f epsilon and its quantile in words (f from the manifest, default 1/2)."""
+    eps, f = _float(m.get("epsilon")), _float(m.get("design_fraction"))
+    f = 0.5 if f is None or not 0 < f < 1 else f
+    if eps is None or not 0 < eps < 1:
+        return {"aim": DASH, "aim_words": "f ε", "quantile": "the constraint's quantile", "qcol": "quantile"}
+    words = "ε/2" if f == 0.5 else f"{fnum(f)} ε"
+    return {"aim": fnum(f * eps), "aim_words": words,
+            "quantile": f"(1 − {words}) = {fnum(1 - f * eps, 6)} quantile", "qcol": f"{fnum(1 - f * eps, 6)} quantile"}
 
 
 def question_text(st: Study) -> list:
     q = _question(st)
     eps = fnum(q["eps"])
-    half = fnum(q["eps"] / 2) if q["eps"] is not None else DASH
     return [
         P(f"The question: which K_p and K_d minimise {q['objective']} over the uncertain runs while "
           f"P(max |θ| > {fnum(q['X'])}° or a fall) ≤ ε = {eps}, and with what evidence? max |θ| is taken in the "
           f"analysis window from {fnum(q['settle'])} s, the same for every design ({q['origin'] or DASH}); a run "
           f"that was not computed (a numerical failure) counts as a violation."),
         P(f"The design: every candidate gain pair runs the same {fint(q['runs'])} sampled runs (common random "
-          f"numbers, seed {q['seed']}); the constraint is on the (1 − ε/2) = {fnum(1 - q['eps'] / 2, 6) if q['eps'] else DASH}"
-          f" quantile of max |θ| − X, which moves continuously with the gains, so that the design aims at a "
-          f"violation probability of ε/2 = {half} and leaves the certificate room to succeed. A coarse log-spaced "
-          f"grid maps the gains; a pattern search in (ln K_p, ln K_d) refines its best feasible point."),
+          f"numbers, seed {q['seed']}); the constraint is on the {q['quantile']} of max |θ| − X, which moves "
+          f"continuously with the gains, so that the design aims at a violation probability of {q['aim_words']} = "
+          f"{q['aim']} and leaves the certificate room to succeed. A coarse log-spaced grid maps the gains; a "
+          f"pattern search in (ln K_p, ln K_d) refines its best feasible point."),
         P(f"The certificate: the chosen gains run {fint(q['verify'])} fresh runs, independent of the design sample "
           f"(seed {q['verify_seed']}, independent random sampling); k violations give the one-sided Clopper–Pearson "
           f"upper bound on the violation probability at confidence {fnum(q['conf'], 6)}; the gains are certified "
@@ -66,11 +77,12 @@ def certificate_table(st: Study) -> Table:
                      cell(Tag("certified" if ok else "not certified", "ok" if ok else "bad")),
                      cell(fnum(r.get("power"), 3), num=True), cell(str(r.get("verdict", "")))])
     return Table(["controller", "chosen gains", "violations k\nin the verification runs",
-                  "upper bound on\nP(violation) [-]", "verdict", "power at\nε/2 [-]", "in words"], rows,
+                  "upper bound on\nP(violation) [-]", "verdict", f"power at\n{q['aim_words']} [-]", "in words"], rows,
                  f"The certificate: the chosen gains on the independent verification sample (ε = {fnum(q['eps'])}, "
                  f"confidence {fnum(q['conf'], 6)})",
                  [["Upper bound: one-sided Clopper–Pearson at the stated confidence. Power: the probability that a "
-                   "design whose true violation probability is ε/2 is certified by a sample of this size."]])
+                   f"design whose true violation probability is the design's aim, {q['aim_words']} = {q['aim']}, is "
+                   f"certified by a sample of this size."]])
 
 
 def comparison_table(st: Study) -> Table:
@@ -93,7 +105,7 @@ def comparison_table(st: Study) -> Table:
                                   f"refused by the step check ({r.get('step_check')})", num=ran),
                              cell("yes" if feas else "no", "ok" if feas else "bad")])
     return Table(["controller", "design", labels.label("kp", sep="\n"), labels.label("kd", sep="\n"),
-                  "damping ratio\n(nominal) [-]", f"{q['short']}\n[N m]", "max |θ|, (1 − ε/2)\nquantile [deg]",
+                  "damping ratio\n(nominal) [-]", f"{q['short']}\n[N m]", f"max |θ|, {q['qcol']}\n[deg]",
                   "violations in the\ndesign runs", "meets the\nconstraint"], rows,
                  "The chosen gains against the scenario's and the LQR design, on the design sample")
 
@@ -107,8 +119,9 @@ def path_table(st: Study, name: str) -> Table:
              cell(fnum(r.get("kp_Nm_rad")), num=True), cell(fnum(r.get("kd_Nms_rad")), num=True),
              cell(fnum(r.get("objective_Nm")), num=True), cell(fdeg(r.get("theta_max_quantile_rad")), num=True),
              cell("yes" if as_bool(r.get("feasible")) else "no")] for _, r in g.iterrows()]
+    q = _question(st)
     return Table(["step", "from", "poll", labels.label("kp", sep="\n"), labels.label("kd", sep="\n"),
-                  "objective\n[N m]", "max |θ|, (1 − ε/2)\nquantile [deg]", "feasible"], rows,
+                  "objective\n[N m]", f"max |θ|, {q['qcol']}\n[deg]", "feasible"], rows,
                  f"{name}: the path of the search (its incumbents, from the best grid point to the chosen gains)")
 
 
@@ -134,9 +147,10 @@ def tune_warnings(st: Study) -> list:
             items.append([Tag(n, "bad"), f": {r.get('reason', '')}."])
             continue
         if not as_bool(r.get("certified")):
-            items.append([Tag(n, "bad"), f": {r.get('verdict', '')}. The design sample's quantile is an estimate: "
-                                         f"more design runs (--design-runs) make a design whose violation probability "
-                                         f"exceeds ε/2 less likely to pass it."])
+            items.append([Tag(n, "bad"), f": {r.get('verdict', '')}. The design sample's quantile is an estimate, "
+                                         f"and the search favours designs on which it is lucky: more design runs "
+                                         f"(--design-runs) or a smaller --design-fraction make a design whose "
+                                         f"violation probability exceeds the aim less likely to pass it."])
         b = bounds.get(n) if isinstance(bounds.get(n), dict) else {}
         for gain, col, key in (("K_p", "kp_Nm_rad", "kp_Nm_rad"), ("K_d", "kd_Nms_rad", "kd_Nms_rad")):
             v, ends = _float(r.get(col)), b.get(key)
@@ -183,7 +197,7 @@ def tune_section(st: Study, idx: int, b: Builder) -> None:
     for n in dict.fromkeys(st.tables["certificate.csv"]["controller"]):
         f = _figure(st, idx, f"tune_{n}.png",
                     f"{n}: the search over the map of its coarse grid. Left: {q['objective']} [N m]; right: the "
-                    f"(1 − ε/2) quantile of max |θ| [deg]; both on the design sample. Hatched: grid points that do not "
+                    f"{q['quantile']} of max |θ| [deg]; both on the design sample. Hatched: grid points that do not "
                     f"meet the constraint; crossed: refused by the step check; dashed: the constraint boundary "
                     f"interpolated on the grid; dots: the designs of the refinement; line: the path of the search "
                     f"(square: its start); star: the scenario's gains; diamond: the LQR design; circle: the chosen "
