@@ -6,9 +6,12 @@ Ctrl-C exits with 130 and leaves no partial output.
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import time
+import warnings
+from contextlib import contextmanager
 from enum import Enum
 from importlib import resources
 from pathlib import Path
@@ -16,6 +19,7 @@ from typing import Annotated, Optional
 
 import numpy as np
 import typer
+from typer.core import TyperGroup
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
@@ -23,7 +27,87 @@ from rich.table import Table
 from . import __version__, labels
 from .errors import EscooterError
 
+
+def _option_name(param) -> str:
+    """How the user wrote a parameter: ``--runs``, or ``SCENARIO`` for an argument."""
+    opts = [o for o in (getattr(param, "opts", None) or []) if o.startswith("--")] or list(
+        getattr(param, "opts", None) or [])
+    if getattr(param, "param_type_name", "") == "argument" or not opts:
+        return str(getattr(param, "name", None) or "argument").upper()
+    return max(opts, key=len)
+
+
+def _as_typed(value) -> str:
+    """A command-line value as the user typed it (quoted only when that would be unclear)."""
+    text = str(value)
+    return text if text and text.strip() == text and text.isprintable() and " " not in text else repr(text)
+
+
+def usage_error_line(exc) -> str:
+    """One line for a command-line usage error (Typer's are three): the command, the option
+    or argument, the value given and what is allowed, and where to read more."""
+    ctx = getattr(exc, "ctx", None)
+    command = ctx.command_path if ctx is not None else "escooter"
+    param = getattr(exc, "param", None)
+    kind = type(exc).__name__
+    cause = exc.__cause__
+    if kind == "MissingParameter":
+        name = _option_name(param) if param is not None else "a parameter"
+        what = "argument" if getattr(param, "param_type_name", "") == "argument" else "option"
+        line = f"missing {what} {name}"
+    elif param is not None:
+        msg = exc.message
+        if cause is not None and hasattr(cause, "errors"):  # pydantic's error behind Typer's conversion
+            err = cause.errors(include_url=False)[0]
+            msg = str(err["msg"])
+            if msg.startswith("Value error, "):
+                msg = msg[len("Value error, "):]
+            msg = msg.split(", unable to parse")[0]
+            if "input" in err and not msg.startswith(repr(err["input"])):
+                msg = f"{msg}, got {_as_typed(err['input'])}"
+        line = f"{_option_name(param)}: {msg.rstrip('.')}"
+    elif kind == "NoSuchOption":
+        line = exc.format_message().replace("No such option: ", "no such option ").replace("(Possible options:", "(options:")
+    else:
+        text = exc.format_message()
+        line = text[:1].lower() + text[1:]
+    line = " ".join(line.split()).rstrip(".")
+    return f"{command}: {line} (see `{command} --help`)"
+
+
+# Typer's usage errors: its own vendored click's exceptions (recent Typer) or click's
+_USAGE_ERRORS: tuple[type, ...] = tuple(t for t in (getattr(typer, "TyperException", None),) if t is not None)
+try:
+    import click as _click
+
+    _USAGE_ERRORS += (_click.ClickException,)
+except ImportError:  # pragma: no cover - recent Typer without click installed
+    pass
+
+
+class _OneLineErrors(TyperGroup):
+    """The top-level group: usage errors (a bad value, a missing argument, an unknown
+    option) are one line, exit code 2, like every other error of the tool."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _USAGE_ERRORS as exc:
+            if type(exc).__name__ == "NoArgsIsHelpError":  # no arguments at all: the help text
+                exc.show()
+            else:
+                err_console.print(f"error: {usage_error_line(exc)}", markup=False, soft_wrap=True)
+            sys.exit(getattr(exc, "exit_code", 2))
+        except typer.Abort:
+            err_console.print("error: aborted", markup=False)
+            sys.exit(1)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
 app = typer.Typer(
+    cls=_OneLineErrors,
     name="escooter",
     help="Balance of riderless e-scooters: simulate the paper's model, check its bounds, study uncertainty.",
     no_args_is_help=True,
@@ -37,8 +121,9 @@ sweep_app = typer.Typer(help="Sweeps: K_p x K_d gain maps, or any scalar scenari
 app.add_typer(sweep_app, name="sweep")
 
 _WIDTH = max(100, shutil.get_terminal_size((120, 24)).columns)
-out_console = Console(highlight=False, width=_WIDTH)
-err_console = Console(stderr=True, highlight=False, width=_WIDTH)
+# no emoji codes: ":100:" in a grid spec must print as typed
+out_console = Console(highlight=False, width=_WIDTH, emoji=False)
+err_console = Console(stderr=True, highlight=False, width=_WIDTH, emoji=False)
 
 
 def fail(lines: list[str] | str, code: int = 2) -> None:
@@ -47,16 +132,53 @@ def fail(lines: list[str] | str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
-def run_guarded(fn):
-    """Call fn(); turn EscooterError into exit 2 and Ctrl-C into exit 130."""
-    try:
-        return fn()
-    except EscooterError as exc:
-        lines = exc.lines() if hasattr(exc, "lines") else [str(exc)]
-        fail(lines)
-    except KeyboardInterrupt:
-        err_console.print("interrupted: nothing was written", markup=False)
-        raise typer.Exit(130)
+def run_guarded(fn, engine: bool = False):
+    """Call fn(); turn EscooterError into exit 2, Ctrl-C into exit 130, an OSError into one line.
+
+    Ctrl-C is handled by :mod:`escooter_cli.interrupt` for the whole call; with ``engine``,
+    a first compile of the simulation engine is announced (and Ctrl-C held until it ends).
+    """
+    from . import interrupt, outputs
+
+    del outputs.written[:]  # what this command writes (a Ctrl-C's message says so)
+    with interrupt.handling():
+        try:
+            interrupt.check()  # a Ctrl-C during the imports, swallowed on its way
+            if engine:
+                with interrupt.CompileNotice(lambda msg: err_console.print(f"note: {msg}", markup=False)):
+                    return fn()
+            return fn()
+        except EscooterError as exc:
+            lines = exc.lines() if hasattr(exc, "lines") else [str(exc)]
+            fail(lines)
+        except KeyboardInterrupt:
+            interrupt.acknowledge()
+            err_console.print(_interrupted_words(outputs.written), markup=False)
+            raise typer.Exit(130) from None
+        except OSError as exc:  # a file the command reads or writes, outside the checked paths
+            where = f"{exc.filename}: " if exc.filename else ""
+            fail(f"{where}{exc.strerror or exc}")
+
+
+def _interrupted_words(written, got: str = "") -> str:
+    if written:
+        return f"interrupted{got}; {', '.join(str(p) for p in written)} had been written whole"
+    return f"interrupted{got}; nothing was written"
+
+
+def _note(msg: str) -> None:
+    err_console.print(f"note: {msg}", markup=False)
+
+
+def _open_output(target: Path, force: bool):
+    """The study's output directory, checked and locked before any run; notes said at once."""
+    from . import outputs
+
+    od = outputs.OutputDir(target, force)
+    for note in od.notes:
+        _note(note)
+    od.notes = []
+    return od
 
 
 def _version(value: bool):
@@ -89,14 +211,36 @@ ScenarioArg = Annotated[Path, typer.Argument(help="Scenario YAML file.")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")]
 SeedOpt = Annotated[Optional[int], typer.Option("--seed", help="Seed (overrides uncertainty.seed).")]
 WorkersOpt = Annotated[Optional[int], typer.Option("--workers", help="Worker processes (default: all cores).")]
-ChunkOpt = Annotated[Optional[int], typer.Option("--chunk-size", help="Runs per chunk (default: automatic).")]
+ChunkOpt = Annotated[Optional[int], typer.Option("--chunk-size", min=1,
+                                                 help="Runs per chunk, at least 1 (default: automatic).")]
 SchedulerOpt = Annotated[Optional[str], typer.Option("--scheduler", help="Dask scheduler address (tcp://host:8786).")]
 ExecutorOpt = Annotated[Optional[Executor], typer.Option(
     "--executor", help="local processes, or dask (a local Dask cluster without --scheduler).")]
+
+
+def _finite_in(low: float, high: float | None, low_open: bool, unit: str):
+    """A Typer callback accepting None or a finite number in the range (low, high]."""
+    import math
+
+    def check(value):
+        if value is None:
+            return value
+        above = value > low if low_open else value >= low
+        if not (math.isfinite(value) and above and (high is None or value <= high)):
+            lo = f"> {low:g}" if low_open else f">= {low:g}"
+            rng = f"{lo} and <= {high:g}" if high is not None else lo
+            raise typer.BadParameter(f"must be a finite number {rng}{unit}, got {value:g}")
+        return value
+
+    return check
+
+
 MaxTorqueOpt = Annotated[Optional[float], typer.Option(
-    "--max-torque-nm", help=f"Limit on the 95 % quantile of {labels.label('tau_peak', plain=True)}.")]
+    "--max-torque-nm", callback=_finite_in(0.0, None, True, " [N m]"),
+    help=f"Limit on the 95 % quantile of {labels.label('tau_peak', plain=True)}, > 0.")]
 MaxRollOpt = Annotated[Optional[float], typer.Option(
-    "--max-roll-deg", help=f"Limit on the 95 % quantile of {labels.label('theta_max', plain=True)}.")]
+    "--max-roll-deg", callback=_finite_in(0.0, 180.0, True, " [deg]"),
+    help=f"Limit on the 95 % quantile of {labels.label('theta_max', plain=True)}, > 0 and <= 180.")]
 SweepOutOpt = Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory.")]
 ExtraFormatOpt = Annotated[list[ImageFormat], typer.Option("--format", help="Extra figure formats.")]
 SweepRunsOpt = Annotated[Optional[int], typer.Option("--runs", help="Runs per grid point (uncertainty section).")]
@@ -324,6 +468,46 @@ def print_rare_events(rare) -> None:
         out_console.print(f"{r['controller']} {r['event']}: {r['note']}", markup=False)
 
 
+@contextmanager
+def numerical_warnings():
+    """Collect numpy's RuntimeWarnings (overflow, division by zero, invalid values) raised
+    while a study is computed, instead of letting them print as Python warnings: the list
+    yielded receives one sentence saying what happened and where, which the caller puts
+    into the tables (warnings.csv, the notes). Other warnings pass through unchanged."""
+    found: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        try:
+            yield found
+        finally:
+            kinds: dict[str, None] = {}
+            places: dict[str, None] = {}
+            for w in caught:
+                if not issubclass(w.category, RuntimeWarning):
+                    warnings.warn_explicit(w.message, w.category, w.filename, w.lineno, source=w.source)
+                    continue
+                text = " ".join(str(w.message).split())
+                kind = ("overflow" if text.startswith("overflow") else "division by zero" if text.startswith("divide")
+                        else "invalid values (nan)" if text.startswith("invalid value") else text)
+                kinds[kind] = None
+                places[Path(w.filename).stem.lstrip("_")] = None
+            if kinds:
+                found.append(f"numerical: numpy reported {', '.join(kinds)} (in {', '.join(places)}): some "
+                             f"values of the tables (bounds, ratios, quantiles) may be inf or nan; the scenario's "
+                             f"magnitudes (gains, masses, lengths) are beyond what float64 arithmetic resolves there")
+
+
+def with_numerical_warnings(frame, messages: list[str]):
+    """A warnings table with one ``numerical`` row per message of :func:`numerical_warnings`."""
+    if not messages:
+        return frame
+    import pandas as pd
+
+    rows = pd.DataFrame({"kind": "numerical", "controller": "", "time_s": np.nan, "value": np.nan,
+                         "limit": np.nan, "message": messages})
+    return pd.concat([frame, rows], ignore_index=True) if len(frame) else rows[list(frame.columns)]
+
+
 def _progress_bar(what: str = "runs"):
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
         TimeRemainingColumn
@@ -332,24 +516,63 @@ def _progress_bar(what: str = "runs"):
                     TextColumn("left"), TimeRemainingColumn(), console=err_console, transient=False)
 
 
+class _PlainProgress:
+    """Progress as lines, for a log (stderr is not a terminal): the start, every tenth, the end."""
+
+    STEPS = 10
+
+    def __init__(self, what: str):
+        self.what = what
+        self.shown = -1
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def add_task(self, what, total=None):
+        return 0
+
+    def update(self, task, completed=0, total=None):
+        step = self.STEPS * completed // total if total else (1 if completed else 0)
+        if step > self.shown:
+            self.shown = step
+            err_console.print(f"{self.what}: {completed} of {total if total else '?'}", markup=False)
+
+    def stop(self):
+        pass
+
+
 def _run_with_progress(executor, what: str, total: int | None, call):
-    """call(progress) under a progress bar of ``what``; always closes the executor. Ctrl-C
-    stops the workers, says how far the study got, and exits 130 with nothing written."""
+    """call(progress) under a progress display of ``what``; always closes the executor.
+    Ctrl-C stops the workers at once, says how far the study got, and exits 130 with
+    nothing written. The executor's notes (a worker that died, its chunk resubmitted) are
+    printed as they come."""
+    from . import interrupt, outputs
+
+    if hasattr(executor, "notify"):
+        executor.notify = _note
     done = [0, total]
-    with _progress_bar(what) as bar:
+    display = _progress_bar(what) if err_console.is_terminal else _PlainProgress(what)
+    with display as bar:
         task = bar.add_task(what, total=total)
 
         def progress(n, total_):
             done[0], done[1] = n, total_
             bar.update(task, completed=n, total=total_)
+            interrupt.check()
 
         try:
+            if total:
+                progress(0, total)
             return call(progress)
         except KeyboardInterrupt:
+            interrupt.acknowledge()
             bar.stop()
             executor.close(wait=False)
             got = f" after {done[0]} of {done[1]} {what}" if done[1] else ""
-            err_console.print(f"interrupted{got}; nothing was written", markup=False)
+            err_console.print(_interrupted_words(outputs.written, got), markup=False)
             raise typer.Exit(130) from None
         finally:
             executor.close()
@@ -375,21 +598,24 @@ def simulate(
 
     def body():
         from . import outputs, plots
-        from .scenario import dump_scenario, load_scenario
+        from .scenario import load_scenario
         from .simulation import simulate as run
 
         started = time.perf_counter()
         sc = load_scenario(scenario)
         refuse_plant(sc, "simulate")
         target = out if out is not None else Path("out") / scenario.stem
-        outputs.check_output_dir(target, force)
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
         if sc.uncertainty is None:
             if runs is not None or seed is not None:
                 fail("--runs and --seed need an uncertainty section in the scenario (see `escooter schema`)")
-            result = run(sc)
-            with outputs.output_dir(target, force) as od:
-                write_simulation(od, result, formats)
+            check_memory(sc, scenario, "duration")
+            with _open_output(target, force) as od:  # checked and locked before the run
+                with numerical_warnings() as numeric:
+                    result = run(sc)
+                result.warnings = with_numerical_warnings(result.warnings, numeric)
+                with od.writing():
+                    write_simulation(od, result, formats)
                 od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
                                                 controllers=[c.name for c in result.scenario.controllers]))
             print_summary(result)
@@ -404,30 +630,37 @@ def simulate(
         check_runs_option(sc, runs)
         sc = with_runs_and_seed(sc, runs, seed)  # checked before any worker starts
         total = design_runs(sc, runs)
+        check_memory(sc, scenario, "--runs" if runs is not None else "uncertainty.runs", workers=workers,
+                     chunk_size=chunk_size, scheduler=scheduler, runs=total)
         announce_study(sc, total)
 
-        executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
-        mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
-            sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
-        with outputs.output_dir(target, force) as od:
-            write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
-            od.write_csv("runs.csv", mc.runs)
-            od.write_csv("mc_summary.csv", mc.summary)
-            od.write_csv("sensitivity.csv", mc.sensitivity)
-            od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
-            plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+        with _open_output(target, force) as od:  # checked and locked before the runs
+            executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
+            with numerical_warnings() as numeric:
+                mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
+                    sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
+            mc.nominal.warnings = with_numerical_warnings(mc.nominal.warnings, numeric)
+            mc.notes += numeric
+            _note(f"writing {target}/")
             extra = {}
-            if rare is not None:
-                od.write_csv("rare_events.csv", rare.table)
-                od.write_csv("rare_levels.csv", rare.levels)
-                plots.rare_figures(rare, od.tmp, formats, od.path)
-                extra["rare_event_runs"] = rare.runs
+            with od.writing():
+                write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
+                od.write_csv("runs.csv", mc.runs)
+                od.write_csv("mc_summary.csv", mc.summary)
+                od.write_csv("sensitivity.csv", mc.sensitivity)
+                od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
+                plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+                if rare is not None:
+                    od.write_csv("rare_events.csv", rare.table)
+                    od.write_csv("rare_levels.csv", rare.levels)
+                    plots.rare_figures(rare, od.tmp, formats, od.path)
+                    extra["rare_event_runs"] = rare.runs
             if mc.design.saltelli is not None:
                 extra["sobol_base_runs"] = mc.design.saltelli.base_runs
             od.commit(outputs.base_manifest(
                 "simulate", scenario, started, mode="montecarlo", runs=mc.design.runs, seed=mc.design.seed,
                 plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
-                reservoir_runs=int(mc.reservoir.size),
+                reservoir_runs=int(mc.reservoir.size), executor_events=list(getattr(executor, "events", [])),
                 controllers=[c.name for c in mc.scenario.controllers], **extra))
         print_summary(mc.nominal)
         print_montecarlo(mc)
@@ -439,7 +672,21 @@ def simulate(
                           f" s on {mc.workers} worker(s); wrote {target}/ (runs.csv, mc_summary.csv, sensitivity.csv"
                           f"{rare_files}, timeseries.csv, figures, manifest.json)", markup=False)
 
-    run_guarded(body)
+    run_guarded(body, engine=True)
+
+
+def check_memory(sc, source, where, workers=None, chunk_size=None, scheduler=None, **study) -> None:
+    """Refuse, before it starts, a study that would need more memory than is available."""
+    from .budget import check
+    from .errors import ScenarioError
+    from .executor import default_workers
+
+    local = 0 if scheduler is not None else (workers if workers is not None else default_workers())
+    try:
+        check(sc, where, workers=local, chunk_size=chunk_size, **study)
+    except ScenarioError as exc:
+        exc.source = str(source)
+        raise
 
 
 def write_simulation(od, result, formats, timeseries=None, figures=True) -> None:
@@ -476,28 +723,33 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     max_t = max_torque_nm if max_torque_nm is not None else (spec.max_torque_nm if spec else None)
     max_r = max_roll_deg if max_roll_deg is not None else (spec.max_roll_deg if spec else None)
     call = make_grid(sc)
-    executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
     formats = ["png"] + [f.value for f in fmt if f.value != "png"]
-    result = _run_with_progress(executor, "grid points", None, lambda progress: call(
-        sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r))
-    sizing = None
-    if max_fall_probability is not None:
-        from .sweep import smallest_sufficient
+    with _open_output(target, force) as od:  # checked and locked before the runs
+        executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
+        with numerical_warnings() as numeric:
+            result = _run_with_progress(executor, "grid points", None, lambda progress: call(
+                sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r))
+        result.notes += numeric
+        sizing = None
+        if max_fall_probability is not None:
+            from .sweep import smallest_sufficient
 
-        sizing = smallest_sufficient(result, max_fall_probability)
-    with outputs.output_dir(target, force) as od:
-        od.write_csv("sweep.csv", result.table)
-        od.write_csv("recommended.csv", result.recommendation)
-        if sizing is not None:
-            od.write_csv("sizing.csv", sizing)
-        od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
-        od.write_text("sweep_notes.txt", "\n".join(result.notes) + "\n")
-        plots.sweep_figures(result, od.tmp, formats, od.path)
+            sizing = smallest_sufficient(result, max_fall_probability)
+        _note(f"writing {target}/")
+        with od.writing():
+            od.write_csv("sweep.csv", result.table)
+            od.write_csv("recommended.csv", result.recommendation)
+            if sizing is not None:
+                od.write_csv("sizing.csv", sizing)
+            od.write_text("scenario.resolved.yaml", dump_scenario(result.scenario))
+            od.write_text("sweep_notes.txt", "\n".join(result.notes) + "\n")
+            plots.sweep_figures(result, od.tmp, formats, od.path)
         od.commit(outputs.base_manifest(
             "sweep", scenario, started, mode=f"sweep {kind}", sweep_kind=kind, key=result.key,
             axes={k: [float(x) for x in v] for k, v in result.axes.items()}, runs=result.runs,
             seed=sc.uncertainty.seed if sc.uncertainty is not None and seed is None else seed,
             workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
+            executor_events=list(getattr(executor, "events", [])),
             controllers=sorted(set(result.table["controller"]))))
     print_recommendation(result)
     if sizing is not None:
@@ -573,16 +825,21 @@ def sweep_gains_cmd(
     """Map every controller over a K_p x K_d grid; recommend the least-torque pair within limits."""
 
     def make_grid(sc):
-        from .sweep import check_gains, parse_spec, sweep_gains
+        from .sweep import check_gains, grid_values, parse_spec, sweep_gains
 
         spec = sc.sweep
-        kp_s = kp if kp is not None else (spec.kp if spec is not None else None)
-        kd_s = kd if kd is not None else (spec.kd if spec is not None else None)
-        if kp_s is None or kd_s is None:
-            fail("give --kp and --kd (or a sweep section with kp and kd in the scenario)")
-        kp_v = parse_spec(kp_s, "--kp") if isinstance(kp_s, str) else np.asarray(kp_s, float)
-        kd_v = parse_spec(kd_s, "--kd") if isinstance(kd_s, str) else np.asarray(kd_s, float)
-        check_gains(sc, kp_v, kd_v, controller or (spec.controllers if spec is not None else None))
+        axes = []
+        for opt, given in (("kp", kp), ("kd", kd)):
+            value, where = (given, f"--{opt}") if given is not None else (
+                getattr(spec, opt) if spec is not None else None, f"sweep.{opt}")
+            if value is None:
+                fail("give --kp and --kd (or a sweep section with kp and kd in the scenario)")
+            axes.append(parse_spec(value, where) if isinstance(value, str) else grid_values(value, where))
+        kp_v, kd_v = axes
+        chosen = controller or (spec.controllers if spec is not None else None)
+        check_gains(sc, kp_v, kd_v, chosen)
+        check_memory(sc, scenario, "--kp x --kd", workers, chunk_size, scheduler, points=kp_v.size * kd_v.size,
+                     controllers=len(chosen) if chosen else None, sweep=True)
 
         def call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r):
             return sweep_gains(sc, kp_v, kd_v, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
@@ -590,7 +847,8 @@ def sweep_gains_cmd(
         return call
 
     run_guarded(lambda: _sweep_common("gains", scenario, out, force, fmt, runs, seed, workers, chunk_size,
-                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name))
+                                      controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name),
+                engine=True)
 
 
 @sweep_app.command("param")
@@ -610,7 +868,7 @@ def sweep_param_cmd(
     max_roll_deg: MaxRollOpt = None,
     scheduler: SchedulerOpt = None,
     executor_name: ExecutorOpt = None,
-    max_fall_probability: Annotated[Optional[float], typer.Option("--max-fall-probability", min=0.0, max=1.0, help="Report the smallest value (of a limit: more is better) keeping P(fall) at or below this.")] = None,
+    max_fall_probability: Annotated[Optional[float], typer.Option("--max-fall-probability", callback=_finite_in(0.0, 1.0, False, ""), help="Report the smallest value (of a limit: more is better) keeping P(fall) at or below this (0 to 1).")] = None,
 ):
     """Sweep one scalar scenario key (controllers by name) and show its effect on balance."""
 
@@ -619,6 +877,8 @@ def sweep_param_cmd(
 
         vals = parse_spec(values, "--values")
         check_param(sc, key, vals, controller)
+        check_memory(sc, scenario, "--values", workers, chunk_size, scheduler, points=vals.size,
+                     controllers=len(controller) if controller else None, sweep=True)
 
         def call(sc, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r):
             return sweep_param(sc, key, vals, ctrl, runs, seed, executor, chunk_size, progress, max_t, max_r)
@@ -627,7 +887,7 @@ def sweep_param_cmd(
 
     run_guarded(lambda: _sweep_common("param", scenario, out, force, fmt, runs, seed, workers, chunk_size,
                                       controller, max_torque_nm, max_roll_deg, make_grid, scheduler, executor_name,
-                                      max_fall_probability))
+                                      max_fall_probability), engine=True)
 
 
 
@@ -697,7 +957,7 @@ def stability(
 
 @app.command()
 def report(
-    dirs: Annotated[list[Path], typer.Argument(help="Output directories of escooter simulate and sweep.")],
+    dirs: Annotated[list[Path], typer.Argument(help="Output directories of escooter simulate, sweep and stability.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write (a Markdown twin goes beside it).")],
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing report.")] = False,
 ):
@@ -721,6 +981,7 @@ def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file."
         from .simulation import prepare
 
         sc = load_scenario(scenario)
+        check_memory(sc, scenario, "uncertainty.runs" if sc.uncertainty is not None else "duration")
         try:
             prep = prepare(sc)
         except EscooterError as exc:
@@ -786,17 +1047,22 @@ def _validate_sampled_runs(prep) -> list[str]:
 @app.command()
 def schema(
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Write to this file instead of printing.")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ):
     """Print the scenario reference: every key with its unit, default and allowed range."""
-    from .scenario import schema_reference
 
-    text = schema_reference()
-    if out is None:
-        sys.stdout.write(text)
-    else:
-        tmp = out.with_name(f".{out.name}.tmp")
-        tmp.write_text(text, encoding="utf-8")
-        tmp.replace(out)
+    def body():
+        from . import outputs
+        from .scenario import schema_reference
+
+        text = schema_reference()
+        if out is None:
+            sys.stdout.write(text)
+            return
+        for note in outputs.write_file(out, text, "--out", force):
+            _note(note)
+
+    run_guarded(body)
 
 
 @app.command()
@@ -925,30 +1191,61 @@ def studies_list():
 @studies_app.command("copy")
 def studies_copy(
     name: Annotated[str, typer.Argument(help="Study name (see `escooter studies list`).")],
-    dest: Annotated[Path, typer.Argument(help="Destination directory or file.")] = Path("."),
+    dest: Annotated[str, typer.Argument(help="Destination directory (an existing one, or ending in /) or file.")] = ".",
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ):
-    """Copy a shipped study (and any CSV tables beside it) out, to edit and run."""
-    files = {p.name[:-5]: p for p in _study_files()}
-    key = name[:-5] if name.endswith(".yaml") else name
-    if key not in files:
-        fail(f"no study named {name!r}; available: {', '.join(files)}")
-    target = dest / f"{key}.yaml" if dest.is_dir() or str(dest).endswith(("/", ".")) else dest
-    if target.exists() and not force:
-        fail(f"{target} exists; add --force to overwrite it")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = target.with_name(f".{target.name}.tmp")
-    tmp.write_bytes(files[key].read_bytes())
-    tmp.replace(target)
-    out_console.print(f"copied {key} to {target}", markup=False)
+    """Copy a shipped study out, to edit and run."""
+
+    def body():
+        from . import outputs
+
+        files = {p.name[:-5]: p for p in _study_files()}
+        key = name[:-5] if name.endswith(".yaml") else name
+        if key not in files:
+            fail(f"no study named {name!r}; available: {', '.join(files)}")
+        d = Path(dest)
+        # a directory: one that exists (also through a link), ".", "..", or a name ending in a slash
+        as_dir = dest in ("", ".", "..") or dest.endswith(("/", os.sep)) or os.path.isdir(d)
+        target = d / f"{key}.yaml" if as_dir else d
+        for note in outputs.write_file(target, files[key].read_bytes(), "", force):
+            _note(note)
+        out_console.print(f"copied {key} to {target}", markup=False)
+
+    run_guarded(body)
 
 
 def main() -> None:
+    from . import interrupt
+
     try:
         app()
     except KeyboardInterrupt:  # pragma: no cover - outside a command body
+        interrupt.acknowledge()
         err_console.print("interrupted", markup=False)
-        sys.exit(130)
+        _exit_now(130)
+    except SystemExit as exc:
+        if interrupt.requested():
+            # stopped by Ctrl-C, and cleaned up (workers killed, temporaries removed): skip
+            # the interpreter's teardown of pandas, scipy and numba, which takes seconds
+            _exit_now(exc.code if isinstance(exc.code, int) else 130)
+        raise
+    finally:
+        interrupt.acknowledge()  # no repeated SIGINT while the interpreter shuts down
+
+
+def _exit_now(code: int) -> None:
+    mp_util = sys.modules.get("multiprocessing.util")
+    if mp_util is not None:  # release semaphores and pipes (else the resource tracker warns of leaks)
+        try:
+            mp_util._run_finalizers(0)
+        except Exception:  # noqa: BLE001 - exiting anyway
+            pass
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # pragma: no cover - closed
+            pass
+    os._exit(code)
 
 
 if __name__ == "__main__":  # pragma: no cover

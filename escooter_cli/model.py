@@ -4,7 +4,7 @@ Plain functions of floats or numpy arrays, with no state. The engine compiles th
 functions with numba, so the simulator, the reference solutions used in tests and
 benchmarks, and the post-processing share one implementation of the model.
 
-Conventions (MODEL.md): theta > 0 leans the COM to the right of the heading; delta > 0
+Conventions (docs/model.md, section 1): theta > 0 leans the COM to the right of the heading; delta > 0
 turns left; a left turn pushes the COM outward, C > 0.
 
 .. math::
@@ -34,8 +34,18 @@ def fma(a, b, c):
 
 
 def model_sign(variant: str) -> float:
-    """sigma for a scenario's ``model`` key."""
-    return CORRECTED if variant == "corrected" else PAPER_AS_PRINTED
+    """sigma for a scenario's ``model`` key: +1 for ``corrected``, -1 for ``paper-as-printed``.
+
+    Raises
+    ------
+    ValueError
+        For any other name (an unknown variant is never taken for one of the two).
+    """
+    signs = {"corrected": CORRECTED, "paper-as-printed": PAPER_AS_PRINTED}
+    try:
+        return signs[variant]
+    except KeyError:
+        raise ValueError(f"unknown model variant {variant!r}; use one of {', '.join(signs)}") from None
 
 
 def kinematic_curvature(tan_delta, wheelbase):

@@ -6,6 +6,10 @@ from __future__ import annotations
 import math
 from typing import Any
 
+from pydantic import ValidationError
+
+from ..inputs import PATHS, SPEEDS, STEERING
+from ..registry import Registry
 from .document import Br, Cell, Code, Inline, P, Para, Table, cell, row
 from .formatting import DASH, LAW, _float, _key_unit, _unit_of, fint, fnum, split_unit
 
@@ -14,23 +18,21 @@ def _g(d: dict | None, key: str, default: Any = None) -> Any:
     return d.get(key, default) if isinstance(d, dict) else default
 
 
+def _describe(kinds: Registry, spec: Any, unknown: str) -> str:
+    """A section of ``inputs`` in words, by its registered kind (the kind's ``describe``);
+    ``unknown`` (with the type) for a kind this version does not know."""
+    t = _g(spec, "type")
+    if t in kinds:
+        try:
+            model = kinds[t].model.model_validate(spec)
+        except ValidationError:  # the loader validated the scenario; only a section edited since lands here
+            return f"{unknown} {t!r}"
+        return model.describe(fnum)
+    return f"{unknown} {t!r}"
+
+
 def describe_path(p: dict) -> str:
-    t = _g(p, "type")
-    if t == "lemniscate":
-        s = f"a lemniscate of Bernoulli of half-width a = {fnum(_g(p, 'a'))} m"
-    elif t == "circle":
-        s = f"a circle of radius {fnum(_g(p, 'radius'))} m to the {_g(p, 'direction', 'left')}"
-    elif t == "straight":
-        s = "a straight line"
-    elif t == "lane_change":
-        off = _float(_g(p, "offset")) or 0.0
-        s = (f"a lane change of {fnum(abs(off))} m to the {'left' if off >= 0 else 'right'} over "
-             f"{fnum(_g(p, 'length'))} m, after {fnum(_g(p, 'start'))} m of straight road")
-    elif t == "waypoints":
-        n = len(_g(p, "x_m", []) or [])
-        s = f"a smoothed spline through {n} waypoints" + (" (a closed loop)" if _g(p, "closed") else "")
-    else:
-        s = f"a path of type {t!r}"
+    s = _describe(PATHS, p, "a path of type")
     h = _float(_g(p, "heading_deg"))
     if h:
         s += f", starting at a heading of {fnum(h)}°"
@@ -38,65 +40,94 @@ def describe_path(p: dict) -> str:
 
 
 def describe_steering(s: dict) -> str:
-    t = _g(s, "type")
-    if t == "constant":
-        return f"a constant steering angle of {fnum(_g(s, 'angle_deg'))}°"
-    if t == "step":
-        return (f"a smooth step of the steering angle to {fnum(_g(s, 'angle_deg'))}° at t = {fnum(_g(s, 'time'))} s "
-                f"(over {fnum(_g(s, 'transition_time'))} s)")
-    if t == "ramp":
-        return (f"a steering ramp to {fnum(_g(s, 'angle_deg'))}° between t = {fnum(_g(s, 'start_time'))} s and "
-                f"{fnum(_g(s, 'end_time'))} s")
-    if t == "sine":
-        txt = (f"a sinusoidal steering angle of amplitude {fnum(_g(s, 'amplitude_deg'))}° at "
-               f"{fnum(_g(s, 'frequency_hz'))} Hz")
-        if _float(_g(s, "offset_deg")):
-            txt += f" about {fnum(_g(s, 'offset_deg'))}°"
-        if _float(_g(s, "phase_deg")):
-            txt += f" (phase {fnum(_g(s, 'phase_deg'))}°)"
-        return txt
-    if t == "triangle":
-        return (f"a triangle-wave steering angle of amplitude {fnum(_g(s, 'amplitude_deg'))}° and period "
-                f"{fnum(_g(s, 'period'))} s")
-    if t == "chirp":
-        return (f"a steering chirp of amplitude {fnum(_g(s, 'amplitude_deg'))}° from "
-                f"{fnum(_g(s, 'start_frequency_hz'))} Hz to {fnum(_g(s, 'end_frequency_hz'))} Hz over "
-                f"{fnum(_g(s, 'sweep_time'))} s")
-    if t == "table":
-        v = [x for x in (_g(s, "steering_deg", []) or []) if _float(x) is not None]
-        rng = f" between {fnum(min(v))}° and {fnum(max(v))}°" if v else ""
-        return f"a steering angle from a table of {len(v)} samples{rng}"
-    return f"a steering input of type {t!r}"
+    return _describe(STEERING, s, "a steering input of type")
 
 
 def describe_speed(v: dict) -> str:
-    t = _g(v, "type")
-    if t == "constant":
-        return f"a constant speed of {fnum(_g(v, 'speed'))} m/s"
-    if t == "sinusoid":
-        mean, amp = _float(_g(v, "mean")) or 0.0, _float(_g(v, "amplitude")) or 0.0
-        return (f"the sinusoidal speed v(t) = {fnum(mean)} + {fnum(amp)} sin({fnum(_g(v, 'angular_frequency_rad_s'))} "
-                f"rad/s · t + {fnum(_g(v, 'phase_deg'))}°) m/s, between {fnum(mean - amp)} and {fnum(mean + amp)} m/s")
-    if t == "trapezoid":
-        txt = (f"a speed rising from {fnum(_g(v, 'start_speed'))} m/s to {fnum(_g(v, 'cruise_speed'))} m/s "
-               f"(acceleration up to {fnum(_g(v, 'acceleration'))} m/s²")
-        if _float(_g(v, "start_time")):
-            txt += f", from t = {fnum(_g(v, 'start_time'))} s"
-        txt += ")"
-        if _g(v, "brake_time") is not None:
-            txt += (f", braking from t = {fnum(_g(v, 'brake_time'))} s at up to {fnum(_g(v, 'deceleration'))} m/s² "
-                    f"to {fnum(_g(v, 'final_speed'))} m/s")
-        if _float(_g(v, "start_speed")) == _float(_g(v, "cruise_speed")):
-            txt = txt.replace(f"rising from {fnum(_g(v, 'start_speed'))} m/s to ", "of ")
-        return txt
-    if t == "table":
-        vals = [x for x in (_g(v, "speed_m_s", []) or []) if _float(x) is not None]
-        rng = f" between {fnum(min(vals))} and {fnum(max(vals))} m/s" if vals else ""
-        return f"a speed from a table of {len(vals)} samples{rng}"
-    return f"a speed profile of type {t!r}"
+    return _describe(SPEEDS, v, "a speed profile of type")
 
 
-def scenario_sentences(sc: dict) -> list[Para]:
+def _plant(sc: dict) -> dict:
+    p = sc.get("plant")
+    return p if isinstance(p, dict) else {"type": "paper"}
+
+
+def plant_sentence(sc: dict, controllers: bool = True) -> Para:
+    """Which equations are the truth the run integrates (the scenario's plant); ``controllers``:
+    say what the controllers' model is beside it."""
+    p = _plant(sc)
+    t = p.get("type", "paper")
+    if t == "paper":
+        return P("Plant (the truth integrated): the paper's one-body roll equation M θ̈ = τ + C cos θ + G sin θ, "
+                 "with the true scooter parameters of the table below (", Code("plant: paper"), ").")
+    if t == "karnopp":
+        return P("Plant (the truth integrated): Karnopp's one-body roll equation, the paper's plus the yaw-pitch "
+                 f"inertia term (I_yy − I_zz) ψ̇² sin θ cos θ, with the body's pitch inertia I_yy = "
+                 f"{fnum(p.get('pitch_inertia'))} kg m² and yaw inertia I_zz = {fnum(p.get('yaw_inertia'))} kg m² "
+                 "(in the table below)" + ("; the controllers keep the paper's model" if controllers else "")
+                 + " (", Code("plant: karnopp"), ").")
+    if t == "whipple":
+        return P("Plant (the truth integrated): the multibody Whipple–Carvallo model of Meijaard, Papadopoulos, "
+                 "Ruina and Schwab (2007): rear frame, front assembly and two knife-edge wheels rolling without "
+                 f"slip, wheelbase w = {fnum(p.get('wheelbase'))} m, trail c = {fnum(p.get('trail'))} m, steer-axis "
+                 f"tilt λ = {fnum(p.get('steer_axis_tilt_deg'))}°, with the parameters of the plant table (",
+                 Code("plant: whipple"), ")." + (" The one-body scooter parameters are what the controllers' model "
+                                                 "and estimates start from." if controllers else ""))
+    return P("Plant (the truth integrated): ", Code(f"plant: {t}"), ".")
+
+
+WHIPPLE_BODIES = (("rear_wheel", "rear wheel R"), ("rear_frame", "rear frame B"),
+                  ("front_assembly", "front assembly H"), ("front_wheel", "front wheel F"))
+
+
+WHIPPLE_ROWS = (
+    # label, unit, key in a wheel, key in a body
+    ("radius", "m", "radius", None),
+    ("mass", "kg", "mass", "mass"),
+    ("centre of mass x (forward of the rear contact)", "m", None, "com_x"),
+    ("centre of mass z (down: negative above the ground)", "m", None, "com_z"),
+    ("I_xx (wheel: about a diameter)", "kg m²", "inertia_xx", "inertia.xx"),
+    ("I_yy (wheel: about the axle)", "kg m²", "inertia_yy", "inertia.yy"),
+    ("I_zz", "kg m²", "inertia_xx", "inertia.zz"),  # a wheel: I_zz = I_xx (axisymmetric)
+    ("I_xz", "kg m²", None, "inertia.xz"),
+)
+
+
+def whipple_table(p: dict) -> Table:
+    """The whipple plant's parameters like the benchmark's Table 1: one column per body."""
+    heads = ["parameter", "unit"] + [label for _, label in WHIPPLE_BODIES]
+    rows: list[list[Cell]] = []
+    for label, unit, wheel_key, body_key in WHIPPLE_ROWS:
+        r = [cell(label), cell(unit)]
+        for key, _ in WHIPPLE_BODIES:
+            part = p.get(key) if isinstance(p.get(key), dict) else {}
+            k = wheel_key if key.endswith("wheel") else body_key
+            if k is None:
+                r.append(cell(DASH, "na", True))
+                continue
+            v: Any = part
+            for name in k.split("."):
+                v = v.get(name) if isinstance(v, dict) else None
+            r.append(_num_cell(v))
+        rows.append(r)
+    return Table(heads, rows, "Plant parameters (whipple; cf. Meijaard et al. 2007, Table 1): wheels, rear frame "
+                              "and front assembly",
+                 [[f"Wheelbase w = {fnum(p.get('wheelbase'))} m, trail c = {fnum(p.get('trail'))} m, steer-axis tilt "
+                   f"λ = {fnum(p.get('steer_axis_tilt_deg'))}° (from the vertical, top tilted back). The benchmark's "
+                   "axes: x forward, y right, z down, origin at the rear contact point, upright and straight ahead; "
+                   "inertias about each body's centre of mass (a wheel is axisymmetric: I_zz = I_xx)."]])
+
+
+def plant_blocks(sc: dict, controllers: bool = True) -> list:
+    """The plant sentence and, for a multibody plant, its parameter table."""
+    p = _plant(sc)
+    out: list = [plant_sentence(sc, controllers)]
+    if p.get("type") == "whipple":
+        out.append(whipple_table(p))
+    return out
+
+
+def scenario_sentences(sc: dict) -> list:
     out: list[Para] = []
     desc = str(sc.get("description") or "").strip()
     if desc:
@@ -127,6 +158,7 @@ def scenario_sentences(sc: dict) -> list[Para]:
                  f"{fnum(an.get('fall_angle_deg'))}° counts as a fall. Plausibility limits (warnings only): tyre "
                  f"friction μ = {fnum(pl.get('friction_coefficient'))}, steering limit "
                  f"{fnum(pl.get('steering_limit_deg'))}°, ground strike at {fnum(pl.get('ground_strike_deg'))}°."))
+    out += plant_blocks(sc)
     return out
 
 
@@ -189,6 +221,12 @@ def parameter_table(sc: dict) -> Table:
             est = (c.get("estimates") or {}).get(k, true)
             r.append(_num_cell(true if est is None else est, true))
         rows.append(r)
+    plant = _plant(sc)
+    if plant.get("type") == "karnopp":
+        for k, lab in (("pitch_inertia", "pitch inertia I_yy (plant: karnopp)"),
+                       ("yaw_inertia", "yaw inertia I_zz (plant: karnopp)")):
+            # the truth only: the controllers' model (the paper's) has no such term
+            rows.append([cell(lab), cell("kg m²"), _num_cell(plant.get(k))] + [cell(DASH, "na", True) for _ in ctrls])
     meas_keys: list[str] = []
     for c in ctrls:
         for k in (c.get("measurement") or {}):
@@ -252,6 +290,10 @@ def parameter_table(sc: dict) -> Table:
     notes: list[list[Inline]] = [["The true column is the plant; each controller's column holds what it believes "
                                   "(estimates) and how it measures. Values that differ from the truth are "
                                   "highlighted with their relative error."]]
+    if plant.get("type") == "whipple":
+        notes[0] = ["The plant is the multibody whipple model (its parameters in their own table): the true column "
+                    "is the scooter section, the one-body model the controllers' estimates default to; each "
+                    "controller's column holds what it believes (estimates) and how it measures."]
     if omitted:
         notes.append([f"Zero for every controller (not shown): {', '.join(omitted)}."])
     return Table(heads, rows, "Parameters (cf. the paper's Table I): true values and each controller's "
