@@ -20,6 +20,7 @@ from .md_render import render_md
 from .montecarlo import _glance_mc, montecarlo_section
 from .provenance import provenance_table
 from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
+from .recover import recover_glance, recover_section
 from .stability import stability_glance, stability_scenario, stability_section
 from .sweep import _glance_sweep, _sweep_axis, sweep_section
 from .tune import _glance_tune, tune_section
@@ -44,7 +45,8 @@ def other_tables(st: Study, limit: int = 40) -> list[Table]:
 
 
 KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep",
-              "tune": "tuning under a chance constraint", "stability": "free-steer stability"}
+              "tune": "tuning under a chance constraint", "stability": "free-steer stability",
+              "recover": "recoverable lean"}
 
 
 def study_section(st: Study, idx: int, b: Builder) -> None:
@@ -62,7 +64,8 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
     glance = (_glance_det(st) if st.kind == "deterministic" else
               _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else
               _glance_tune(st) if st.kind == "tune" else
-              stability_glance(st) if st.kind == "stability" else _glance_sweep(st))
+              stability_glance(st) if st.kind == "stability" else
+              recover_glance(st) if st.kind == "recover" else _glance_sweep(st))
     b.add(Bullets(glance, cls="glance"))
     b.heading(3, "Scenario", f"{a}-scenario")
     if st.scenario is not None and st.kind == "stability":
@@ -79,6 +82,9 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
                     "design (below); its design sample draws the distributions above as stated, its verification "
                     "sample draws them again with another seed and independent random sampling; all else is as "
                     "listed."))
+        if st.kind == "recover":
+            b.add(P("As run: straight running (no steering), each run from its own initial state; all else is as "
+                    "listed."))
     if st.kind == "deterministic":
         deterministic_section(st, idx, b)
     elif st.kind == "montecarlo":
@@ -88,6 +94,8 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
         tune_section(st, idx, b)
     elif st.kind == "stability":
         stability_section(st, idx, b)
+    elif st.kind == "recover":
+        recover_section(st, idx, b)
     else:
         sweep_section(st, idx, b)
     others = other_tables(st)
