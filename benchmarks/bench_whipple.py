@@ -1,7 +1,14 @@
-"""Cost of the Whipple plant's equations per RK4 stage, against the paper's one-body plant.
+"""Speed of the karnopp and whipple plants against the paper's one-body plant.
 
-    python benchmarks/bench_whipple.py [--runs 200] [--duration 10]
+    python benchmarks/bench_whipple.py [--runs 200] [--duration 10] [--engine-runs 256] [--rounds 3]
 
+First, the batched engine on one core (the unit of issue 15: runs x controllers per
+second): a Monte Carlo of the paper's case (the PDFLU controller of
+studies/paper_montecarlo.yaml, 30 s at 1 ms) on the paper plant, on the karnopp plant and
+on a scooter-sized whipple plant (SCOOTER_WHIPPLE), in interleaved rounds, medians and
+the ratios to the paper plant of the same round (targets: karnopp >= 0.9, whipple >= 0.1).
+
+Then the equations alone:
 Both plants are compiled with numba and integrated by the same scalar RK4 loop (PD roll
 torque, a sinusoidal handlebar angle and speed, 1 ms steps), so the ratio of their stage
 rates is the ratio of the equations' costs; the engine's batched kernel, which vectorises
@@ -99,6 +106,85 @@ def build_loops():
     return W, whipple_run, paper_run
 
 
+#: A whipple plant the size of the paper's scooter (14 kg, COM 0.34 m high and 0.63 m
+#: ahead of the rear contact, wheelbase 0.84 m), with small wheels and a light stem, so
+#: that the paper's gains balance it.
+SCOOTER_WHIPPLE = {
+    "type": "whipple", "wheelbase": 0.84, "trail": 0.04, "steer_axis_tilt_deg": 15.0,
+    "rear_wheel": {"radius": 0.1, "mass": 1.0, "inertia_xx": 0.0025, "inertia_yy": 0.005},
+    "front_wheel": {"radius": 0.1, "mass": 1.0, "inertia_xx": 0.0025, "inertia_yy": 0.005},
+    "rear_frame": {"mass": 10.0, "com_x": 0.6, "com_z": -0.3,
+                   "inertia": {"xx": 0.4, "yy": 0.9, "zz": 0.6, "xz": 0.05}},
+    "front_assembly": {"mass": 2.0, "com_x": 0.8, "com_z": -0.6,
+                       "inertia": {"xx": 0.08, "yy": 0.08, "zz": 0.01, "xz": 0.0}},
+}
+
+#: The engine cases: (label, the scenario's plant section, target ratio to the paper plant)
+ENGINE_CASES = (
+    ("paper", {"type": "paper"}, None),
+    ("karnopp", {"type": "karnopp", "pitch_inertia": 0.9, "yaw_inertia": 0.5}, 0.9),
+    ("whipple", SCOOTER_WHIPPLE, 0.1),
+)
+
+
+def engine_tasks(plant: dict, runs: int):
+    """The tasks of a Monte Carlo of ``runs`` runs of the paper's case on ``plant``, chunked
+    as one worker would chunk them."""
+    from importlib import resources
+    from pathlib import Path
+
+    import yaml
+
+    from escooter_cli import scenario_from_dict
+    from escooter_cli.chunks import batch_plan, make_tasks
+    from escooter_cli.montecarlo import study_params
+    from escooter_cli.simulation import prepare
+    from escooter_cli.uncertainty import make_design, with_runs_and_seed
+
+    studies = Path(str(resources.files("escooter_cli") / "studies"))
+    data = yaml.safe_load((studies / "paper_montecarlo.yaml").read_text(encoding="utf-8"))
+    data["controllers"] = [c for c in data["controllers"] if c["name"] == "PDFLU"]
+    data["plant"] = plant
+    sc = scenario_from_dict(data, base_dir=studies)
+    prep = prepare(with_runs_and_seed(sc, runs, None))
+    design = make_design(prep.scenario)
+    params = study_params(prep.scenario, design, prep.planner.path_mode)
+    plan = batch_plan(prep.grid, params, design.seed, prep.grid.n_steps)
+    return make_tasks(plan, params, np.zeros(0, np.int64))
+
+
+def engine_comparison(runs: int, rounds: int) -> dict[str, float]:
+    """Runs per second of each plant on one core (median of interleaved rounds), and the
+    median per-round ratio to the paper plant; prints the table, returns the ratios."""
+    from escooter_cli.chunks import make_tasks, run_chunk
+    from escooter_cli.plants import PLANTS
+
+    cases = [(label, engine_tasks(plant, runs), target) for label, plant, target in ENGINE_CASES
+             if plant["type"] in PLANTS]
+    t0 = time.perf_counter()
+    for _, tasks, _ in cases:  # compile or load every kernel first
+        run_chunk(make_tasks(tasks[0].plan, tasks[0].params[:, :16], np.zeros(0, np.int64))[0])
+    print(f"[engine] kernels compiled or loaded in {time.perf_counter() - t0:.1f} s")
+    rates = {label: [] for label, _, _ in cases}
+    falls = {}
+    for _ in range(rounds):
+        for label, tasks, _ in cases:
+            t0 = time.perf_counter()
+            out = [run_chunk(t) for t in tasks]
+            rates[label].append(runs / (time.perf_counter() - t0))
+            falls[label] = out
+    paper = np.array(rates["paper"])
+    print(f"[engine] runs per second on one core, {runs} runs of the paper's Monte Carlo case (PDFLU, 30 s at "
+          f"1 ms), median of {rounds} interleaved rounds; ratio to the paper plant in the same round")
+    print(f"  {'plant':<10}{'runs/s':>10}{'ratio':>8}{'target':>10}")
+    ratios = {}
+    for label, _, target in cases:
+        ratios[label] = float(np.median(np.array(rates[label]) / paper))
+        tgt = f">= {target:g}" if target is not None else ""
+        print(f"  {label:<10}{np.median(rates[label]):>10,.0f}{ratios[label]:>8.3f}{tgt:>10}")
+    return ratios
+
+
 def best_of(fn, repeat=3):
     times = []
     for _ in range(repeat):
@@ -112,8 +198,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=100, help="runs per timing")
     ap.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run")
+    ap.add_argument("--engine-runs", type=int, default=256, help="runs per plant of the engine comparison")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of the engine comparison")
+    ap.add_argument("--engine-only", action="store_true", help="the engine comparison alone")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {platform.processor() or platform.platform()}; numba {numba.__version__}")
+    engine_comparison(args.engine_runs, args.rounds)
+    if args.engine_only:
+        return
     for name, (ops, sq) in op_counts().items():
         print(f"[ops] {name}: {ops} arithmetic operators, {sq} square root(s)")
 

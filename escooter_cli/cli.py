@@ -891,11 +891,15 @@ def sweep_param_cmd(
 
 
 
-def refuse_plant(sc, command: str) -> None:
-    """The engine runs the paper's plant only, for now: refuse the others with one line."""
-    if sc.plant.type != "paper":
-        fail(f"plant.type: {sc.plant.type} is not yet supported by `escooter {command}` (only paper is); "
-             f"`escooter stability` analyses a whipple plant")
+def refuse_plant(sc, command: str, supported: tuple[str, ...] | None = None) -> None:
+    """Refuse, with one line, a plant the command does not run (default: every plant the
+    engine integrates, plants.PLANTS)."""
+    from .plants import PLANTS
+
+    allowed = tuple(PLANTS.names()) if supported is None else supported
+    if sc.plant.type not in allowed:
+        fail(f"plant.type: {sc.plant.type} is not supported by `escooter {command}` (supported: "
+             f"{', '.join(allowed)})")
 
 
 @app.command()
@@ -1190,7 +1194,7 @@ def tune(
 
         started = time.perf_counter()
         sc = load_scenario(scenario)
-        refuse_plant(sc, "tune")
+        refuse_plant(sc, "tune", supported=("paper",))
         target = out if out is not None else Path("out") / f"{scenario.stem}_tune"
         outputs.check_output_dir(target, force)
         req = TuneRequest(roll_limit_deg, epsilon, confidence, objective, tuple(controller) if controller else None,

@@ -242,7 +242,7 @@ MODEL_FUNCTIONS = (
     model.total_roll_inertia, model.roll_acceleration, model.pd_torque, model.linearizing_torque,
     model.upright_stiffness, model.measurement_bias_terms, model.bias_margin, model.effective_disturbance,
     model.apriori_terms, model.lean_equilibrium_estimate, model.lean_equilibrium_step, model.reference_acceleration,
-    model.wheel_torque_at_speed_limit, model.damping_discriminant,
+    model.wheel_torque_at_speed_limit, model.damping_discriminant, model.karnopp_coefficient,
 )
 _compiled_plain = set()
 

@@ -278,7 +278,17 @@ def karnopp_torque(pitch_inertia, yaw_inertia, psi_dot, sin_theta, cos_theta):
     yaw_inertia : I_zz, central moment about the vertical axis of the upright body [kg m^2]
     psi_dot : yaw rate [rad/s]; sin_theta, cos_theta : of the roll angle [1]
     """
-    return (pitch_inertia - yaw_inertia) * (psi_dot * psi_dot) * (sin_theta * cos_theta)
+    return karnopp_coefficient(pitch_inertia, yaw_inertia, psi_dot) * (sin_theta * cos_theta)
+
+
+def karnopp_coefficient(pitch_inertia, yaw_inertia, psi_dot):
+    """k = (I_yy - I_zz) psi_dot^2  [N m]: Karnopp's term is k sin theta cos theta.
+
+    Since k sin theta cos theta = (k sin theta) cos theta, the term joins the centrifugal
+    torque as C = c1 + (c2 + k) sin theta: the one-body equation keeps its form, and with it
+    the bounds built on |C cos theta + G sin theta| <= sqrt(C^2 + G^2).
+    """
+    return (pitch_inertia - yaw_inertia) * (psi_dot * psi_dot)
 
 
 def karnopp_torque_bound(pitch_inertia, yaw_inertia, psi_dot):

@@ -18,6 +18,7 @@ from .engine import P, S, noise_updates
 from .control import ACTUATORS, LAWS
 from .errors import ScenarioError
 from .inputs import DEG, Planner
+from .plants.params import engine_columns
 from .scenario import Controller, Scenario
 
 
@@ -138,6 +139,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "lean": 1.0 if ctrl.reference == "lean" else 0.0,
         "reference_omega": 2.0 * np.pi * get("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
+    cols.update(engine_columns(scenario.plant, g))
     act = ctrl.actuator
     code = getattr(engine, ACTUATORS[act.type].engine_code)
     cols.update({

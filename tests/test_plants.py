@@ -17,9 +17,10 @@ def test_plant_registry_codes_and_interface():
             assert callable(getattr(entry.module, name)), (entry.name, name)
         assert set(entry.module.PARAMETERS) <= set(engine.P)
     # the registry's names are the scenario's plant.type values that the engine runs
-    assert plants.PLANTS.names() == ["paper"]
-    assert plants.parameter_names() == ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase", "gravity")
-    with pytest.raises(ValueError, match="plant code 7.0 is not one of 0..0"):
+    assert plants.PLANTS.names()[:2] == ["paper", "karnopp"]
+    assert plants.parameter_names()[:8] == ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase",
+                                            "gravity", "pitch_inertia", "yaw_inertia")
+    with pytest.raises(ValueError, match=r"plant code 7.0 is not one of 0..\d"):
         plants.from_code(7.0)
     with pytest.raises(KeyError, match="unknown plant 'nope'"):
         plants.code("nope")

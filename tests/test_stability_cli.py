@@ -47,17 +47,13 @@ def test_stability_needs_a_whipple_plant(cli, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.parametrize("command", [("simulate",), ("sweep", "param", "--key", "scooter.mass", "--values", "10,12")])
-@pytest.mark.parametrize("plant", [{"type": "whipple"}, {"type": "karnopp", "pitch_inertia": 0.6,
-                                                         "yaw_inertia": 0.3}])
-def test_simulate_and_sweep_refuse_plants_the_engine_does_not_run_yet(cli, tmp_path, command, plant):
+def test_tune_refuses_the_plants_it_does_not_design_for(cli, tmp_path):
     data = study_dict("paper")
-    data["plant"] = plant
+    data["plant"] = {"type": "karnopp", "pitch_inertia": 0.6, "yaw_inertia": 0.3}
     path = write_yaml(tmp_path / "s.yaml", data)
-    res = cli(command[0], *command[1:], path, "--out", tmp_path / "o")
+    res = cli("tune", path, "--roll-limit-deg", 5, "--epsilon", 0.1, "--confidence", 0.9, "--out", tmp_path / "o")
     assert res.exit_code == 2
-    assert f"plant.type: {plant['type']} is not yet supported by `escooter {' '.join(command[:2]).strip()}`" \
-        in res.stderr.replace("\n", " ")
+    assert "plant.type: karnopp is not supported by `escooter tune` (supported: paper)" in res.stderr.replace("\n", " ")
     assert not (tmp_path / "o").exists()
 
 

@@ -5,9 +5,11 @@ The scenario's ``plant.type`` chooses the plant (the simulated truth); ``model``
 speed term of the one-body equation, carried per run in the parameter column ``sign``.
 The package holds numerics only (no yaml or matplotlib, so that the engine's workers can
 import it cheaply), besides :mod:`~escooter_cli.plants.params`, the scenario's plant
-models. The multibody modules (:mod:`~escooter_cli.plants.whipple`, its generated
-equations, :mod:`~escooter_cli.plants.stability`) are not registered as engine plants yet:
-simulate and sweep refuse ``plant.type`` other than ``paper``.
+models. Registered: ``paper`` (:mod:`~escooter_cli.plants.one_body`) and ``karnopp``
+(:mod:`~escooter_cli.plants.karnopp`). The multibody modules
+(:mod:`~escooter_cli.plants.whipple`, its generated equations,
+:mod:`~escooter_cli.plants.stability`) are not registered as an engine plant yet: the
+command line refuses ``plant.type: whipple`` for the commands that run the engine.
 
 The engine integrates every plant with the same kernel; it reaches a plant only through
 the functions below. A plant is a module of plain functions plus one entry in
@@ -69,11 +71,13 @@ import numpy as np
 
 from .. import model
 from ..registry import Entry, Registry
-from . import one_body
+from . import karnopp, one_body
 
 PLANTS = Registry("plant")
 PLANTS.add("paper", "the paper's one-body roll equation M theta'' = tau + C cos theta + G sin theta; the "
            "scenario's model (corrected or paper-as-printed) sets the sign of the speed term", module=one_body)
+PLANTS.add("karnopp", "the one-body equation with Karnopp's yaw-pitch inertia term (I_yy - I_zz) psi'^2 sin theta "
+           "cos theta, carried in C", module=karnopp)
 
 #: The compiled plant interface (the engine compiles these functions of each plant module).
 COMPILED = ("initial_states", "coefficients", "acceleration", "disturbance_coefficients", "external_torque")

@@ -178,3 +178,12 @@ def parameter_vector(plant: WhipplePlant, gravity: float) -> np.ndarray:
     for name, i in P.items():
         p[i] = values[name]
     return p
+
+
+def engine_columns(plant, gravity: float) -> dict[str, float]:
+    """The engine's parameter columns of a plant section beyond the scooter's (by name;
+    see the PARAMETERS of the plant modules): none for the paper plant, the central
+    moments for karnopp."""
+    if isinstance(plant, KarnoppPlant):
+        return {"pitch_inertia": plant.pitch_inertia, "yaw_inertia": plant.yaw_inertia}
+    return {}
