@@ -21,8 +21,9 @@ studies/paper_montecarlo.yaml), no sensor noise, 30 s at a 1 ms step. Prints
   from /proc) at 10,000 and 100,000 runs;
 * wall time at 1x, 2x, 4x the runs and 1x, 2x the duration.
 
-Usage: python benchmarks/bench_engine.py [--quick] [--kernel-only]
-(--quick: smaller counts; --kernel-only: the one-core kernel comparison alone)
+Usage: python benchmarks/bench_engine.py [--quick] [--kernel-only | --auto-step]
+(--quick: smaller counts; --kernel-only: the one-core kernel comparison alone;
+--auto-step: time_step: auto against each study's shipped step, accuracy and speed)
 """
 
 from __future__ import annotations
@@ -209,6 +210,58 @@ def kernel_comparison(runs: int, rounds: int) -> None:
               f"(target >= 0.95)")
 
 
+AUTO_STEP_STUDIES = ("paper", "paper_montecarlo", "steady_circle", "noisy_roll")
+
+
+def auto_step_comparison(runs: int) -> None:
+    """time_step: auto against the shipped step, per study: the chosen step, the largest
+    deviation of max |theta|, max |theta_dot| and the bounds from the converged reference at
+    each step, and the speed of a one-core Monte Carlo batch at each step."""
+    from escooter_cli import autostep
+
+    print(f"\n[auto step] time_step: auto against the shipped step (tolerance 1e-6; deviation: largest over "
+          f"max |theta|, max |theta_dot| and every bound of every controller's nominal run, from the reference; "
+          f"runs/s: {runs} runs of the study's controllers on one core)")
+    print(f"  {'study':<18}{'shipped':>9}{'auto':>10}{'dev shipped':>13}{'dev auto':>11}{'runs/s shipped':>16}"
+          f"{'runs/s auto':>13}{'speed-up':>10}")
+    for stem in AUTO_STEP_STUDIES:
+        sc = load_scenario(STUDIES / f"{stem}.yaml")
+        shipped = float(sc.time_step)
+        nominal = sc.model_copy(update={"time_step": "auto", "uncertainty": None})
+        choice = autostep.choose_step(nominal)
+        ref = autostep._quantities(nominal, choice.reference_step, choice.lattice)[0]
+        dev = {}
+        for label, h in (("shipped", shipped), ("auto", choice.time_step)):
+            q = autostep._quantities(nominal, h, choice.lattice)  # the same window start at both steps
+            dev[label] = float(np.max(autostep._deviation(q[0], ref))) if q is not None else math.nan
+        rate = {}
+        for label, h in (("shipped", shipped), ("auto", choice.time_step)):
+            tasks, n_ctrl = _tasks_at(sc, h, runs)
+            run_chunk(make_tasks(tasks[0].plan, tasks[0].params[:, :16], np.zeros(0, np.int64))[0])  # compile
+            t0 = time.perf_counter()
+            for t in tasks:
+                run_chunk(t)
+            rate[label] = runs * n_ctrl / (time.perf_counter() - t0)
+        print(f"  {stem:<18}{shipped * 1e3:>7.4g}ms{choice.time_step * 1e3:>8.4g}ms{dev['shipped']:>13.2e}"
+              f"{dev['auto']:>11.2e}{rate['shipped']:>16,.0f}{rate['auto']:>13,.0f}{rate['auto'] / rate['shipped']:>9.2f}x")
+
+
+def _tasks_at(sc, h: float, runs: int):
+    """The chunks of a Monte Carlo of ``runs`` runs of a study at step h (a noise-free copy
+    of it when it has no uncertainty section: runs of the nominal)."""
+    sc = sc.model_copy(update={"time_step": h})
+    if sc.uncertainty is None:
+        prep = prepare(sc)
+        params = np.repeat(prep.params[:, None, :], runs, axis=1)
+        plan = batch_plan(prep.grid, params, 0, prep.grid.n_steps)
+        return make_tasks(plan, params, np.zeros(0, np.int64)), len(sc.controllers)
+    prep = prepare(with_runs_and_seed(sc, runs, None))
+    design = make_design(prep.scenario)
+    params = study_params(prep.scenario, design, prep.planner.path_mode)
+    plan = batch_plan(prep.grid, params, design.seed, prep.grid.n_steps)
+    return make_tasks(plan, params, np.zeros(0, np.int64)), len(prep.scenario.controllers)
+
+
 def study(sc, runs: int, executor):
     t0 = time.perf_counter()
     mc = run_montecarlo(sc, runs=runs, executor=executor)
@@ -278,6 +331,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="smaller run counts (a smoke test of the script)")
     ap.add_argument("--kernel-only", action="store_true", help="the one-core kernel comparison alone")
+    ap.add_argument("--auto-step", action="store_true", help="the time_step: auto comparison alone")
     args = ap.parse_args()
     base_runs = 2000 if args.quick else 10000
     workers = default_workers()
@@ -286,6 +340,9 @@ def main():
     import numba
 
     print(f"python {platform.python_version()}, numpy {np.__version__}, numba {numba.__version__}")
+    if args.auto_step:
+        auto_step_comparison(256 if args.quick else 1024)
+        return
     kernel_comparison(256 if args.quick else 2048, 3 if args.quick else 7)
     if args.kernel_only:
         return

@@ -604,6 +604,7 @@ def simulate(
         started = time.perf_counter()
         sc = load_scenario(scenario)
         refuse_plant(sc, "simulate")
+        sc = chosen_step(sc)
         target = out if out is not None else Path("out") / scenario.stem
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
         if sc.uncertainty is None:
@@ -713,6 +714,7 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
     started = time.perf_counter()
     sc = load_scenario(scenario)
     refuse_plant(sc, f"sweep {kind}")
+    sc = chosen_step(sc)
     target = out if out is not None else Path("out") / f"{scenario.stem}_sweep_{kind}"
     outputs.check_output_dir(target, force)
     if sc.uncertainty is None and (runs is not None or seed is not None):
@@ -891,6 +893,16 @@ def sweep_param_cmd(
 
 
 
+def chosen_step(sc):
+    """The scenario with ``time_step: auto`` replaced by its chosen step (the engine runs
+    the nominal scenario a few times to choose it; see escooter_cli.autostep)."""
+    if sc.time_step != "auto":
+        return sc
+    from .autostep import resolve
+
+    return resolve(sc)[0]
+
+
 def refuse_plant(sc, command: str) -> None:
     """The engine runs the paper's plant only, for now: refuse the others with one line."""
     if sc.plant.type != "paper":
@@ -981,6 +993,7 @@ def recover(
         started = time.perf_counter()
         sc = load_scenario(scenario)
         refuse_plant(sc, "recover")
+        sc = chosen_step(sc)
         check_options(sc, controller, resolution_deg, directions, tolerance_deg, max_rate_deg_s)
         target = out if out is not None else Path("out") / f"{scenario.stem}_recover"
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
@@ -1065,7 +1078,7 @@ def validate(scenario: Annotated[Path, typer.Argument(help="Scenario YAML file."
         from .scenario import load_scenario
         from .simulation import prepare
 
-        sc = load_scenario(scenario)
+        sc = chosen_step(load_scenario(scenario))
         check_memory(sc, scenario, "uncertainty.runs" if sc.uncertainty is not None else "duration")
         try:
             prep = prepare(sc)
@@ -1191,6 +1204,7 @@ def tune(
         started = time.perf_counter()
         sc = load_scenario(scenario)
         refuse_plant(sc, "tune")
+        sc = chosen_step(sc)
         target = out if out is not None else Path("out") / f"{scenario.stem}_tune"
         outputs.check_output_dir(target, force)
         req = TuneRequest(roll_limit_deg, epsilon, confidence, objective, tuple(controller) if controller else None,

@@ -25,8 +25,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import (BaseModel, Field, ValidationError, ValidationInfo, field_validator, model_serializer,
-                      model_validator)
+from pydantic import (BaseModel, Field, PrivateAttr, ValidationError, ValidationInfo, field_validator,
+                      model_serializer, model_validator)
 
 from . import readers
 from ._fields import MAX_TABLE_ROWS, F, StrictModel  # shared with the input kinds and the plant models
@@ -303,6 +303,10 @@ class Analysis(StrictModel):
     output_interval: float = F(
         0.01, "s", "interval of the rows of timeseries.csv (a multiple of time_step)", gt=0
     )
+    step_tolerance_rad: float = F(
+        1e-6, "rad", "time_step: auto: how far max |theta| [rad], max |theta_dot| [rad/s] and every bound may "
+        "lie from a converged reference", gt=0
+    )
 
 
 class Plausibility(StrictModel):
@@ -575,7 +579,10 @@ class Scenario(StrictModel):
     title: str = Field("", description="short title used in outputs")
     description: str = Field("", description="free text")
     duration: float = F(30.0, "s", f"simulated time (at most {MAX_STEPS:,} time steps)", gt=0)
-    time_step: float = F(0.001, "s", "integration step (fixed-step RK4)", gt=0)
+    time_step: Union[Annotated[float, Field(gt=0)], Literal["auto"]] = F(
+        0.001, "s", "integration step (fixed-step RK4); auto: the largest step that keeps max |theta|, "
+        "max |theta_dot| and every bound within analysis.step_tolerance_rad of a converged reference, dividing "
+        "the output interval, control periods and delays and landing on the inputs' breakpoints")
     gravity: float = F(9.81, "m/s^2", "gravitational acceleration g", gt=0)
     model: Literal["corrected", "paper-as-printed"] = Field(
         "corrected",
@@ -594,11 +601,17 @@ class Scenario(StrictModel):
     controllers: list[Controller] = Field(min_length=1, description="the controllers to compare")
     uncertainty: Uncertainty | None = Field(None, description="Monte Carlo section (omitted: one deterministic run)")
     sweep: SweepSpec | None = Field(None, description="defaults for `escooter sweep gains`")
+    #: the choice of ``time_step: auto`` (escooter_cli.autostep.StepChoice) once it is made
+    _step_choice: Any = PrivateAttr(default=None)
+    #: with time_step: auto, the study's time lattice [s] (every step is a whole fraction of it)
+    _step_lattice: Any = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _consistent(self) -> "Scenario":
         problems = []
-        if self.time_step >= self.duration:
+        if self.time_step == "auto":
+            pass  # the step is chosen by escooter_cli.autostep, on a grid that meets these conditions
+        elif self.time_step >= self.duration:
             problems.append(f"time_step {self.time_step} s must be smaller than duration {self.duration} s")
         else:
             n = self.duration / self.time_step
@@ -619,15 +632,18 @@ class Scenario(StrictModel):
             problems.append(
                 f"analysis.settle_time {self.analysis.settle_time} s must be smaller than duration {self.duration} s"
             )
+        auto = self.time_step == "auto"
         for c in self.controllers:
-            if c.delay > 0 and self.time_step < self.duration:
+            if c.delay > 0 and not auto and self.time_step < self.duration:
                 k = c.delay / self.time_step
                 if abs(k - round(k)) > 1e-6 * max(1.0, k):
                     problems.append(f"controllers.{c.name}.delay {c.delay} s must be a whole number of time steps "
                                     f"of {self.time_step} s")
                 if c.delay >= self.duration:
                     problems.append(f"controllers.{c.name}.delay {c.delay} s must be shorter than the duration")
-            if c.control_rate_hz is not None and self.time_step < self.duration:
+            if c.delay >= self.duration and auto:
+                problems.append(f"controllers.{c.name}.delay {c.delay} s must be shorter than the duration")
+            if c.control_rate_hz is not None and not auto and self.time_step < self.duration:
                 k = 1.0 / (c.control_rate_hz * self.time_step)
                 if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
                     problems.append(
@@ -636,7 +652,7 @@ class Scenario(StrictModel):
                     )
         if self.uncertainty is not None:
             u = self.uncertainty
-            k = u.reservoir_interval / self.time_step
+            k = 1.0 if auto else u.reservoir_interval / self.time_step
             if abs(k - round(k)) > 1e-6 * max(1.0, k) or round(k) < 1:
                 problems.append(f"uncertainty.reservoir_interval {u.reservoir_interval} s must be a whole multiple "
                                 f"of time_step {self.time_step} s")
@@ -691,6 +707,8 @@ class Scenario(StrictModel):
     # ------------------------------------------------------------------ conveniences
     @property
     def n_steps(self) -> int:
+        if self.time_step == "auto":
+            raise ValueError("time_step: auto is not chosen yet (escooter_cli.autostep.resolve)")
         return int(round(self.duration / self.time_step))
 
     def controller(self, name: str) -> Controller:

@@ -47,6 +47,7 @@ def loop_info(scenario: Scenario, ctrl: Controller) -> LoopInfo:
         settle = model.default_settle_time(M, ctrl.kd, k_eff)
     else:
         settle = float(scenario.analysis.settle_time)
+    settle = float(settle_on_lattice(scenario, settle))
     return LoopInfo(M, G, g_hat, k_eff, poles, model.damping_ratio(M, ctrl.kd, k_eff), stable, settle)
 
 
@@ -121,6 +122,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
             settle = np.asarray(model.default_settle_time(M, kd, k_eff), float) * np.ones(n)
     else:
         settle = np.full(n, float(scenario.analysis.settle_time))
+    settle = settle_on_lattice(scenario, settle)
     rows = np.zeros((n, engine.N_PARAMS))
     cols = {
         "mass": truth["mass"], "com_height": truth["com_height"], "com_distance": truth["com_distance"],
@@ -342,9 +344,24 @@ class Prepared:
     discrete: list | None = None
 
 
+def settle_on_lattice(scenario: Scenario, settle):
+    """The settle time [s] as it is, or with ``time_step: auto`` rounded up to the study's
+    time lattice (see :mod:`escooter_cli.autostep`), so that the window of the measured
+    peaks starts at the same time at every step the choice compares."""
+    lattice = scenario._step_lattice
+    if lattice is None:
+        return settle
+    with np.errstate(all="ignore"):
+        return np.ceil(np.asarray(settle, float) / lattice - 1e-9) * lattice
+
+
 def prepare(scenario: Scenario) -> Prepared:
     """Build inputs and parameter rows; raise :class:`ScenarioError` for undrivable inputs,
     for a model that cannot be computed and for a step beyond RK4's stability limit."""
+    if scenario.time_step == "auto":
+        from .autostep import resolve
+
+        scenario = resolve(scenario)[0]
     scenario = scenario.resolved()
     planner = Planner(scenario.inputs)
     planner.check(scenario.duration, scenario.time_step)
@@ -809,5 +826,7 @@ def simulate(scenario: Scenario) -> SimulationResult:
     warnings = _warnings(prep, batch, summary)
     bounds = _bounds_frame(prep, batch)
     trajectories, path_xy = _geometry(prep)
-    return SimulationResult(sc, summary, timeseries, warnings, bounds, trajectories, path_xy,
-                            _identical_notes(prep, batch), prep, batch)
+    notes = _identical_notes(prep, batch)
+    if sc._step_choice is not None:
+        notes.insert(0, sc._step_choice.note())
+    return SimulationResult(sc, summary, timeseries, warnings, bounds, trajectories, path_xy, notes, prep, batch)

@@ -27,7 +27,7 @@ from .executor import SerialExecutor
 from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
 from .scenario import MAX_RUNS, Scenario, key_field, scenario_from_dict, scenario_to_dict
-from . import margins, stepcheck
+from . import autostep, margins, stepcheck
 from .simulation import (RPM, STATUS_NOT_COMPUTED, bound_inputs, build_params, check_rows, final_values, prepare,
                          run_status, tau_rms)
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
@@ -524,6 +524,7 @@ def sweep_gains(scenario: Scenario, kp: np.ndarray, kd: np.ndarray, controllers:
                 runs: int | None = None, seed: int | None = None, executor=None, chunk_size: int | None = None,
                 progress=None, max_torque_nm: float | None = None, max_roll_deg: float | None = None) -> SweepResult:
     """Evaluate every selected controller at every (K_p, K_d) of the grid kp x kd."""
+    scenario = autostep.resolve(scenario)[0]  # time_step: auto chosen once, for every grid point
     kp = np.asarray(kp, float)
     kd = np.asarray(kd, float)
     check_gains(scenario, kp, kd, controllers, runs)
@@ -563,7 +564,7 @@ def sweep_param(scenario: Scenario, key: str, values: np.ndarray, controllers: l
                 runs: int | None = None, seed: int | None = None, executor=None, chunk_size: int | None = None,
                 progress=None, max_torque_nm: float | None = None, max_roll_deg: float | None = None) -> SweepResult:
     """Evaluate every selected controller for each value of one scalar scenario key."""
-    base = scenario.resolved()
+    base = autostep.resolve(scenario)[0].resolved()  # time_step: auto chosen once, for every value
     sampled = [d for d in (base.uncertainty.parameters if base.uncertainty is not None else ()) if _same_key(d, key)]
     if sampled:
         raise ScenarioError([("--key", f"{key} is also sampled in the uncertainty section (as {sampled[0]}); "

@@ -102,6 +102,35 @@ class Planner:
         tan_d = np.tan(delta)
         return Signals(t, v, vd, tan_d, delta_dot * (1.0 + tan_d * tan_d), False)
 
+    def breakpoints(self, duration: float) -> list[float]:
+        """The sorted times [s] in (0, duration) where an input's derivative jumps: the
+        corners of steering and speed profiles, and the times the path's breakpoints are
+        reached (a closed path's each time round)."""
+        times = list(self.speed.breakpoints(duration))
+        if self.steer is not None:
+            times += self.steer.breakpoints(duration)
+        if self.path is not None:
+            marks = np.asarray(self.path.breakpoints(), float)
+            if marks.size:
+                t = np.linspace(0.0, duration, 20001)
+                s = self.speed.distance(t)
+                laps = np.arange(int(s[-1] // self.path.period) + 1 if np.isfinite(self.path.period) else 1)
+                period = self.path.period if np.isfinite(self.path.period) else 0.0
+                targets = (marks[None, :] + period * laps[:, None]).ravel()
+                targets = targets[(targets > s[0]) & (targets < s[-1])]
+                times += [self._time_at(float(x), t, s) for x in targets]
+        return sorted({float(x) for x in times if 0.0 < x < duration})
+
+    def _time_at(self, s_target: float, t, s) -> float:
+        """The first time [s] the travelled distance reaches s_target (bracketed on t, s)."""
+        from scipy import optimize
+
+        k = int(np.searchsorted(s, s_target))
+        lo, hi = float(t[max(k - 1, 0)]), float(t[min(k, t.size - 1)])
+        if hi <= lo:
+            return hi
+        return float(optimize.brentq(lambda x: float(self.speed.distance(x)) - s_target, lo, hi, xtol=1e-12))
+
     def alpha(self, planner_wheelbase: float) -> float:
         return planner_wheelbase if self.path_mode else 1.0
 

@@ -43,6 +43,10 @@ class Path:
         (none for a path that can); ``reached(s)`` is the time [s] the scooter gets to s."""
         return []
 
+    def breakpoints(self) -> list[float]:
+        """Arc lengths [m] (within one period of a closed path) where dkappa/ds jumps."""
+        return []
+
 
 def _rotate(x, y, angle):
     c, s = np.cos(angle), np.sin(angle)
@@ -250,6 +254,9 @@ class LaneChange(Path):
         Y = np.where(before, 0.0, np.where(inside, y_in, self.d))
         return _rotate(X, Y, self.heading)
 
+    def breakpoints(self):
+        return [self.start, self.start + self._tab.total]
+
 
 @PATHS.register("lane_change", "a lane change: straight, a minimum-jerk lateral shift, straight", part="model")
 class LaneChangePath(StrictModel):
@@ -450,6 +457,9 @@ class ClothoidTrack(Path):
         self.closed = bool(closed)
         self.length = np.inf if closed else self.total
         self.period = self.total if closed else np.inf
+
+    def breakpoints(self):
+        return [float(x) for x in self.s0] + [self.total]
 
     def _piece(self, s):
         """Piece index and arc length u within it [m] for track arc lengths s."""

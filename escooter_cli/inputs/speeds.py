@@ -32,6 +32,10 @@ class SpeedProfile:
     def distance(self, t):  # pragma: no cover - interface
         raise NotImplementedError
 
+    def breakpoints(self, duration: float) -> list[float]:
+        """Times [s] in [0, duration] where a derivative of v jumps (none: smooth)."""
+        return []
+
 
 # ----------------------------------------------------------------------------- constant
 
@@ -150,6 +154,9 @@ class TrapezoidSpeedProfile(SpeedProfile):
             d = d + dv * T * smoothstep((t - t0) / T)[2]
         return d
 
+    def breakpoints(self, duration):
+        return [x for _, t0, T in self._terms() for x in (t0, t0 + T)]
+
 
 @SPEEDS.register("trapezoid", "speed up, cruise and brake, with minimum-jerk corners", part="model")
 class TrapezoidSpeed(StrictModel):
@@ -222,6 +229,9 @@ class TableSpeedProfile(SpeedProfile):
 
     def distance(self, t):
         return self._int(np.asarray(t, dtype=float)) - self._int0
+
+    def breakpoints(self, duration):
+        return [float(x) for x in self._spl.x]  # the spline's knots
 
 
 @SPEEDS.register("table", "a speed from a table (cubic spline)", part="model")

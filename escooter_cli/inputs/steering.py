@@ -30,6 +30,10 @@ class SteeringProfile:
     def evaluate(self, t):  # pragma: no cover - interface
         raise NotImplementedError
 
+    def breakpoints(self, duration: float) -> list[float]:
+        """Times [s] in [0, duration] where a derivative of delta jumps (none: smooth)."""
+        return []
+
 
 # ----------------------------------------------------------------------------- constant
 
@@ -68,6 +72,9 @@ class _Step(SteeringProfile):
         s, ds, _ = smoothstep((np.asarray(t, dtype=float) - self.time) / self.transition)
         return self.angle * s, self.angle * ds / self.transition
 
+    def breakpoints(self, duration):
+        return [self.time, self.time + self.transition]
+
 
 @STEERING.register("step", "a smooth (minimum-jerk) step of the steering angle", part="model")
 class StepSteering(StrictModel):
@@ -105,6 +112,10 @@ class _Ramp(SteeringProfile):
         a0, _, i0 = smoothstep((t - self.t0) / T)
         a1, _, i1 = smoothstep((t - self.t1) / T)
         return rate * T * (i0 - i1), rate * (a0 - a1)
+
+    def breakpoints(self, duration):
+        T = self.transition
+        return [self.t0, self.t0 + T, self.t1, self.t1 + T]
 
 
 @STEERING.register("ramp", "a steering ramp with smoothed corners", part="model")
@@ -184,6 +195,10 @@ class _Triangle(SteeringProfile):
         rate = np.where(p < 0.5, 4.0, -4.0) * self.amplitude / self.period
         return self.amplitude * tri, rate
 
+    def breakpoints(self, duration):
+        # the corners, at a quarter period and every half period after it
+        return [(0.25 + 0.5 * k) * self.period for k in range(int(duration / (0.5 * self.period)) + 1)]
+
 
 @STEERING.register("triangle", "a triangle-wave steering angle (its rate a square wave)", part="model")
 class TriangleSteering(StrictModel):
@@ -253,6 +268,9 @@ class _Table(SteeringProfile):
     def evaluate(self, t):
         t = np.asarray(t, dtype=float)
         return self._spl(t), self._der(t)
+
+    def breakpoints(self, duration):
+        return [float(x) for x in self._spl.x]  # the spline's knots (its third derivative jumps)
 
 
 @STEERING.register("table", "a steering angle from a table (cubic spline)", part="model")
