@@ -15,9 +15,10 @@ from . import bounds as bnd
 from . import engine, model
 from . import stepcheck
 from .engine import P, S
-from .control import ACTUATORS, LAWS
 from .errors import ScenarioError
 from .inputs import DEG, Planner
+# the conversion between scenario and engine rows, moved to params; re-exported for its importers
+from .params import RPM, build_params, controller_params, final_values  # noqa: F401
 from .scenario import Controller, Scenario
 
 
@@ -50,10 +51,6 @@ def loop_info(scenario: Scenario, ctrl: Controller) -> LoopInfo:
     return LoopInfo(M, G, g_hat, k_eff, poles, model.damping_ratio(M, ctrl.kd, k_eff), stable, settle)
 
 
-SCOOTER_KEYS = ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase")
-RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
-
-
 def tau_rms(summary: np.ndarray) -> np.ndarray:
     """RMS |tau| [N m] over each run's time, from summary rows (..., N_SUMMARY); the peak for
     a run that ended at once."""
@@ -62,137 +59,6 @@ def tau_rms(summary: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(t_run > 0, np.sqrt(s[..., S["tau_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
                         np.abs(s[..., S["tau_peak"]]))
-_RAD_KEYS = {"steering_bias_deg", "steering_noise_std_deg", "roll_bias_deg", "roll_noise_std_deg",
-             "steering_rate_bias_deg_s", "steering_rate_noise_std_deg_s", "roll_rate_bias_deg_s",
-             "roll_rate_noise_std_deg_s", "roll_deg", "roll_rate_deg_s"}
-_MEASUREMENT_COLUMNS = {
-    "speed_scale": "speed_scale", "speed_bias": "speed_bias", "steering_bias_deg": "steering_bias",
-    "roll_bias_deg": "roll_bias", "roll_rate_bias_deg_s": "roll_rate_bias",
-    "steering_rate_bias_deg_s": "steering_rate_bias", "speed_noise_std": "noise_speed",
-    "steering_noise_std_deg": "noise_steering", "steering_rate_noise_std_deg_s": "noise_steering_rate",
-    "roll_noise_std_deg": "noise_roll", "roll_rate_noise_std_deg_s": "noise_roll_rate",
-}
-
-
-def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int = 1,
-                 values: dict[str, np.ndarray] | None = None, factors: dict[str, np.ndarray] | None = None,
-                 estimates_mode: str = "fixed") -> np.ndarray:
-    """Engine parameter rows for ``n`` runs of one controller.
-
-    Parameters
-    ----------
-    path_mode : the inputs come from a path (the planner steers with the estimated wheelbase)
-    values : absolute per-run values overriding the scenario, keyed ``scooter.mass``,
-        ``initial.roll_deg`` (scenario level) or ``kp``, ``estimates.mass``,
-        ``measurement.roll_bias_deg`` (this controller); scenario units (degrees)
-    factors : per-run multipliers applied after ``values`` (relative distributions)
-    estimates_mode : ``fixed`` (estimates as the scenario says) or ``relative_to_truth``
-        (each estimate keeps its nominal ratio to the run's true value)
-    """
-    values = values or {}
-    factors = factors or {}
-
-    def get(key, default):
-        """Per-run values of a key: sampled (values), else default (a scalar or per-run
-        array), times its relative factors."""
-        v = values.get(key)
-        out = np.broadcast_to(np.asarray(default if v is None else v, float), (n,)).copy()
-        f = factors.get(key)
-        return out if f is None else out * np.asarray(f, float)
-
-    sc, nominal_est, meas = scenario.scooter, scenario.estimates(ctrl), ctrl.measurement
-    truth = {k: get(f"scooter.{k}", getattr(sc, k)) for k in SCOOTER_KEYS}
-    est = {}
-    for k in SCOOTER_KEYS:
-        base = getattr(nominal_est, k)
-        if estimates_mode == "relative_to_truth" and getattr(sc, k) != 0:
-            base = truth[k] * (base / getattr(sc, k))
-        est[k] = get(f"estimates.{k}", base)
-    kp, kd = get("kp", ctrl.kp), get("kd", ctrl.kd)
-    delay = get("delay", ctrl.delay)
-    g = scenario.gravity
-    M = model.total_roll_inertia(truth["roll_inertia"], truth["mass"], truth["com_height"])
-    G = model.gravity_torque(truth["mass"], truth["com_height"], g)
-    fl = ctrl.law == "pd_fl"
-    g_hat = model.gravity_torque(est["mass"], est["com_height"], g) if fl else np.zeros(n)
-    k_eff = model.upright_stiffness(kp, G, g_hat)
-    if scenario.analysis.settle_time == "auto":
-        with np.errstate(all="ignore"):  # a degenerate loop is refused by model_checks
-            settle = np.asarray(model.default_settle_time(M, kd, k_eff), float) * np.ones(n)
-    else:
-        settle = np.full(n, float(scenario.analysis.settle_time))
-    rows = np.zeros((n, engine.N_PARAMS))
-    cols = {
-        "mass": truth["mass"], "com_height": truth["com_height"], "com_distance": truth["com_distance"],
-        "roll_inertia": truth["roll_inertia"], "wheelbase": truth["wheelbase"], "gravity": g,
-        "sign": model.model_sign(scenario.model),
-        "theta0": get("initial.roll_deg", scenario.initial.roll_deg) * DEG,
-        "theta_dot0": get("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s) * DEG,
-        "law": getattr(engine, LAWS[ctrl.law].engine_code), "kp": kp, "kd": kd,
-        "est_mass": est["mass"], "est_com_height": est["com_height"], "est_com_distance": est["com_distance"],
-        "est_roll_inertia": est["roll_inertia"], "est_wheelbase": est["wheelbase"],
-        "alpha": est["wheelbase"] if path_mode else 1.0,
-        "settle_time": settle, "fall_angle": scenario.analysis.fall_angle_deg * DEG,
-        "update_steps": _update_steps(scenario, ctrl, delay),
-        "delay_steps": np.round(delay / scenario.time_step),
-        "lean": 1.0 if ctrl.reference == "lean" else 0.0,
-        "reference_omega": 2.0 * np.pi * get("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
-    }
-    act = ctrl.actuator
-    code = getattr(engine, ACTUATORS[act.type].engine_code)
-    cols.update({
-        "actuator": code,
-        "torque_max": get("actuator.torque_max", act.torque_max if act.torque_max is not None else np.inf),
-        "lag_time_constant": get("actuator.time_constant", act.time_constant or 1.0),
-        "wheel_inertia": get("actuator.inertia", act.inertia or 1.0),
-        "wheel_speed_max": get("actuator.speed_max_rpm",
-                               act.speed_max_rpm if act.speed_max_rpm is not None else np.inf) * RPM,
-        "wheel_speed0": get("actuator.initial_speed_rpm", act.initial_speed_rpm) * RPM,
-    })
-    for key, col in _MEASUREMENT_COLUMNS.items():
-        v = get(f"measurement.{key}", getattr(meas, key))
-        cols[col] = v * DEG if key in _RAD_KEYS else v
-    for k, v in cols.items():
-        rows[:, P[k]] = v
-    return rows
-
-
-def _update_steps(scenario: Scenario, ctrl: Controller, delay: np.ndarray) -> np.ndarray:
-    """Integration steps per control update, per run (0: continuous-time control; a delayed
-    continuous controller updates every step)."""
-    if ctrl.control_rate_hz is None:
-        return np.where(np.asarray(delay) > 0, 1.0, 0.0)
-    return np.full(np.shape(delay), float(round(1.0 / (ctrl.control_rate_hz * scenario.time_step))))
-
-
-#: Parameter columns of the per-controller scalar keys and sections: relative key ->
-#: (column, column units per scenario unit); the inverse of what build_params writes.
-_KEY_COLUMNS = {
-    **{f"scooter.{k}": (k, 1.0) for k in SCOOTER_KEYS},
-    "initial.roll_deg": ("theta0", DEG), "initial.roll_rate_deg_s": ("theta_dot0", DEG),
-    "kp": ("kp", 1.0), "kd": ("kd", 1.0),
-    "reference_bandwidth_hz": ("reference_omega", 2.0 * np.pi),
-    **{f"estimates.{k}": (f"est_{k}", 1.0) for k in SCOOTER_KEYS},
-    **{f"measurement.{k}": (c, DEG if k in _RAD_KEYS else 1.0) for k, c in _MEASUREMENT_COLUMNS.items()},
-    "actuator.torque_max": ("torque_max", 1.0), "actuator.time_constant": ("lag_time_constant", 1.0),
-    "actuator.inertia": ("wheel_inertia", 1.0), "actuator.speed_max_rpm": ("wheel_speed_max", RPM),
-    "actuator.initial_speed_rpm": ("wheel_speed0", RPM),
-}
-
-
-def final_values(scenario: Scenario, params: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-run values in scenario units, by relative key (``scooter.mass``, ``kp``,
-    ``actuator.inertia``, ...), read back from engine parameter rows: what each run was
-    simulated with, for range checks and runs.csv. The delay is the simulated one (whole
-    integration steps)."""
-    out = {k: params[:, engine.P[c]] / f for k, (c, f) in _KEY_COLUMNS.items()}
-    out["delay"] = params[:, engine.P["delay_steps"]] * scenario.time_step
-    return out
-
-
-def controller_params(scenario: Scenario, ctrl: Controller, planner: Planner) -> np.ndarray:
-    """The engine's parameter row for one controller on the scenario's true scooter."""
-    return build_params(scenario, ctrl, planner.path_mode, 1)[0]
 
 
 # ----------------------------------------------------------------------------- numerical trust
