@@ -23,3 +23,9 @@ class StrictModel(BaseModel):
 def F(default: Any, unit: str, description: str, **constraints: Any) -> Any:
     """A field with its unit recorded for the scenario reference."""
     return Field(default, description=description, json_schema_extra={"unit": unit}, **constraints)
+
+
+def field_unit(field: Any) -> str:
+    """The unit a field records (:func:`F`), or "" for a field that records none."""
+    extra = field.json_schema_extra if isinstance(field.json_schema_extra, dict) else {}
+    return str(extra.get("unit") or "")

@@ -26,6 +26,7 @@ from rich.table import Table
 
 from . import __version__, labels
 from .errors import EscooterError
+from .units import DEG
 
 
 def _option_name(param) -> str:
@@ -275,7 +276,7 @@ def print_summary(result) -> None:
     for _, r in s.iterrows():
         failed = r.get("status") == "not computed"
         peaks = ("-",) * 6 if failed else (
-            _fmt(r["theta_max_deg"]), _fmt(r["theta_max_time_s"]), _fmt(r["theta_dot_max_rad_s"] * 57.29577951308232),
+            _fmt(r["theta_max_deg"]), _fmt(r["theta_max_time_s"]), _fmt(r["theta_dot_max_rad_s"] / DEG),
             _fmt(r["tau_peak_Nm"]), _fmt(r["tau_rms_Nm"]), None)
         table.add_row(
             escape(r["controller"]), _fmt(r["settle_time_s"], 3), *peaks[:5],
@@ -381,7 +382,7 @@ def print_montecarlo(mc) -> None:
         return _pct(r['mean']) + f" [{_pct(r['ci_low'])}, {_pct(r['ci_high'])}]"
 
     for ctrl in [c.name for c in mc.scenario.controllers]:
-        q_th = s.loc[(ctrl, "theta_max_rad"), "q95"] * 57.29577951308232
+        q_th = s.loc[(ctrl, "theta_max_rad"), "q95"] / DEG
         q_tau = s.loc[(ctrl, "tau_peak_Nm"), "q95"]
         table.add_row(escape(ctrl), prob(ctrl, "P(fallen)"), prob(ctrl, "P(theta_paper_post_violated)"),
                       prob(ctrl, "P(theta_l1_post_violated)"), prob(ctrl, "P(theta_tight_post_violated)"),

@@ -23,12 +23,14 @@ from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .scenario import Scenario
 from . import stepcheck
-from .simulation import (RPM, STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems,
-                         bound_inputs, build_params, check_rows, final_values, noise_updates, prepare, run_status,
-                         simulate, tau_rms, timeseries_frame)
+from .params import build_params, final_values
+from .simulation import (STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems,
+                         bound_inputs, check_rows, noise_updates, prepare, run_status, simulate, tau_rms,
+                         timeseries_frame)
 from .chunks import Plan, Task, run_chunk
 from .uncertainty import (Design, check_runs_option, check_sampled_ranges, reservoir_runs, study_design,
                           with_runs_and_seed)
+from .units import RPM
 
 #: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
 NOISE_BUDGET = 64 * 2**20

@@ -12,17 +12,15 @@ from __future__ import annotations
 import numpy as np
 
 from . import engine, model
+from ._fields import field_unit
 from .engine import P
 from .control import ACTUATORS, LAWS
-from .inputs import DEG, Planner
-from .scenario import Controller, Scenario
+from .inputs import Planner
+from .scenario import Controller, Scenario, key_field
+from .units import DEG, RPM, internal  # noqa: F401 - RPM re-exported
 
 
 SCOOTER_KEYS = ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase")
-RPM = 2.0 * np.pi / 60.0  # rad/s per rpm
-_RAD_KEYS = {"steering_bias_deg", "steering_noise_std_deg", "roll_bias_deg", "roll_noise_std_deg",
-             "steering_rate_bias_deg_s", "steering_rate_noise_std_deg_s", "roll_rate_bias_deg_s",
-             "roll_rate_noise_std_deg_s", "roll_deg", "roll_rate_deg_s"}
 _MEASUREMENT_COLUMNS = {
     "speed_scale": "speed_scale", "speed_bias": "speed_bias", "steering_bias_deg": "steering_bias",
     "roll_bias_deg": "roll_bias", "roll_rate_bias_deg_s": "roll_rate_bias",
@@ -42,7 +40,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     path_mode : the inputs come from a path (the planner steers with the estimated wheelbase)
     values : absolute per-run values overriding the scenario, keyed ``scooter.mass``,
         ``initial.roll_deg`` (scenario level) or ``kp``, ``estimates.mass``,
-        ``measurement.roll_bias_deg`` (this controller); scenario units (degrees)
+        ``measurement.roll_bias_deg`` (this controller); scenario units (degrees), which
+        the rows hold in the engine's (radians: see :func:`escooter_cli.units.internal`)
     factors : per-run multipliers applied after ``values`` (relative distributions)
     estimates_mode : ``fixed`` (estimates as the scenario says) or ``relative_to_truth``
         (each estimate keeps its nominal ratio to the run's true value)
@@ -57,6 +56,11 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         out = np.broadcast_to(np.asarray(default if v is None else v, float), (n,)).copy()
         f = factors.get(key)
         return out if f is None else out * np.asarray(f, float)
+
+    def si(key, default):
+        """:func:`get` in the unit the engine keeps the key in (radians for degrees)."""
+        out = get(key, default)
+        return out if _TO_ENGINE[key] == 1.0 else out * _TO_ENGINE[key]
 
     sc, nominal_est, meas = scenario.scooter, scenario.estimates(ctrl), ctrl.measurement
     truth = {k: get(f"scooter.{k}", getattr(sc, k)) for k in SCOOTER_KEYS}
@@ -84,8 +88,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "mass": truth["mass"], "com_height": truth["com_height"], "com_distance": truth["com_distance"],
         "roll_inertia": truth["roll_inertia"], "wheelbase": truth["wheelbase"], "gravity": g,
         "sign": model.model_sign(scenario.model),
-        "theta0": get("initial.roll_deg", scenario.initial.roll_deg) * DEG,
-        "theta_dot0": get("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s) * DEG,
+        "theta0": si("initial.roll_deg", scenario.initial.roll_deg),
+        "theta_dot0": si("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s),
         "law": getattr(engine, LAWS[ctrl.law].engine_code), "kp": kp, "kd": kd,
         "est_mass": est["mass"], "est_com_height": est["com_height"], "est_com_distance": est["com_distance"],
         "est_roll_inertia": est["roll_inertia"], "est_wheelbase": est["wheelbase"],
@@ -94,7 +98,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "update_steps": _update_steps(scenario, ctrl, delay),
         "delay_steps": np.round(delay / scenario.time_step),
         "lean": 1.0 if ctrl.reference == "lean" else 0.0,
-        "reference_omega": 2.0 * np.pi * get("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
+        "reference_omega": si("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
     act = ctrl.actuator
     code = getattr(engine, ACTUATORS[act.type].engine_code)
@@ -103,13 +107,12 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "torque_max": get("actuator.torque_max", act.torque_max if act.torque_max is not None else np.inf),
         "lag_time_constant": get("actuator.time_constant", act.time_constant or 1.0),
         "wheel_inertia": get("actuator.inertia", act.inertia or 1.0),
-        "wheel_speed_max": get("actuator.speed_max_rpm",
-                               act.speed_max_rpm if act.speed_max_rpm is not None else np.inf) * RPM,
-        "wheel_speed0": get("actuator.initial_speed_rpm", act.initial_speed_rpm) * RPM,
+        "wheel_speed_max": si("actuator.speed_max_rpm",
+                              act.speed_max_rpm if act.speed_max_rpm is not None else np.inf),
+        "wheel_speed0": si("actuator.initial_speed_rpm", act.initial_speed_rpm),
     })
     for key, col in _MEASUREMENT_COLUMNS.items():
-        v = get(f"measurement.{key}", getattr(meas, key))
-        cols[col] = v * DEG if key in _RAD_KEYS else v
+        cols[col] = si(f"measurement.{key}", getattr(meas, key))
     for k, v in cols.items():
         rows[:, P[k]] = v
     return rows
@@ -124,18 +127,29 @@ def _update_steps(scenario: Scenario, ctrl: Controller, delay: np.ndarray) -> np
 
 
 #: Parameter columns of the per-controller scalar keys and sections: relative key ->
-#: (column, column units per scenario unit); the inverse of what build_params writes.
+#: column; what build_params writes and final_values reads back.
 _KEY_COLUMNS = {
-    **{f"scooter.{k}": (k, 1.0) for k in SCOOTER_KEYS},
-    "initial.roll_deg": ("theta0", DEG), "initial.roll_rate_deg_s": ("theta_dot0", DEG),
-    "kp": ("kp", 1.0), "kd": ("kd", 1.0),
-    "reference_bandwidth_hz": ("reference_omega", 2.0 * np.pi),
-    **{f"estimates.{k}": (f"est_{k}", 1.0) for k in SCOOTER_KEYS},
-    **{f"measurement.{k}": (c, DEG if k in _RAD_KEYS else 1.0) for k, c in _MEASUREMENT_COLUMNS.items()},
-    "actuator.torque_max": ("torque_max", 1.0), "actuator.time_constant": ("lag_time_constant", 1.0),
-    "actuator.inertia": ("wheel_inertia", 1.0), "actuator.speed_max_rpm": ("wheel_speed_max", RPM),
-    "actuator.initial_speed_rpm": ("wheel_speed0", RPM),
+    **{f"scooter.{k}": k for k in SCOOTER_KEYS},
+    "initial.roll_deg": "theta0", "initial.roll_rate_deg_s": "theta_dot0",
+    "kp": "kp", "kd": "kd",
+    "reference_bandwidth_hz": "reference_omega",
+    **{f"estimates.{k}": f"est_{k}" for k in SCOOTER_KEYS},
+    **{f"measurement.{k}": c for k, c in _MEASUREMENT_COLUMNS.items()},
+    "actuator.torque_max": "torque_max", "actuator.time_constant": "lag_time_constant",
+    "actuator.inertia": "wheel_inertia", "actuator.speed_max_rpm": "wheel_speed_max",
+    "actuator.initial_speed_rpm": "wheel_speed0",
 }
+
+
+def key_unit(key: str) -> str:
+    """The unit the scenario records for a relative key (``scooter.mass``: kg, ``kp``,
+    ``actuator.speed_max_rpm``: rpm; see :func:`escooter_cli.scenario.key_field`)."""
+    full = key if key.split(".")[0] in ("scooter", "initial") else f"controllers.NAME.{key}"
+    return field_unit(key_field(full)[0])
+
+
+#: engine units per scenario unit of each key of _KEY_COLUMNS, from the unit its field records
+_TO_ENGINE = {k: internal(key_unit(k))[1] for k in _KEY_COLUMNS}
 
 
 def final_values(scenario: Scenario, params: np.ndarray) -> dict[str, np.ndarray]:
@@ -143,7 +157,7 @@ def final_values(scenario: Scenario, params: np.ndarray) -> dict[str, np.ndarray
     ``actuator.inertia``, ...), read back from engine parameter rows: what each run was
     simulated with, for range checks and runs.csv. The delay is the simulated one (whole
     integration steps)."""
-    out = {k: params[:, engine.P[c]] / f for k, (c, f) in _KEY_COLUMNS.items()}
+    out = {k: params[:, engine.P[c]] / _TO_ENGINE[k] for k, c in _KEY_COLUMNS.items()}
     out["delay"] = params[:, engine.P["delay_steps"]] * scenario.time_step
     return out
 

@@ -15,8 +15,8 @@ import pandas as pd  # noqa: E402
 
 from . import labels  # noqa: E402
 from .pareto import pareto_front  # noqa: E402
+from .units import DEG  # noqa: E402
 
-DEG = np.pi / 180.0
 STYLE = {
     "figure.dpi": 110,
     "axes.grid": True,

@@ -60,10 +60,11 @@ from .chunks import run_chunk
 from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
-from .inputs import DEG
 from .scenario import RARE_METRICS, RareEvent, Scenario
-from .simulation import bound_inputs, build_params, final_values, prepare
+from .params import build_params, final_values
+from .simulation import bound_inputs, prepare
 from .uncertainty import RARE_KEY, Design, check_sampled_ranges, dimensions, from_standard_normal
+from .units import DEG
 
 TARGET_ACCEPTANCE = 0.44
 _SUP = {"post": "a_posteriori", "prior": "a_priori"}

@@ -16,10 +16,11 @@ from . import engine, model
 from . import stepcheck
 from .engine import P, S
 from .errors import ScenarioError
-from .inputs import DEG, Planner
+from .inputs import Planner
 # the conversion between scenario and engine rows, moved to params; re-exported for its importers
-from .params import RPM, build_params, controller_params, final_values  # noqa: F401
+from .params import build_params, controller_params, final_values  # noqa: F401
 from .scenario import Controller, Scenario
+from .units import DEG, RPM  # noqa: F401 - RPM re-exported
 
 
 @dataclass(frozen=True)

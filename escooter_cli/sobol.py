@@ -46,8 +46,8 @@ import pandas as pd
 from scipy import stats
 
 from . import stats as st
-from .inputs import DEG
 from .uncertainty import SALTELLI_KEY, Design
+from .units import DEG
 
 #: Outputs whose indices are computed: runs.csv column -> description
 OUTPUTS = {

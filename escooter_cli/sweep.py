@@ -24,13 +24,13 @@ from .chunks import run_chunk
 from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
-from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
 from .scenario import MAX_RUNS, Scenario, key_field, scenario_from_dict, scenario_to_dict
 from . import stepcheck
-from .simulation import (RPM, STATUS_NOT_COMPUTED, bound_inputs, build_params, check_rows, final_values, prepare,
-                         run_status, tau_rms)
+from .params import build_params, final_values
+from .simulation import STATUS_NOT_COMPUTED, bound_inputs, check_rows, prepare, run_status, tau_rms
 from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
+from .units import DEG, RPM
 
 # ----------------------------------------------------------------------------- specs and keys
 

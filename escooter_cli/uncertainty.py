@@ -27,6 +27,7 @@ from pydantic import ValidationError
 from scipy import stats
 from scipy.stats import qmc
 
+from ._fields import field_unit
 from .errors import ScenarioError
 from .scenario import (FixedDist, LogNormalDist, NormalDist, Scenario, TruncatedNormalDist, UniformDist,
                        field_limits, key_field)
@@ -63,7 +64,7 @@ def dimensions(scenario: Scenario) -> tuple[list[Dimension], list[Dimension]]:
         return sampled, fixed
     for key, dist in unc.parameters.items():
         field, name, rel = key_field(key)
-        unit = (field.json_schema_extra or {}).get("unit", "") if isinstance(field.json_schema_extra, dict) else ""
+        unit = field_unit(field)
         dim = Dimension(key, name, rel, dist, unit)
         (fixed if isinstance(dist, FixedDist) else sampled).append(dim)
     return sampled, fixed

@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-DEG = np.pi / 180.0
+from ..units import DEG  # noqa: F401 - the kinds convert their degrees with it
 
 #: formats a number for people (the report passes its ``fnum``); see the ``describe`` methods
 Num = Callable[[float], str]

@@ -10,11 +10,10 @@ from typing import Any
 
 import pandas as pd
 
-from .. import labels
+from .. import labels, units
+from .._fields import field_unit
 from ..control import LAWS
-
-
-DEG = math.pi / 180.0
+from ..units import DEG
 
 
 DASH = "—"
@@ -142,9 +141,8 @@ SUPREMUM = {"a_posteriori": "a posteriori", "a_priori": "a priori"}
 
 def _field_unit(f: Any) -> str:
     """The unit a scenario model's field records (empty for none or dimensionless)."""
-    extra = f.json_schema_extra if isinstance(f.json_schema_extra, dict) else {}
-    unit = extra.get("unit", "")
-    return "" if unit in ("1", None) else _pretty_unit(str(unit))
+    unit = field_unit(f)
+    return "" if unit == "1" else _pretty_unit(unit)
 
 
 def _unit_of(section: str, key: str) -> str:
@@ -184,18 +182,11 @@ def _key_unit(key: str) -> str:
     return _field_unit(f)
 
 
-UNIT_SUFFIXES = (
-    ("_kgm2", "kg m²"), ("_Nms_rad", "N m s/rad"), ("_Nm_rad", "N m/rad"), ("_deg_s", "deg/s"),
-    ("_rad_s", "rad/s"), ("_m_s", "m/s"), ("_Nm", "N m"), ("_kg", "kg"), ("_deg", "deg"), ("_rad", "rad"),
-    ("_Hz", "Hz"), ("_hz", "Hz"), ("_rpm", "rpm"), ("_m", "m"), ("_s", "s"),
-)
-
-
 def split_unit(name: str) -> tuple[str, str]:
-    for suffix, unit in UNIT_SUFFIXES:
-        if name.endswith(suffix) and len(name) > len(suffix):
-            return name[: -len(suffix)], unit
-    return name, ""
+    """(name, unit as shown) of a CSV column whose name ends in its unit (see
+    :func:`escooter_cli.units.split_unit`)."""
+    base, unit = units.split_unit(name)
+    return base, _pretty_unit(unit)
 
 
 def input_label(name: str, controller: str | None = None) -> str:
