@@ -27,6 +27,7 @@ from pydantic import ValidationError
 from scipy import stats
 from scipy.stats import qmc
 
+from . import units
 from ._fields import field_unit
 from .errors import ScenarioError
 from .scenario import (FixedDist, LogNormalDist, NormalDist, Scenario, TruncatedNormalDist, UniformDist,
@@ -47,10 +48,9 @@ class Dimension:
 
     @property
     def column(self) -> str:
-        """CSV column name carrying the unit (keys ending in _deg already do)."""
-        suffix = {"kg": "kg", "m": "m", "kg m^2": "kgm2", "m/s": "m_s", "N m/rad": "Nm_rad",
-                  "N m s/rad": "Nms_rad", "1": "", "deg": "", "deg/s": "", "Hz": "Hz"}.get(self.unit, "")
-        return f"{self.key}_{suffix}" if suffix else self.key
+        """CSV column name carrying the unit (``scooter.mass_kg``; a key ending in its unit,
+        ``initial.roll_deg``, as it is)."""
+        return units.column(self.key, self.unit)
 
     def applies_to(self, name: str) -> bool:
         return self.controller in ("*", name)

@@ -6,8 +6,8 @@ A scenario is written in SI units except angles, which are in degrees (keys ``ro
 :mod:`escooter_cli._fields`). The engine computes in SI units with angles in radians and
 angular speeds and frequencies in rad/s: :func:`internal` gives the unit it keeps a
 scenario unit in and the factor between them. A CSV column carries its unit in its name
-(``theta_max_rad``, ``tau_peak_Nm``, ``scooter.mass_kg``): :data:`SUFFIXES` names them and
-:func:`split_unit` reads them back.
+(``theta_max_rad``, ``tau_peak_Nm``, ``scooter.mass_kg``): :func:`column` appends it and
+:func:`split_unit` reads it back.
 
 Plain Python: the report reads it without importing the numerics.
 """
@@ -64,3 +64,11 @@ def split_unit(name: str) -> tuple[str, str]:
                 return name[: -len(spelled) - 1], unit
     return name, ""
 
+
+def column(name: str, unit: str) -> str:
+    """The CSV column of a value named ``name`` in ``unit``: the name and the unit's suffix,
+    unless the name ends in it already (``initial.roll_deg``, ``reference_bandwidth_hz``)."""
+    suffix = SUFFIXES.get(unit, "")
+    if not suffix or split_unit(name)[1] == unit:
+        return name
+    return f"{name}_{suffix}"

@@ -12,6 +12,7 @@ from escooter_cli._fields import field_unit
 from escooter_cli.engine import P
 from escooter_cli.params import _KEY_COLUMNS, build_params, final_values, key_unit
 from escooter_cli.scenario import key_field, sampleable_keys, scenario_from_dict
+from escooter_cli.uncertainty import Dimension
 
 from .conftest import study_dict
 
@@ -45,6 +46,23 @@ def test_every_sampleable_key_has_a_unit_the_tables_know():
     for key in sampleable_keys():
         unit = field_unit(key_field(key.replace("NAME", "PD"))[0])
         assert unit in units.SUFFIXES, (key, unit)
+
+
+def test_every_sampled_key_carries_its_unit_in_its_column():
+    # runs.csv and sensitivity.csv name a sampled input by its column: scooter.mass_kg, the
+    # delay as controllers.PD.delay_s, a key that ends in its unit (initial.roll_deg) as it is
+    for key in sampleable_keys():
+        k = key.replace("NAME", "PD")
+        field, name, rel = key_field(k)
+        unit = field_unit(field)
+        col = Dimension(k, name, rel, None, unit).column
+        if unit == "1":
+            assert col == k
+        else:
+            assert col.startswith(k) and units.split_unit(col)[1] == unit, (key, unit, col)
+    assert units.column("controllers.PD.delay", "s") == "controllers.PD.delay_s"
+    assert units.column("controllers.PD.reference_bandwidth_hz", "Hz") == "controllers.PD.reference_bandwidth_hz"
+    assert units.column("scooter.roll_inertia", "kg m^2") == "scooter.roll_inertia_kgm2"
 
 
 def _by_name(key: str, value: float) -> float:
