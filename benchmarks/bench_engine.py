@@ -34,7 +34,6 @@ from escooter_cli.montecarlo import run_montecarlo
 from escooter_cli.reference import solve_reference
 from escooter_cli.simulation import build_params, prepare
 
-DEG = np.pi / 180
 REPEATS = 3  # throughput measurements
 
 

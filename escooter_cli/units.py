@@ -7,7 +7,7 @@ A scenario is written in SI units except angles, which are in degrees (keys ``ro
 angular speeds and frequencies in rad/s: :func:`internal` gives the unit it keeps a
 scenario unit in and the factor between them. A CSV column carries its unit in its name
 (``theta_max_rad``, ``tau_peak_Nm``, ``scooter.mass_kg``): :func:`column` appends it and
-:func:`split_unit` reads it back.
+:func:`split_unit` reads it back. Angles are shown to people in degrees: :func:`shown`.
 
 Plain Python: the report reads it without importing the numerics.
 """
@@ -33,6 +33,21 @@ INTERNAL: dict[str, tuple[str, float]] = {
     "rpm": ("rad/s", RPM),
     "Hz": ("rad/s", HZ),
 }
+
+
+#: a unit the code keeps a value in -> (the unit people are shown it in, the factor from one
+#: to the other): angles in degrees, whatever the unit of the CSV column
+SHOWN: dict[str, tuple[str, float]] = {
+    "rad": ("deg", DEG),
+    "rad/s": ("deg/s", DEG),
+}
+
+
+def shown(unit: str) -> tuple[float, str]:
+    """(factor, unit) a value kept in ``unit`` is shown in: ``value_shown = value / factor``;
+    ``(1.0, unit)`` for a unit shown as it is."""
+    to, factor = SHOWN.get(unit, (unit, 1.0))
+    return factor, to
 
 
 def internal(unit: str) -> tuple[str, float]:

@@ -86,3 +86,13 @@ def test_build_params_converts_each_key_and_final_values_reads_it_back(key):
     col = rows[:, P[_KEY_COLUMNS[key]]]
     assert col == pytest.approx([_by_name(key, v) for v in value], rel=1e-15, abs=0), key_unit(key)
     assert final_values(sc, rows)[key] == pytest.approx(value, rel=1e-15, abs=0)
+
+
+def test_angles_are_shown_in_degrees():
+    # the factor divides a value kept in rad (rad/s) into degrees (deg/s), as numpy converts it
+    for unit, to in (("rad", "deg"), ("rad/s", "deg/s")):
+        factor, shown = units.shown(unit)
+        assert shown == to
+        assert 0.7 / factor == np.degrees(0.7)
+    assert units.shown("N m") == (1.0, "N m")
+    assert units.shown("m/s") == (1.0, "m/s")

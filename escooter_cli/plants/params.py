@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from .._fields import F, StrictModel
+from ..units import DEG
 
 #: relative slack of the inertia checks (rounding of published tensors)
 _INERTIA_TOL = 1e-9
@@ -162,7 +163,7 @@ def parameter_vector(plant: WhipplePlant, gravity: float) -> np.ndarray:
     """The parameter vector p of :mod:`escooter_cli.plants.whipple` (order ``PARAMETERS``)."""
     from .whipple import N_PARAMS, P
 
-    lam = math.radians(plant.steer_axis_tilt_deg)
+    lam = plant.steer_axis_tilt_deg * DEG
     rw, fw, b, h = plant.rear_wheel, plant.front_wheel, plant.rear_frame, plant.front_assembly
     values = {
         "w": plant.wheelbase, "c": plant.trail, "slam": math.sin(lam), "clam": math.cos(lam), "g": gravity,

@@ -30,6 +30,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from ..units import DEG
 from . import whipple_generated as gen
 
 PARAMETERS = gen.PARAMETERS
@@ -260,7 +261,7 @@ def front_contact_problem(p, steer_range_deg=60.0, samples=121):
     for sign in (1.0, -1.0):
         th = 0.0
         for d_deg in np.linspace(0.0, sign * steer_range_deg, samples):
-            d = math.radians(d_deg)
+            d = d_deg * DEG
             th_new = solve_pitch(0.0, 1.0, math.sin(d), math.cos(d), th, p)[0]
             if not math.isfinite(th_new):
                 return (f"no front-contact solution at a handlebar angle of {d_deg:.3g} deg (the front wheel "

@@ -212,23 +212,14 @@ def input_label(name: str, controller: str | None = None) -> str:
 
 
 def _angle_unit(unit: str) -> tuple[float, str]:
-    """Scale and displayed unit for a stored unit (angles in degrees)."""
-    u = str(unit)
-    if u == "rad":
-        return DEG, "deg"
-    if u == "rad/s":
-        return DEG, "deg/s"
-    return 1.0, u
+    """Scale and displayed unit for a stored unit (angles in degrees, :func:`units.shown`)."""
+    return units.shown(str(unit))
 
 
 def metric_label(metric: str) -> tuple[str, float, str]:
     """(label, scale, unit) of a Monte Carlo metric; values are divided by scale."""
     base, unit = split_unit(metric)
-    scale = 1.0
-    if unit == "rad":
-        scale, unit = DEG, "deg"
-    elif unit == "rad/s":
-        scale, unit = DEG, "deg/s"
+    scale, unit = units.shown(unit)
     known = {
         "theta_max": labels.label("theta_max", " after the settle time", unit=False),
         "theta_max_time": f"time of {labels.label('theta_max', unit=False)}",
