@@ -19,6 +19,11 @@ One mechanism for every command that writes (``simulate``/``sweep`` ``--out``, `
   ``OSError`` (a full disk, a read-only file system) becomes one line and no temporary
   file is left.
 
+The names of the files in a study's directory are :data:`TABLES`, :data:`NOTES`,
+:data:`RESOLVED` and :data:`MANIFEST`: the writers (:func:`write_simulation`,
+:func:`write_montecarlo`, :func:`write_sweep`, :func:`write_stability`) and the report's
+loader (:mod:`escooter_cli.report.loading`) both take them from here.
+
 A study's directory is replaced in one step, so a failure (or Ctrl-C) leaves the previous
 contents untouched and never a half-written CSV; stale files of an earlier run vanish with
 it. Every directory carries ``manifest.json`` (format version, tool version, command,
@@ -693,3 +698,80 @@ def library_versions() -> dict[str, str]:
         except md.PackageNotFoundError:
             pass
     return out
+
+
+# -- the files of a study's directory ---------------------------------------------------------
+
+#: the tables a study's directory holds, by the part of the study that writes them, each in
+#: the order of the frames its writer is given
+TABLES: dict[str, tuple[str, ...]] = {
+    "simulation": ("timeseries.csv", "summary.csv", "bounds.csv", "warnings.csv"),
+    "montecarlo": ("runs.csv", "mc_summary.csv", "sensitivity.csv"),
+    "rare": ("rare_events.csv", "rare_levels.csv"),
+    "sweep": ("sweep.csv", "recommended.csv"),
+    "sizing": ("sizing.csv",),
+    "stability": ("eigenvalues.csv", "stability_summary.csv"),
+}
+#: the notes (one per line) a study's directory holds, by the kind of study
+NOTES: dict[str, str] = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt"}
+#: the scenario as it was run, every default filled in
+RESOLVED = "scenario.resolved.yaml"
+
+
+def _write_tables(od: OutputDir, part: str, frames) -> None:
+    for name, frame in zip(TABLES[part], frames, strict=True):
+        od.write_csv(name, frame)
+
+
+def write_simulation(od: OutputDir, result, formats: list[str], timeseries=None, figures: bool = True) -> None:
+    """The deterministic tables, the resolved scenario and (``figures``) the figures of a
+    :class:`~escooter_cli.simulation.SimulationResult` (``timeseries``: a Monte Carlo
+    study's, in place of the nominal run's)."""
+    from . import plots
+    from .scenario import dump_scenario
+
+    _write_tables(od, "simulation", (result.timeseries if timeseries is None else timeseries, result.summary,
+                                     result.bounds, result.warnings))
+    od.write_text(RESOLVED, dump_scenario(result.scenario))
+    if figures:
+        plots.simulation_figures(result, od.tmp, formats, od.path)
+
+
+def write_montecarlo(od: OutputDir, mc, rare, formats: list[str]) -> None:
+    """A Monte Carlo study: its nominal run's tables, the runs, summary, sensitivity and
+    notes, the figures, and (``rare`` not None) the rare-event tables and figures."""
+    from . import plots
+
+    write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
+    _write_tables(od, "montecarlo", (mc.runs, mc.summary, mc.sensitivity))
+    od.write_text(NOTES["montecarlo"], "\n".join(mc.notes) + "\n")
+    plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+    if rare is not None:
+        _write_tables(od, "rare", (rare.table, rare.levels))
+        plots.rare_figures(rare, od.tmp, formats, od.path)
+
+
+def write_sweep(od: OutputDir, result, sizing, formats: list[str]) -> None:
+    """A sweep: its table, recommendation, (``sizing`` not None) the sizing table, the
+    resolved scenario, the notes and the figures."""
+    from . import plots
+    from .scenario import dump_scenario
+
+    _write_tables(od, "sweep", (result.table, result.recommendation))
+    if sizing is not None:
+        _write_tables(od, "sizing", (sizing,))
+    od.write_text(RESOLVED, dump_scenario(result.scenario))
+    od.write_text(NOTES["sweep"], "\n".join(result.notes) + "\n")
+    plots.sweep_figures(result, od.tmp, formats, od.path)
+
+
+def write_stability(od: OutputDir, st, scenario, formats: list[str]) -> None:
+    """The eigenvalues against speed of a whipple plant (``st``, from
+    :func:`escooter_cli.plants.stability.analyse`), their summary, the scenario and the figures."""
+    from .plants import stability as stab
+    from .scenario import dump_scenario
+    from .stability_plots import stability_figures
+
+    _write_tables(od, "stability", (stab.table(st), stab.summary(st)))
+    od.write_text(RESOLVED, dump_scenario(scenario))
+    stability_figures(st, od.tmp, formats, od.path, title=scenario.title)

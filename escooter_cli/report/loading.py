@@ -26,7 +26,8 @@ import yaml
 
 from .. import __version__, readers
 from ..errors import OutputError, ScenarioError
-from ..outputs import FORMAT_VERSION, MANIFEST, TOOL
+from .. import outputs
+from ..outputs import FORMAT_VERSION, MANIFEST, RESOLVED, TOOL
 
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -99,22 +100,25 @@ NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.cs
             "rare_levels.csv", "eigenvalues.csv", "stability_summary.csv"}
 
 
-TABLES = {
-    "deterministic": ("summary.csv", "bounds.csv", "warnings.csv"),
-    "montecarlo": ("summary.csv", "bounds.csv", "warnings.csv", "mc_summary.csv", "sensitivity.csv", "runs.csv"),
-    "sweep": ("sweep.csv", "recommended.csv"),
-    "stability": ("eigenvalues.csv", "stability_summary.csv"),
-}
-
-
-NOTES = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt"}
-
-
 SKIP_TABLES = {"timeseries.csv"}  # large; its content is in the figures
 
 
-KNOWN_TABLES = ({n for names in TABLES.values() for n in names} | {"sizing.csv", "rare_events.csv", "rare_levels.csv"}
-                | SKIP_TABLES)
+_SIMULATION = tuple(n for n in outputs.TABLES["simulation"] if n not in SKIP_TABLES)
+
+#: the tables every study of a kind has (the names its writer in :mod:`escooter_cli.outputs`
+#: gives them); optional ones (sizing, rare events) are read when the manifest lists them
+TABLES = {
+    "deterministic": _SIMULATION,
+    "montecarlo": _SIMULATION + outputs.TABLES["montecarlo"],
+    "sweep": outputs.TABLES["sweep"],
+    "stability": outputs.TABLES["stability"],
+}
+
+
+NOTES = outputs.NOTES
+
+
+KNOWN_TABLES = {n for names in outputs.TABLES.values() for n in names}
 
 
 def _fail(where: Path | str, why: str) -> OutputError:
@@ -411,9 +415,6 @@ def load_study(d: Path) -> Study:
             st.images[name] = Image(d / name, *decode_png(d / name))
     _check_rows(st)
     return st
-
-
-RESOLVED = "scenario.resolved.yaml"
 
 
 def _read_scenario(d: Path) -> dict:
