@@ -4,8 +4,10 @@ guide, then both renderings written together."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
+from typing import Callable
 
 from .. import __version__
 from . import trust
@@ -42,45 +44,68 @@ def other_tables(st: Study, limit: int = 40) -> list[Table]:
     return out
 
 
-KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep",
-              "stability": "free-steer stability"}
+@dataclass(frozen=True)
+class StudyKind:
+    """How the report shows one kind of study (``Study.kind``): the one place a kind is
+    registered; :data:`KINDS` maps each kind to it."""
+
+    words: str                                      # the kind in the list of studies
+    heading: Callable[[Study], str]                 # the kind in its section's heading
+    headline: Callable[[Study], list]               # runs not computed, steps flagged (trust)
+    glance: Callable[[Study], list]                 # the results at a glance
+    scenario: Callable[[Study], list]               # the blocks describing its scenario
+    section: Callable[[Study, int, Builder], None]  # its results
+
+
+def _scenario(*extra: Callable[[Study], list]) -> Callable[[Study], list]:
+    """The scenario described in sentences and a parameter table, then ``extra``'s blocks."""
+    def blocks(st: Study) -> list:
+        return [*scenario_sentences(st.scenario), parameter_table(st.scenario), *(b for f in extra for b in f(st))]
+    return blocks
+
+
+def _sweep_heading(st: Study) -> str:
+    kind, _ = _sweep_axis(st)
+    return "gain sweep (K_p × K_d)" if kind == "gains" else f"parameter sweep ({st.manifest.get('key')})"
+
+
+def _montecarlo_section(st: Study, idx: int, b: Builder) -> None:
+    montecarlo_section(st, idx, b)
+    deterministic_section(st, idx, b, nominal=True)
+
+
+KINDS: dict[str, StudyKind] = {
+    "deterministic": StudyKind(
+        "deterministic simulation", lambda st: "deterministic simulation",
+        lambda st: trust.deterministic_headline(st, nominal=False), _glance_det, _scenario(), deterministic_section),
+    "montecarlo": StudyKind(
+        "Monte Carlo study", lambda st: "Monte Carlo study", trust.montecarlo_headline,
+        lambda st: _glance_mc(st) + _glance_det(st, True)[1:],
+        _scenario(lambda st: uncertainty_blocks(st.scenario, st.manifest)), _montecarlo_section),
+    "sweep": StudyKind(
+        "sweep", _sweep_heading, trust.sweep_headline, _glance_sweep,
+        _scenario(lambda st: [P("The sweep changes the swept values of this scenario; all else is as listed.")]),
+        sweep_section),
+    "stability": StudyKind(
+        "free-steer stability", lambda st: "free-steer stability", lambda st: [], stability_glance,
+        lambda st: stability_scenario(st.scenario), stability_section),
+}
 
 
 def study_section(st: Study, idx: int, b: Builder) -> None:
     a = f"s{idx}"
-    words = KIND_WORDS[st.kind]
-    if st.kind == "sweep":
-        kind, _ = _sweep_axis(st)
-        words = "gain sweep (K_p × K_d)" if kind == "gains" else f"parameter sweep ({st.manifest.get('key')})"
-    b.heading(2, f"{idx}. {st.title}: {words}", a)
+    kind = KINDS[st.kind]
+    b.heading(2, f"{idx}. {st.title}: {kind.heading(st)}", a)
     b.add(P("Directory ", Code(str(st.path)), f", written {fdate(st.manifest.get('created_utc'))} by ",
             Code(str(st.manifest.get("command", "escooter"))), "."))
-    alert = trust.headline(st)
+    alert = kind.headline(st)
     if alert:
         b.add(Bullets(alert, cls="alert"))
-    glance = (_glance_det(st) if st.kind == "deterministic" else
-              _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else
-              stability_glance(st) if st.kind == "stability" else _glance_sweep(st))
-    b.add(Bullets(glance, cls="glance"))
+    b.add(Bullets(kind.glance(st), cls="glance"))
     b.heading(3, "Scenario", f"{a}-scenario")
-    if st.scenario is not None and st.kind == "stability":
-        b.add(*stability_scenario(st.scenario))
-    elif st.scenario is not None:
-        b.add(*scenario_sentences(st.scenario))
-        b.add(parameter_table(st.scenario))
-        if st.kind == "montecarlo":
-            b.add(*uncertainty_blocks(st.scenario, st.manifest))
-        if st.kind == "sweep":
-            b.add(P("The sweep changes the swept values of this scenario; all else is as listed."))
-    if st.kind == "deterministic":
-        deterministic_section(st, idx, b)
-    elif st.kind == "montecarlo":
-        montecarlo_section(st, idx, b)
-        deterministic_section(st, idx, b, nominal=True)
-    elif st.kind == "stability":
-        stability_section(st, idx, b)
-    else:
-        sweep_section(st, idx, b)
+    if st.scenario is not None:
+        b.add(*kind.scenario(st))
+    kind.section(st, idx, b)
     others = other_tables(st)
     if others:
         b.heading(3, "Other tables", f"{a}-tables")
@@ -166,8 +191,9 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     intro: list = [Heading(1, title, "top")]
     listing = []
     for i, st in enumerate(studies, 1):
-        listing.append([Link(f"{i}. {st.title}", f"s{i}"), f" ({KIND_WORDS[st.kind]}, ", Code(str(st.path)), ")"]
-                       + trust.flag(st))
+        kind = KINDS[st.kind]
+        listing.append([Link(f"{i}. {st.title}", f"s{i}"), f" ({kind.words}, ", Code(str(st.path)), ")"]
+                       + trust.flag(kind.headline(st)))
     intro.append(Para([f"Generated {now} by escooter {__version__} from {len(studies)} output "
                        f"director{'y' if len(studies) == 1 else 'ies'}. Balance of riderless electric scooters "
                        "under PD and feedback-linearised PD control, with the theoretical bounds of Lin, Jafari and "

@@ -1,7 +1,7 @@
 """Numerical trust as the study's files record it: runs not computed (the state became
 non-finite: a numerical failure, not a fall) and steps the step check flags as
 inaccurate (README, "Numerical trust: the step check"). Each study section starts with
-what this module finds (:func:`headline`), before any number is read as a result."""
+what this module finds (its kind's ``*_headline`` function), before any number is read as a result."""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def _time_step(st: Study) -> float | None:
     return _float((st.scenario or {}).get("time_step"))
 
 
-def _deterministic(st: Study, nominal: bool) -> list[list[Inline]]:
+def deterministic_headline(st: Study, nominal: bool) -> list[list[Inline]]:
     s = st.tables["summary.csv"]
     items: list[list[Inline]] = []
     what = " (nominal run)" if nominal else ""
@@ -92,7 +92,7 @@ def _deterministic(st: Study, nominal: bool) -> list[list[Inline]]:
     return items
 
 
-def _montecarlo(st: Study) -> list[list[Inline]]:
+def montecarlo_headline(st: Study) -> list[list[Inline]]:
     r = st.tables["runs.csv"]
     items: list[list[Inline]] = []
     # every row is a run (also the AB_i rows of a Saltelli design): all count here
@@ -110,10 +110,10 @@ def _montecarlo(st: Study) -> list[list[Inline]]:
                       f" ({_per(fl, n_runs)}): RK4 is stable at the time step {fnum(_time_step(st))} s but not "
                       "accurate for their loops (|λh| ≥ 1); their bounds are not judged (neither held nor "
                       "violated)."])
-    return items + _deterministic(st, nominal=True)
+    return items + deterministic_headline(st, nominal=True)
 
 
-def _sweep(st: Study) -> list[list[Inline]]:
+def sweep_headline(st: Study) -> list[list[Inline]]:
     t = st.tables["sweep.csv"]
     items: list[list[Inline]] = []
     if "not_computed" in t.columns:
@@ -139,22 +139,11 @@ def _sweep(st: Study) -> list[list[Inline]]:
     return items
 
 
-def headline(st: Study) -> list[list[Inline]]:
-    """What the top of a study's section says first: runs not computed (with the count) and
-    steps flagged inaccurate; empty when every run is a trusted result."""
-    if st.kind == "deterministic":
-        return _deterministic(st, nominal=False)
-    if st.kind == "montecarlo":
-        return _montecarlo(st)
-    if st.kind == "sweep":
-        return _sweep(st)
-    return []
-
-
-def flag(st: Study) -> list[Inline]:
-    """A short mark for the list of studies at the top of the report."""
+def flag(headline: list[list[Inline]]) -> list[Inline]:
+    """A short mark for the list of studies at the top of the report, from what the top of a
+    study's section says first (its kind's ``headline``: :data:`escooter_cli.report.build.KINDS`)."""
     out: list[Inline] = []
-    for item in headline(st):
+    for item in headline:
         head = item[0]
         if isinstance(head, Tag):
             word = "runs not computed" if head.text.startswith("NOT COMPUTED") else "steps flagged inaccurate"
