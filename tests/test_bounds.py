@@ -53,7 +53,10 @@ def l1_by_quadrature(M, D, K, which):
     return val
 
 
-@pytest.mark.parametrize("zeta", [0.05, 0.1, 0.268, 0.5, 0.9, 0.999, 1.0, 1.001, 1.5, 3.0, 5.0])
+# the lightly damped and the nearly critical cases take seconds of quadrature: in the slow tier
+@pytest.mark.parametrize("zeta", [pytest.param(0.05, marks=pytest.mark.slow), pytest.param(0.1, marks=pytest.mark.slow),
+                                  0.268, 0.5, 0.9, 0.999, 1.0, pytest.param(1.001, marks=pytest.mark.slow), 1.5, 3.0,
+                                  5.0])
 def test_l1_norms_against_quadrature(zeta):
     M, K = M_PAPER, 300.0
     D = 2 * zeta * np.sqrt(K * M)

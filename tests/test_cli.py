@@ -28,6 +28,7 @@ def paper_out(tmp_path_factory):
     return out, res
 
 
+@pytest.mark.slow
 def test_simulate_writes_the_tables_figures_and_resolved_scenario(paper_out):
     out, res = paper_out
     for name in ("timeseries.csv", "summary.csv", "warnings.csv", "scenario.resolved.yaml", "manifest.json",
@@ -55,6 +56,7 @@ def test_simulate_writes_the_tables_figures_and_resolved_scenario(paper_out):
     assert "every bound held for every controller" in res.stdout
 
 
+@pytest.mark.slow
 def test_violations_are_said_in_words(cli, tmp_path):
     res = cli("simulate", STUDIES / "bound_stress.yaml", "--out", tmp_path / "s")
     assert res.exit_code == 0
@@ -65,6 +67,7 @@ def test_violations_are_said_in_words(cli, tmp_path):
     assert not light["violated"].any()
 
 
+@pytest.mark.slow
 def test_existing_output_needs_force_and_stale_files_go(paper_out, cli, tmp_path):
     out = tmp_path / "o"
     assert cli("simulate", STUDIES / "steady_circle.yaml", "--out", out).exit_code == 0
@@ -88,6 +91,7 @@ def test_foreign_directory_is_refused_even_with_force(cli, tmp_path):
     assert [p.name for p in out.iterdir()] == ["thesis.tex"]
 
 
+@pytest.mark.slow
 def test_empty_existing_directory_is_used(cli, tmp_path):
     out = tmp_path / "empty"
     out.mkdir()
@@ -116,12 +120,14 @@ def test_studies_list_and_copy(cli, tmp_path):
     assert res.exit_code == 2 and "no study named 'nosuch'" in res.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("study", sorted(p.stem for p in STUDIES.glob("*.yaml")))
 def test_every_study_validates(study, cli):
     res = cli("validate", STUDIES / f"{study}.yaml")
     assert res.exit_code == 0, res.output
 
 
+@pytest.mark.slow
 def test_real_process_exit_code_and_no_traceback(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text((STUDIES / "paper.yaml").read_text().replace("kd: 80.0", "kd: -1", 1))

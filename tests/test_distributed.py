@@ -66,6 +66,7 @@ def test_a_killed_worker_is_survived_without_missing_runs(dask_executor):
     assert killed[0] not in dask_executor.client.run(os.getpid).values()
 
 
+@pytest.mark.slow
 def test_unreachable_scheduler_is_a_clear_error(cli, tmp_path):
     import yaml
 

@@ -63,6 +63,7 @@ def test_paper_scenario_agrees_with_solve_ivp(paper_dict):
         assert np.max(np.abs(r.batch.records[j, :, 1] - ref.y[1])) < 1e-5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model_variant", ["corrected", "paper-as-printed"])
 def test_perfect_fl_pd_follows_the_linear_free_response(paper_dict, model_variant):
     """The corollary: with exact estimates FL-PD cancels C and G; theta decays as the linear loop."""

@@ -128,6 +128,7 @@ def test_worker_counts_out_of_range_are_one_line(workers, executor, cli, tmp_pat
     assert not list(tmp_path.glob("*o*"))
 
 
+@pytest.mark.slow
 def test_dask_with_minus_one_workers_does_not_hang(tmp_path):
     pytest.importorskip("dask.distributed")
     p = tmp_path / "s.yaml"

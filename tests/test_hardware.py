@@ -109,6 +109,7 @@ def _lag_reference(torque_max, tc=0.03):
     return solve_ivp(f, (0, 3.0), [12 * DEG, 0.0, 0.0], t_eval=t, rtol=1e-12, atol=1e-14, max_step=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("torque_max,tol", [(1e9, 1e-8), (40.0, 1e-6)])
 def test_lag_and_saturation_against_an_independent_integration(torque_max, tol):
     """PD through a first-order lag (30 ms) of its command, limited or not, against solve_ivp

@@ -51,6 +51,7 @@ def scen(tmp_path) -> Path:
 # ============================================================================ sweeps
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kp, kd", [("100:400:4", "80"), ("300", "80"), ("300", "log:10:200:5")])
 def test_a_gain_line_is_an_ordinary_sweep_drawn_as_lines(cli, scen, tmp_path, kp, kd):
     out = tmp_path / "g"
@@ -60,6 +61,7 @@ def test_a_gain_line_is_an_ordinary_sweep_drawn_as_lines(cli, scen, tmp_path, kp
         assert (out / name).stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_a_one_value_parameter_sweep_is_drawn(cli, scen, tmp_path):
     out = tmp_path / "p"
     res = cli("sweep", "param", scen, "--key", "scooter.mass", "--values", "14", "--controller", "PD", "--workers",
@@ -348,6 +350,7 @@ def study_out(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, text, words", [
     ("manifest.json", "[" * 5000 + "]" * 5000, ("manifest.json", "nested more than 32 levels")),
     ("manifest.json", '{"tool": "escooter", "x": ' + "[" * 3000 + "]" * 3000 + "}", ("nested more than 32",)),
@@ -454,6 +457,7 @@ def _run_cli(*args, timeout=120):
                           text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
 def test_a_table_file_that_is_a_fifo_or_a_device_is_refused(tmp_path):
     fifo = tmp_path / "speed.csv"
@@ -468,6 +472,7 @@ def test_a_table_file_that_is_a_fifo_or_a_device_is_refused(tmp_path):
         assert len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
 def test_a_scenario_that_is_a_fifo_or_a_device_is_refused(tmp_path):
     fifo = tmp_path / "s.yaml"

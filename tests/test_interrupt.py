@@ -139,6 +139,7 @@ main()
 """
 
 
+@pytest.mark.slow
 def test_an_interrupt_dropped_on_its_way_still_stops_the_command(tmp_path):
     script = tmp_path / "swallow.py"
     script.write_text(SWALLOWING)
@@ -166,6 +167,7 @@ def test_an_interrupt_while_the_tables_are_written_leaves_nothing(cli, tmp_path,
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_an_interrupt_during_the_renames_is_held_until_the_output_is_whole(cli, tmp_path, monkeypatch):
     out = tmp_path / "o"
     assert cli("simulate", STUDY, "--out", out).exit_code == 0
@@ -258,6 +260,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads process states from /proc")
 def test_workers_exit_when_the_main_process_is_killed(tmp_path):
     script = tmp_path / "killed.py"
@@ -279,6 +282,7 @@ def _sigint_blocked_or_ignored(pid: int) -> bool:
     return bool((blocked | ignored) >> (signal.SIGINT - 1) & 1)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads signal masks from /proc")
 def test_the_fork_server_and_the_workers_leave_ctrl_c_to_the_main_process():
     """A Ctrl-C reaches the whole process group: the fork server (while it imports the

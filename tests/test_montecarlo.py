@@ -38,6 +38,7 @@ def mc_small():
     return run_montecarlo(scenario_from_dict(small()))
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers_for_any_chunk_size(mc_small):
     sc = scenario_from_dict(small())
     for chunk in (1, 7, 33):
@@ -47,6 +48,7 @@ def test_same_seed_same_numbers_for_any_chunk_size(mc_small):
         pd.testing.assert_frame_equal(other.summary, mc_small.summary, check_exact=True)
 
 
+@pytest.mark.slow
 def test_noise_streams_do_not_depend_on_chunking():
     d = small("noisy_roll", duration=3.0, runs=12)
     sc = scenario_from_dict(d)
@@ -67,6 +69,7 @@ def test_workers_give_the_same_numbers(mc_small):
     pd.testing.assert_frame_equal(other.runs, mc_small.runs, check_exact=True)
 
 
+@pytest.mark.slow
 def test_zero_width_distributions_reproduce_the_deterministic_run():
     d = copy.deepcopy(study_dict("paper"))
     d["duration"] = 6.0
@@ -241,6 +244,7 @@ def test_sampled_values_outside_the_allowed_range_are_refused():
         run_montecarlo(scenario_from_dict(d))
 
 
+@pytest.mark.slow
 def test_every_sampleable_controller_key_reaches_the_runs():
     """A sampled delay, reference bandwidth or actuator limit is what the run is simulated
     with: each run equals the deterministic simulation with its values, and runs.csv shows
@@ -313,6 +317,7 @@ def test_unknown_uncertain_key_is_refused(cli, tmp_path):
     assert "no controller named 'NOPE'" in res.stderr
 
 
+@pytest.mark.slow
 def test_cli_monte_carlo_outputs(cli, tmp_path):
     import yaml
 

@@ -334,6 +334,7 @@ def test_a_loop_unstable_at_its_control_rate_is_physics_not_refused():
 # ----------------------------------------------------------------------------- non-finite runs
 
 
+@pytest.mark.slow
 def test_a_nonfinite_run_is_not_computed_not_a_fall(cli, tmp_path):
     d = straight(initial={"roll_deg": 5.0, "roll_rate_deg_s": 1e6}, controllers=[pd_ctrl("PD"), pd_ctrl("OK")])
     d["controllers"][1]["kd"] = 90.0
@@ -452,6 +453,7 @@ def _fall3():
     return d
 
 
+@pytest.mark.slow
 def test_every_controller_falling_at_once_writes_tables_and_figures(cli, tmp_path):
     r = _run(cli, tmp_path, _fall3())
     assert r.exit_code == 0, r.output
@@ -463,6 +465,7 @@ def test_every_controller_falling_at_once_writes_tables_and_figures(cli, tmp_pat
     assert "fall_angle" in set(pd.read_csv(out / "warnings.csv")["kind"])
 
 
+@pytest.mark.slow
 def test_every_run_falling_in_a_monte_carlo_study_writes_its_figures(cli, tmp_path):
     d = _fall3()
     d["uncertainty"] = {"runs": 16, "seed": 1, "reservoir": 4,
@@ -483,6 +486,7 @@ def test_validate_warns_about_a_fall_angle_below_the_initial_roll(cli, tmp_path)
     assert "fall_angle_deg" not in cli("validate", write_yaml(tmp_path / "t.yaml", d)).output
 
 
+@pytest.mark.slow
 def test_the_shipped_studies_pass_the_step_check():
     from .conftest import STUDIES
 
@@ -502,6 +506,7 @@ def test_validate_checks_the_sampled_runs(cli, tmp_path):
     assert r.exit_code == 2 and "sampled runs (first: run" in r.output and "RK4 is unstable" in r.output
 
 
+@pytest.mark.slow
 def test_a_monte_carlo_study_with_failures_says_so_above_its_table(cli, tmp_path):
     d = _nonfinite_mc(runs=30)
     d["title"] = "TITLE"

@@ -96,6 +96,7 @@ def read_only(path: Path):
 # ----------------------------------------------------------------------------- hostile paths
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", [w for w in WRITERS if w != "studies copy"])
 @pytest.mark.parametrize("given", [".", "", ".."])
 def test_dot_empty_and_dotdot_are_refused(writer, given, det_study, cli, tmp_path, monkeypatch):
@@ -111,6 +112,7 @@ def test_dot_empty_and_dotdot_are_refused(writer, given, det_study, cli, tmp_pat
     assert_refused(res, tmp_path, before)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_path_under_a_regular_file_is_refused(writer, det_study, cli, tmp_path):
     (tmp_path / "afile").write_text("x")
@@ -119,6 +121,7 @@ def test_a_path_under_a_regular_file_is_refused(writer, det_study, cli, tmp_path
     assert_refused(res, tmp_path, before, "afile", "not a directory")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_read_only_parent_is_refused(writer, det_study, cli, tmp_path):
     ro = tmp_path / "ro"
@@ -129,6 +132,7 @@ def test_a_read_only_parent_is_refused(writer, det_study, cli, tmp_path):
     assert_refused(res, tmp_path, before)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_read_only_target_is_not_replaced(writer, det_study, cli, tmp_path):
     w = writers(det_study)[writer]
@@ -140,6 +144,7 @@ def test_a_read_only_target_is_not_replaced(writer, det_study, cli, tmp_path):
     assert_refused(res, tmp_path, before)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_dangling_symlink_is_refused(writer, det_study, cli, tmp_path):
     link = tmp_path / named(writer, "link")
@@ -150,6 +155,7 @@ def test_a_dangling_symlink_is_refused(writer, det_study, cli, tmp_path):
     assert link.is_symlink() and not (tmp_path / "nowhere").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_symlink_to_an_earlier_output_is_refused_even_with_force(writer, det_study, cli, tmp_path):
     w = writers(det_study)[writer]
@@ -163,6 +169,7 @@ def test_a_symlink_to_an_earlier_output_is_refused_even_with_force(writer, det_s
     assert link.is_symlink() and os.readlink(link) == real.name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_name_longer_than_the_file_system_allows_is_refused(writer, det_study, cli, tmp_path):
     before = listing(tmp_path)
@@ -170,6 +177,7 @@ def test_a_name_longer_than_the_file_system_allows_is_refused(writer, det_study,
     assert_refused(res, tmp_path, before, "bytes long; the file system allows at most")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_long_name_that_fits_gets_temporaries_that_fit(writer, det_study, cli, tmp_path):
     # the temporary sibling adds ".tmp-PID-NS" to the name: it must still fit
@@ -204,6 +212,7 @@ def _full_disk(monkeypatch):
     monkeypatch.setattr(Path, "write_bytes", write_bytes)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_full_disk_is_one_line_and_leaves_no_temporary(writer, det_study, cli, tmp_path, monkeypatch):
     w = writers(det_study)[writer]
@@ -214,6 +223,7 @@ def test_a_full_disk_is_one_line_and_leaves_no_temporary(writer, det_study, cli,
     assert_refused(res, tmp_path, before, "No space left on device")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", WRITERS)
 def test_a_full_disk_keeps_the_earlier_output(writer, det_study, cli, tmp_path, monkeypatch):
     w = writers(det_study)[writer]
@@ -242,6 +252,7 @@ def test_a_full_disk_when_the_temporary_directory_is_made(cli, tmp_path, monkeyp
 # ----------------------------------------------------------------------------- lost or overwritten data
 
 
+@pytest.mark.slow
 def test_a_second_run_writing_the_same_output_is_refused(cli, tmp_path, monkeypatch):
     """Two runs at once without --force: the second is refused, the first one's output is whole."""
     import escooter_cli.simulation as simulation
@@ -266,6 +277,7 @@ def test_a_second_run_writing_the_same_output_is_refused(cli, tmp_path, monkeypa
     assert not [p for p in listing(tmp_path) if p.startswith(".")]
 
 
+@pytest.mark.slow
 def test_a_file_created_in_out_during_the_run_is_kept(cli, tmp_path, monkeypatch):
     import escooter_cli.simulation as simulation
 
@@ -283,6 +295,7 @@ def test_a_file_created_in_out_during_the_run_is_kept(cli, tmp_path, monkeypatch
     assert listing(tmp_path) == ["o", "o/mine.txt"] and (out / "mine.txt").read_text() == "precious"
 
 
+@pytest.mark.slow
 def test_a_file_added_to_an_earlier_output_during_a_forced_run_is_kept(cli, tmp_path, monkeypatch):
     import escooter_cli.simulation as simulation
 
@@ -306,6 +319,7 @@ def test_a_file_added_to_an_earlier_output_during_a_forced_run_is_kept(cli, tmp_
     assert res.exit_code == 0 and not (out / "stale.csv").exists()
 
 
+@pytest.mark.slow
 def test_temporaries_of_a_killed_run_are_removed_and_named(cli, tmp_path):
     pid = dead_pid()
     half = tmp_path / f".o.tmp-{pid}-123"
@@ -320,6 +334,7 @@ def test_temporaries_of_a_killed_run_are_removed_and_named(cli, tmp_path):
     assert moved.exists() and f"{moved} holds an earlier output" in res.stderr
 
 
+@pytest.mark.slow
 def test_siblings_that_are_links_are_never_followed(cli, tmp_path):
     victim = tmp_path / "victim"
     victim.mkdir()
@@ -346,6 +361,7 @@ def test_studies_copy_trailing_slash_means_a_directory(cli, tmp_path):
     assert (tmp_path / "afile").read_text() == "mine"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", ["schema", "studies copy"])
 def test_no_file_is_overwritten_without_force_and_nothing_but_a_regular_file_with_it(writer, det_study, cli,
                                                                                       tmp_path):
@@ -378,6 +394,7 @@ def test_check_path_is_the_one_mechanism(tmp_path):
     assert t.before is None and t.final == tmp_path / "fresh"
 
 
+@pytest.mark.slow
 def test_the_real_command_refuses_without_a_traceback(tmp_path):
     """The same through the installed command, as a user meets it."""
     (tmp_path / "afile").write_text("x")

@@ -151,6 +151,7 @@ def _circle(events, **rare_keys):
     return d
 
 
+@pytest.mark.slow
 def test_cli_rare_events(cli, tmp_path):
     d = _circle([{"metric": "theta_max_deg", "above": 2.4}, {"metric": "theta_max_deg", "above": 9.0}], max_levels=4)
     out = tmp_path / "o"
@@ -169,6 +170,7 @@ def test_cli_rare_events(cli, tmp_path):
     assert "rare events by subset simulation" in res.stdout and "below what" in res.stdout
 
 
+@pytest.mark.slow
 def test_rare_events_use_the_seed_and_add_notes():
     sc = scenario_from_dict(_circle([{"metric": "theta_max_deg", "above": 2.4}]))
     mc, r1 = run_study(sc)

@@ -144,6 +144,7 @@ def leftovers(where: Path) -> list[str]:
 # ----------------------------------------------------------------------------- building
 
 
+@pytest.mark.slow
 def test_report_of_the_three_kinds_builds_through_the_cli(studies, tmp_path, cli):
     out = tmp_path / "all.html"
     res = cli("report", studies["det"], studies["mc"], studies["sw"], "--out", out)
@@ -159,6 +160,7 @@ def test_report_of_the_three_kinds_builds_through_the_cli(studies, tmp_path, cli
     assert "deterministic simulation" in text and "Monte Carlo study" in text and "gain sweep" in text
 
 
+@pytest.mark.slow
 def test_deterministic_section_has_scenario_parameters_figures_bounds_and_warnings(studies, full_report):
     text = full_report.read_text(encoding="utf-8")
     sec = text[text.index('id="s1"'):text.index('id="s2"')]
@@ -186,6 +188,7 @@ def test_deterministic_section_has_scenario_parameters_figures_bounds_and_warnin
     assert m["command"].split()[1] in sec  # 'simulate'
 
 
+@pytest.mark.slow
 def test_monte_carlo_section_has_probabilities_quantiles_figures_and_sensitivity(studies, full_report):
     text = full_report.read_text(encoding="utf-8")
     sec = text[text.index('id="s2"'):text.index('id="s3"')]
@@ -202,6 +205,7 @@ def test_monte_carlo_section_has_probabilities_quantiles_figures_and_sensitivity
     assert "Worst runs" in sec
 
 
+@pytest.mark.slow
 def test_sweep_section_has_maps_pareto_and_recommendation(studies, full_report):
     text = full_report.read_text(encoding="utf-8")
     sec = text[text.index('id="s3"'):]
@@ -226,6 +230,7 @@ def test_numbers_are_rounded_for_people():
 # ----------------------------------------------------------------------------- self-contained
 
 
+@pytest.mark.slow
 def test_html_is_self_contained(full_report):
     text = full_report.read_text(encoding="utf-8")
     assert self_containment_problems(text) == []
@@ -251,6 +256,7 @@ def test_the_self_containment_check_catches_external_resources():
     assert self_containment_problems('<img src="data:image/png;base64,AAAA"><a href="#s1">x</a>') == []
 
 
+@pytest.mark.slow
 def test_markdown_twin_has_the_text_and_relative_image_links(full_report):
     md = full_report.with_suffix(".md")
     text = md.read_text(encoding="utf-8")
@@ -326,6 +332,7 @@ def _bad_inputs(studies, tmp: Path):
     return cases
 
 
+@pytest.mark.slow
 def test_bad_inputs_exit_2_with_a_clear_message_and_leave_no_file(studies, tmp_path, cli):
     inputs = tmp_path / "inputs"
     inputs.mkdir()
@@ -345,6 +352,7 @@ def test_bad_inputs_exit_2_with_a_clear_message_and_leave_no_file(studies, tmp_p
         assert leftovers(outdir) == [], (name, leftovers(outdir))
 
 
+@pytest.mark.slow
 def test_build_report_raises_output_error(studies, tmp_path):
     with pytest.raises(OutputError, match="not an escooter study output"):
         build_report([tmp_path], tmp_path / "x.html")
@@ -358,6 +366,7 @@ def test_build_report_raises_output_error(studies, tmp_path):
     assert not (tmp_path / "x.html").exists()
 
 
+@pytest.mark.slow
 def test_existing_report_is_refused_without_force_and_replaced_with_it(studies, tmp_path, cli):
     out = tmp_path / "r.html"
     assert cli("report", studies["det"], "--out", out).exit_code == 0
@@ -379,6 +388,7 @@ def test_existing_report_is_refused_without_force_and_replaced_with_it(studies, 
     assert links and all((tmp_path / unquote(x)).is_file() for x in links)
 
 
+@pytest.mark.slow
 def test_a_failed_write_leaves_the_previous_report_whole(studies, tmp_path, monkeypatch):
     import escooter_cli.report.writing as writing
 
@@ -402,6 +412,7 @@ def test_a_failed_write_leaves_the_previous_report_whole(studies, tmp_path, monk
     assert leftovers(tmp_path) == ["r.html", "r.md", "r_files"]
 
 
+@pytest.mark.slow
 def test_a_figure_folder_holding_other_files_is_never_replaced(studies, tmp_path, cli):
     out = tmp_path / "r.html"
     (tmp_path / "r_files").mkdir()
@@ -411,6 +422,7 @@ def test_a_figure_folder_holding_other_files_is_never_replaced(studies, tmp_path
     assert (tmp_path / "r_files" / "notes.txt").read_text() == "mine" and not out.exists()
 
 
+@pytest.mark.slow
 def test_extra_columns_and_files_from_newer_engines_are_tolerated(studies, tmp_path):
     d = _copy(studies["det"], tmp_path / "det_plus")
     s = (d / "summary.csv").read_text().splitlines()
@@ -442,6 +454,7 @@ def _chromium(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
         shutil.rmtree(profile, ignore_errors=True)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="chromium not installed (the CI installs Debian's chromium)")
 def test_report_renders_in_headless_chromium_with_all_its_images(studies, tmp_path):
     import matplotlib.image as mpimg
@@ -512,6 +525,7 @@ def _damaged_pngs(good: bytes) -> dict[str, bytes]:
     }
 
 
+@pytest.mark.slow
 def test_damaged_figures_are_refused_before_they_are_embedded(studies, tmp_path):
     good = (studies["det"] / "roll.png").read_bytes()
     for name, data in _damaged_pngs(good).items():
@@ -564,6 +578,7 @@ def test_the_figure_check_accepts_every_png_layout_a_decoder_reads(tmp_path):
         decode_png(cut)
 
 
+@pytest.mark.slow
 def test_every_embedded_figure_decodes(studies, full_report):
     """What the report embeds is what matplotlib's reader decodes (and what the study wrote)."""
     import matplotlib.image as mpimg
@@ -592,6 +607,7 @@ CUT_TABLES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind, name, n", CUT_TABLES)
 def test_a_table_cut_at_a_line_boundary_is_refused(studies, tmp_path, kind, name, n):
     d = _copy(studies[kind], tmp_path / kind)
@@ -601,6 +617,7 @@ def test_a_table_cut_at_a_line_boundary_is_refused(studies, tmp_path, kind, name
     assert not (tmp_path / "r.html").exists()
 
 
+@pytest.mark.slow
 def test_rows_twice_or_of_unknown_controllers_are_refused(studies, tmp_path):
     d = _copy(studies["det"], tmp_path / "twice")
     lines = (d / "bounds.csv").read_text().splitlines(keepends=True)
@@ -616,6 +633,7 @@ def test_rows_twice_or_of_unknown_controllers_are_refused(studies, tmp_path):
         build_report([d], tmp_path / "r.html")
 
 
+@pytest.mark.slow
 def test_an_optional_table_is_checked_too(studies, tmp_path):
     """sizing.csv (sweep param --max-fall-probability): one row per controller."""
     d = _copy(studies["sw"], tmp_path / "sized")
@@ -627,6 +645,7 @@ def test_an_optional_table_is_checked_too(studies, tmp_path):
         build_report([d], tmp_path / "r.html")
 
 
+@pytest.mark.slow
 def test_a_report_inside_a_study_directory_is_refused_at_any_depth(studies, tmp_path):
     s = _copy(studies["det"], tmp_path / "s")
     link = tmp_path / "link"
@@ -657,6 +676,7 @@ def _hostile_study(studies, tmp_path) -> Path:
     return d
 
 
+@pytest.mark.slow
 def test_user_text_stays_text_in_the_markdown(studies, tmp_path):
     """A CommonMark renderer (markdown-it, which rich brings) is the reference: nothing of the
     user's text becomes a link, an image or HTML, and the text itself is all still there."""
@@ -680,6 +700,7 @@ def test_user_text_stays_text_in_the_markdown(studies, tmp_path):
         assert piece in text, piece
 
 
+@pytest.mark.slow
 def test_user_text_stays_text_in_the_html(studies, tmp_path):
     d = _hostile_study(studies, tmp_path)
     out = tmp_path / "r.html"
@@ -714,6 +735,7 @@ def test_code_spans_hold_any_backticks():
 # ----------------------------------------------------------------------------- bugs surface as bugs
 
 
+@pytest.mark.slow
 def test_a_bug_in_a_section_surfaces_as_itself(studies, tmp_path, monkeypatch):
     """Content the report cannot handle is refused by load_study; an exception while building
     the sections is a bug and must not be reworded as "unexpected content" of the study."""
@@ -728,6 +750,7 @@ def test_a_bug_in_a_section_surfaces_as_itself(studies, tmp_path, monkeypatch):
     assert not (tmp_path / "r.html").exists()
 
 
+@pytest.mark.slow
 def test_a_bug_in_the_unit_lookup_surfaces_as_itself(studies, tmp_path, monkeypatch):
     import escooter_cli.scenario as scenario
 
@@ -755,6 +778,7 @@ BAD_CONTENT = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, change, words", BAD_CONTENT)
 def test_content_that_does_not_fit_is_refused_when_loading(studies, tmp_path, name, change, words):
     d = _copy(studies["mc"], tmp_path / "edited")
@@ -799,6 +823,7 @@ def test_wrong_types_anywhere_in_the_manifest_or_scenario_are_reported_or_refuse
 # ----------------------------------------------------------------------------- packaging
 
 
+@pytest.mark.slow
 def test_the_style_sheet_is_a_file_of_the_installed_package(full_report):
     """The CSS is a resource of escooter_cli.report (CI tests a regular, non-editable install),
     and the page carries it inline."""

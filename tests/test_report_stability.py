@@ -37,6 +37,7 @@ def plant(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+@pytest.mark.slow
 def test_a_stability_output_is_reported_not_refused(plant, tmp_path):
     m = json.loads((plant["stab"] / "manifest.json").read_text())
     assert m["kind"] == "stability"
@@ -65,6 +66,7 @@ def _numbers(text: str) -> list[complex]:
     return out
 
 
+@pytest.mark.slow
 def test_the_compact_eigenvalue_table_shows_the_eigenvalues_of_its_speeds(plant, tmp_path):
     e = pd.read_csv(plant["stab"] / "eigenvalues.csv")
     sec = _section(_report([plant["stab"]], tmp_path))
@@ -92,6 +94,7 @@ def test_the_compact_eigenvalue_table_shows_the_eigenvalues_of_its_speeds(plant,
     assert yes and all(4.2923825 < s < 6.0242620 for s in yes)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("change, words", [
     ("cut", r"eigenvalues\.csv: incomplete: 3 of the 4 eigenvalues at 10 m/s"),
     ("speed", r"eigenvalues\.csv: corrupt: line 2 is at 0\.05 m/s, not one of the 21 speeds in manifest\.json"),
@@ -119,6 +122,7 @@ def test_the_rows_of_a_stability_output_are_checked(plant, tmp_path, change, wor
     assert not (tmp_path / "r.html").exists()
 
 
+@pytest.mark.slow
 def test_the_plant_table_has_the_benchmark_parameters(plant, tmp_path):
     sc = yaml.safe_load((plant["stab"] / "scenario.resolved.yaml").read_text())["plant"]
     sec = _section(_report([plant["stab"]], tmp_path))
@@ -144,6 +148,7 @@ def _with_plant(src: Path, tmp: Path, plant_section: dict) -> Path:
     return d
 
 
+@pytest.mark.slow
 def test_the_scenario_text_and_parameter_table_say_which_plant(plant, tmp_path):
     paper = _plain(_section(_report([plant["det"]], tmp_path, "paper.html")))
     assert "Plant (the truth integrated): the paper's one-body roll equation" in paper
@@ -161,6 +166,7 @@ def test_the_scenario_text_and_parameter_table_say_which_plant(plant, tmp_path):
     assert "Plant parameters (whipple" in text and "one-body model the controllers' estimates default to" in text
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not CHROMIUM.exists(), reason="chromium not installed (the CI installs Debian's chromium)")
 def test_a_stability_report_renders_with_its_figure(plant, tmp_path):
     out = tmp_path / "r.html"

@@ -110,6 +110,7 @@ def _row(sec: str, first: str) -> str:
 # ----------------------------------------------------------------------------- deterministic
 
 
+@pytest.mark.slow
 def test_a_controller_not_computed_heads_its_section_with_the_count(trust, tmp_path):
     s = pd.read_csv(trust["det"] / "summary.csv").set_index("controller")
     assert s.loc["BIASED", "status"] == "not computed" and not s.loc["BIASED", "fallen"]
@@ -135,6 +136,7 @@ def test_a_controller_not_computed_heads_its_section_with_the_count(trust, tmp_p
     assert "runs not computed" in _plain(_report([trust["det"]], tmp_path).split('id="contents"')[0])
 
 
+@pytest.mark.slow
 def test_bounds_not_computed_or_not_judged_are_never_held_or_violated(trust, tmp_path):
     d = shutil.copytree(trust["det"], tmp_path / "det")
     b = pd.read_csv(d / "bounds.csv")
@@ -159,6 +161,7 @@ def test_bounds_not_computed_or_not_judged_are_never_held_or_violated(trust, tmp
     assert "12 not computed (BIASED)" in glance and "12 not judged (STIFF)" in glance
 
 
+@pytest.mark.slow
 def test_the_warnings_of_numerical_trust_are_shown(trust, tmp_path):
     sec = _section(_report([trust["det"]], tmp_path))
     warn = _plain(sec[sec.index('id="s1-warnings"'):sec.index('id="s1-provenance"')])
@@ -169,6 +172,7 @@ def test_the_warnings_of_numerical_trust_are_shown(trust, tmp_path):
     assert "discrete poles" in msg and msg in warn
 
 
+@pytest.mark.slow
 def test_a_warning_about_the_whole_scenario_is_reported_not_refused(trust, tmp_path):
     """fall_angle (the fall angle below the initial roll) names no controller."""
     w = pd.read_csv(trust["fall"] / "warnings.csv")
@@ -189,6 +193,7 @@ def test_the_status_words_are_the_engines():
 # ----------------------------------------------------------------------------- Monte Carlo
 
 
+@pytest.mark.slow
 def test_monte_carlo_counts_runs_not_computed_apart_from_falls(trust, tmp_path):
     r = pd.read_csv(trust["mc"] / "runs.csv")
     failed = r[r["status"] == "not computed"].groupby("controller").size()
@@ -223,6 +228,7 @@ def test_monte_carlo_counts_runs_not_computed_apart_from_falls(trust, tmp_path):
     assert shown and not shown & set(r.loc[(r["controller"] == "PD") & (r["status"] == "not computed"), "run"])
 
 
+@pytest.mark.slow
 def test_the_nominal_run_of_a_monte_carlo_study_is_checked_too(trust, tmp_path):
     head = _headline(_section(_report([trust["mc"]], tmp_path)))
     assert "STEP CHECK (nominal run): 1 of 3 controllers flagged inaccurate" in head
@@ -231,6 +237,7 @@ def test_the_nominal_run_of_a_monte_carlo_study_is_checked_too(trust, tmp_path):
 # ----------------------------------------------------------------------------- sweeps
 
 
+@pytest.mark.slow
 def test_sweep_counts_runs_not_computed_and_points_without_a_result(trust, tmp_path):
     t = pd.read_csv(trust["sw"] / "sweep.csv")
     none = t[t["verdict"] == "not computed (numerical failure in every run)"]

@@ -67,6 +67,7 @@ def uq_report(uq, tmp_path_factory) -> str:
 # ----------------------------------------------------------------------------- Sobol indices
 
 
+@pytest.mark.slow
 def test_a_saltelli_study_is_reported_with_its_sobol_indices(uq, uq_report):
     from escooter_cli.report.formatting import input_label
     from escooter_cli.report.sobol import fixed
@@ -104,6 +105,7 @@ def test_a_saltelli_study_is_reported_with_its_sobol_indices(uq, uq_report):
     assert 'alt="Sobol indices"' in sob
 
 
+@pytest.mark.slow
 def test_a_saltelli_study_says_its_design_in_the_glance_and_provenance(uq, uq_report):
     m = json.loads((uq["sobol"] / "manifest.json").read_text())
     assert m["plan"] == "saltelli" and m["sobol_base_runs"] == 8 and m["runs"] == 8 * (9 + 2)
@@ -113,6 +115,7 @@ def test_a_saltelli_study_says_its_design_in_the_glance_and_provenance(uq, uq_re
     assert "Sobol base samples 8" in prov and "Saltelli design (matrices A, B and AB_i" in prov
 
 
+@pytest.mark.slow
 def test_the_worst_runs_of_a_saltelli_study_are_rows_of_a_and_b(uq, uq_report):
     r = pd.read_csv(uq["sobol"] / "runs.csv")
     sec = _section(uq_report, 1)
@@ -132,6 +135,7 @@ def _edited(src: Path, tmp: Path, name: str) -> Path:
     return shutil.copytree(src, tmp / name)
 
 
+@pytest.mark.slow
 def test_the_rows_of_a_saltelli_design_are_checked(uq, tmp_path):
     # each base sample once in A, B and every AB_i: a row of AB_9 turned into a second A row
     d = _edited(uq["sobol"], tmp_path, "twice")
@@ -167,6 +171,7 @@ def test_the_rows_of_a_saltelli_design_are_checked(uq, tmp_path):
 # ----------------------------------------------------------------------------- rare events
 
 
+@pytest.mark.slow
 def test_rare_events_are_reported_with_probability_interval_runs_and_levels(uq, uq_report):
     ev = pd.read_csv(uq["rare"] / "rare_events.csv")
     lv = pd.read_csv(uq["rare"] / "rare_levels.csv")
@@ -200,6 +205,7 @@ def test_rare_events_are_reported_with_probability_interval_runs_and_levels(uq, 
     assert f"rare-event runs (subset simulation) {fint(m['rare_event_runs'])}" in prov
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("change, words", [
     ("drop a level", r"rare_levels\.csv: incomplete: PD has 3 of its 4 rows"),
     ("runs", r"rare_events\.csv: incomplete or corrupt: its runs add up to 381, manifest\.json records "

@@ -133,6 +133,7 @@ BAD = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", BAD, ids=[c[0] for c in BAD])
 def test_bad_scenarios_fail_cleanly(case, tmp_path, paper_dict, cli):
     _, path, value, field, words = case

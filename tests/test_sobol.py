@@ -53,6 +53,7 @@ def test_ishigami_analytic_values():
     assert np.allclose(st_, [0.5576, 0.4424, 0.2437], atol=5e-5)
 
 
+@pytest.mark.slow
 def test_ishigami_indices_and_intervals():
     s1_x, st_x = ishigami_exact()
     f_a, f_b, f_ab = _ishigami_blocks(2 ** 13, seed=3)
@@ -204,6 +205,7 @@ def circle_study():
     return run_montecarlo(scenario_from_dict(circle_dict(2048)))
 
 
+@pytest.mark.slow
 def test_steady_circle_indices_against_quadrature(circle_study):
     mc = circle_study
     # the simulated max |theta| is the steady lean of each run's inputs
@@ -233,6 +235,7 @@ def test_steady_circle_indices_against_quadrature(circle_study):
     assert mc.notes[0].startswith("Sobol indices: 2048 base samples x (4 sampled inputs + 2) = 12288 runs")
 
 
+@pytest.mark.slow
 def test_noise_does_not_enter_as_an_input():
     """With roll-sensor noise, the decayed initial roll keeps ST = 0: the rows of one base
     sample share their noise; with a stream per row it would take the noise's share."""

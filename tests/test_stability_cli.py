@@ -12,6 +12,7 @@ from escooter_cli import ScenarioError, scenario_from_dict
 from .conftest import STUDIES, study_dict, write_yaml
 
 
+@pytest.mark.slow
 def test_stability_writes_eigenvalues_summary_figure_and_manifest(cli, tmp_path):
     out = tmp_path / "stab"
     res = cli("stability", STUDIES / "benchmark_bicycle.yaml", "--speeds", "0:10:101", "--out", out)

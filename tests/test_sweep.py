@@ -34,6 +34,7 @@ def with_gains(d, name, kp, kd):
     return d
 
 
+@pytest.mark.slow
 def test_three_by_three_grid_equals_individual_runs():
     d = short_paper()
     kp, kd = np.array([200.0, 300.0, 450.0]), np.array([40.0, 80.0, 120.0])
@@ -132,6 +133,7 @@ def test_bad_specs(spec):
         parse_spec(spec, "--kp")
 
 
+@pytest.mark.slow
 def test_cli_sweep_gains_and_bad_input(cli, tmp_path):
     scen = write_yaml(tmp_path / "p.yaml", short_paper(3.0))
     out = tmp_path / "s"
@@ -158,6 +160,7 @@ def test_cli_sweep_gains_and_bad_input(cli, tmp_path):
         assert not (tmp_path / "bad").exists()
 
 
+@pytest.mark.slow
 def test_sweep_section_of_the_scenario(cli, tmp_path):
     d = short_paper(3.0)
     d["sweep"] = {"kp": "250:350:2", "kd": [80.0], "controllers": ["PDFLU"], "max_torque_nm": 100.0}
@@ -211,6 +214,7 @@ def test_sizing_says_when_no_run_of_the_largest_value_was_computed():
     assert "nan" not in r["reason"] and r["not_computed"] == 400
 
 
+@pytest.mark.slow
 def test_cli_actuator_sizing(cli, tmp_path):
     d = copy.deepcopy(study_dict("momentum_wheel"))
     d["duration"] = 8.0
