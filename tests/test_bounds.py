@@ -208,7 +208,9 @@ def test_u_equals_sqrt_c2_g2_along_the_run_for_pd(paper_result):
     assert pd_["U_Nm"].to_numpy() == pytest.approx(np.hypot(pd_["C_Nm"], G).to_numpy(), rel=1e-12)
     assert pd_["U_tilde_Nm"].to_numpy() == pytest.approx(pd_["U_Nm"].to_numpy(), rel=1e-12)
     sup = paper_result.bounds.query("controller == 'PD' and supremum == 'a_posteriori'")["disturbance_sup_Nm"]
-    assert sup.iloc[0] == pytest.approx(pd_["U_Nm"].max(), rel=1e-3)
+    # the supremum is over every step, the series is sampled at the output interval: at least its
+    # maximum, and U varies slowly enough between samples to exceed it by less than 1e-5
+    assert pd_["U_Nm"].max() <= sup.iloc[0] <= pd_["U_Nm"].max() * (1 + 1e-5)
 
 
 def test_stress_study_breaks_the_papers_bounds_not_the_worst_case_ones():

@@ -123,7 +123,7 @@ def test_nonfinite_state_is_reported_as_a_fall(paper_dict):
     res = engine.run_batch(grid, prep.params[:1])
     s = res.summary[0]
     assert s[engine.S["nonfinite"]] == 1 and s[engine.S["fallen"]] == 1
-    assert s[engine.S["fall_time"]] == pytest.approx(5.0, abs=1e-3)
+    assert s[engine.S["fall_time"]] == pytest.approx(5.0, abs=1e-12)  # the first step with a nan speed
 
 
 def test_summary_maxima_match_the_recorded_series(paper_dict):

@@ -165,13 +165,15 @@ def test_lean_reference_brings_the_steady_torque_to_zero():
         tau = late[late.controller == name]["tau_Nm"].abs().max()
         assert tau < 1e-9, (name, tau)
         th = late[late.controller == name]["theta_rad"].iloc[-1]
-        # the scooter leans where C(theta) cos theta + G sin theta = 0 (docs/model.md, section 6), inward (theta < 0)
-        m, h, rr, g = 14.0, 0.34, 0.63, 9.81
-        psid = 4.0 / 8.0
-        f = lambda x: model.centrifugal_torque(m, h, rr, psid, 0.0, 4.0, np.sin(x), 1.0) * np.cos(x) \
-            + model.gravity_torque(m, h, g) * np.sin(x)  # noqa: E731
-        assert th == pytest.approx(brentq(f, -1.0, 0.0), abs=1e-9)
-        assert th == pytest.approx(-np.arctan(4.0 * psid / g), abs=0.02)
+        # the scooter leans where C(theta) cos theta + G sin theta = 0 (docs/model.md, section 6), inward
+        # (theta < 0), with C = m h psi_dot (v + h psi_dot sin theta) on a steady turn (psi_ddot = 0), written
+        # out here rather than taken from the model module under test
+        m, h, g, v = 14.0, 0.34, 9.81, 4.0
+        psid = v / 8.0
+        f = lambda x: m * h * psid * (v + h * psid * np.sin(x)) * np.cos(x) + m * g * h * np.sin(x)  # noqa: E731
+        assert th == pytest.approx(brentq(f, -1.0, 0.0, xtol=1e-14), abs=1e-9)
+        # the point mass's lean, tan theta = -v psi_dot / g, leaves out h psi_dot^2 sin theta: 1.6e-3 rad here
+        assert th == pytest.approx(-np.arctan(v * psid / g), abs=2e-3)
     b = r.bounds
     lean = b[b.controller == "LEAN"]
     assert (lean.loc[lean.family == "tight", "verdict"].str.startswith("not available")).all()

@@ -8,7 +8,6 @@ import copy
 import os
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -278,7 +277,7 @@ def _bomb(levels: int, width: int = 9) -> str:
     return "\n".join(lines) + "\n"
 
 
-def test_an_alias_bomb_is_refused_at_once(tmp_path, cli):
+def test_an_alias_bomb_is_refused_at_once(tmp_path, cli, monkeypatch):
     bomb = _bomb(9)
     assert len(bomb.encode()) < 400
     d = short()
@@ -286,9 +285,15 @@ def test_an_alias_bomb_is_refused_at_once(tmp_path, cli):
     p = tmp_path / "bomb.yaml"
     # the bomb where a list is expected: controllers
     p.write_text(text + yaml.safe_dump({k: v for k, v in d.items() if k != "controllers"}) + "controllers: *i\n")
-    t0 = time.process_time()
+    # refused by the reader, before the expanded document (9^9 strings) reaches validation, where
+    # the old reader spent 45 s of CPU: validation is never called
+    import escooter_cli.scenario as scenario
+
+    def never(*args, **kwargs):
+        raise AssertionError("the alias bomb reached validation")
+
+    monkeypatch.setattr(scenario, "scenario_from_dict", never)
     one_error_line(cli("validate", p), str(p), "aliases expand to more than 10,000 nodes")
-    assert time.process_time() - t0 < 10  # the old reader took 45 s of CPU; this is a hang guard, not a benchmark
 
 
 def test_ordinary_anchors_and_merge_keys_still_load(tmp_path):

@@ -49,10 +49,49 @@ def test_lemniscate_check_values(paper_signals):
     crossing = t[np.argmax(delta < 0)]
     assert crossing == pytest.approx(17.20, abs=5e-3)
     assert np.all(delta[(t > 0.01) & (t < crossing - 0.01)] > 0)
-    # max |delta_dot| = 3.128 deg/s, near t = 18.45 s
+    # max |delta_dot| = 3.128 deg/s, at t = 18.47 s
     k = np.argmax(np.abs(delta_dot))
     assert np.degrees(abs(delta_dot[k])) == pytest.approx(3.128, abs=5e-4)
-    assert t[k] == pytest.approx(18.45, abs=0.05)
+    assert t[k] == pytest.approx(18.47, abs=5e-3)
+
+
+def _lemniscate_steering(t: float, a: float = 15.0, wheelbase: float = 0.84) -> tuple[float, float]:
+    """delta [rad] and delta_dot [rad/s] of the paper's lemniscate input at time t from the closed
+    forms of docs/model.md, section 2: s(t) = 2.5 t - 5 sin(t/2) (the integral of v), u(s) from
+    the arc length s(u) = a (F(pi/2 | -1) - F(u | -1)) (the start at the crossing u = pi/2, u
+    decreasing along the first lobe), kappa(u) = 3 cos u / (a sqrt(1 + sin^2 u)) and
+    delta = atan(wheelbase kappa)."""
+    from scipy.optimize import brentq
+    from scipy.special import ellipkinc
+
+    f0 = ellipkinc(np.pi / 2, -1.0)
+    s = 2.5 * t - 5.0 * np.sin(t / 2)
+    v = 2.5 - 2.5 * np.cos(t / 2)
+    u = brentq(lambda x: a * (f0 - ellipkinc(x, -1.0)) - s, np.pi / 2 - 20.0, np.pi / 2 + 1.0, xtol=1e-15)
+    kappa = lambda x: 3.0 * np.cos(x) / (a * np.sqrt(1.0 + np.sin(x) ** 2))  # noqa: E731
+    h = 1e-6
+    dkappa_du = (kappa(u + h) - kappa(u - h)) / (2 * h)
+    du_dt = -v * np.sqrt(1.0 + np.sin(u) ** 2) / a  # ds/du = -a / sqrt(1 + sin^2 u)
+    k = kappa(u)
+    return float(np.arctan(wheelbase * k)), float(wheelbase * dkappa_du * du_dt / (1.0 + (wheelbase * k) ** 2))
+
+
+def test_lemniscate_steering_against_the_elliptic_arc_length(paper_signals):
+    """The steering angle and rate along the paper's lemniscate equal their closed forms at any
+    time, and the largest |delta_dot| is where the closed form puts it (t = 18.4699 s)."""
+    from scipy.optimize import minimize_scalar
+
+    _, t, delta, delta_dot = paper_signals
+    for when in (1.0, 5.0, 7.085, 12.0, 17.2, 18.47, 21.63, 26.0, 29.5):
+        i = int(round(when / (t[1] - t[0])))
+        d_ref, dd_ref = _lemniscate_steering(t[i])
+        assert delta[i] == pytest.approx(d_ref, abs=1e-14)
+        assert delta_dot[i] == pytest.approx(dd_ref, abs=1e-10)  # the reference differentiates numerically
+    k = np.argmax(np.abs(delta_dot))
+    best = minimize_scalar(lambda x: -abs(_lemniscate_steering(x)[1]), bounds=(18.3, 18.6), method="bounded",
+                           options={"xatol": 1e-9})
+    assert t[k] == pytest.approx(best.x, abs=t[1] - t[0])
+    assert abs(delta_dot[k]) == pytest.approx(-best.fun, rel=1e-8)
 
 
 def test_lemniscate_geometry_against_sympy():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -261,7 +262,8 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads process states from /proc")
+@pytest.mark.skipif(not os.path.isdir("/proc") or not hasattr(os, "pidfd_open"),
+                    reason="reads process states from /proc and waits on pidfds")
 def test_workers_exit_when_the_main_process_is_killed(tmp_path):
     script = tmp_path / "killed.py"
     script.write_text(KILLED_MAIN)
@@ -269,10 +271,29 @@ def test_workers_exit_when_the_main_process_is_killed(tmp_path):
     assert res.returncode == -signal.SIGKILL, res.stderr
     workers = [int(p) for p in res.stdout.split()]
     assert workers and os.getpid() not in workers
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and any(_alive(p) for p in workers):
-        time.sleep(0.2)
+    _wait_for_exit(workers)
     assert not [p for p in workers if _alive(p)], "worker processes outlived the killed main process"
+
+
+def _wait_for_exit(pids: list[int], timeout: float = 600.0) -> None:
+    """Return when every process of ``pids`` has exited: the kernel makes a process's pidfd
+    readable then (no polling). ``timeout`` only bounds a broken run; nothing depends on how
+    fast the workers go."""
+    fds = []
+    for pid in pids:
+        try:
+            fds.append(os.pidfd_open(pid))
+        except ProcessLookupError:  # gone already
+            pass
+    try:
+        deadline = time.monotonic() + timeout
+        pending = list(fds)
+        while pending and time.monotonic() < deadline:
+            ready, _, _ = select.select(pending, [], [], deadline - time.monotonic())
+            pending = [fd for fd in pending if fd not in ready]
+    finally:
+        for fd in fds:
+            os.close(fd)
 
 
 def _sigint_blocked_or_ignored(pid: int) -> bool:

@@ -431,7 +431,7 @@ def test_a_reversing_waypoint_path_is_refused_naming_the_point():
     field, msg = exc.value.problems[0]
     assert field == "inputs.path" and "reverses direction" in msg
     x = float(msg.split("(x, y) = (")[1].split(",")[0])
-    assert x == pytest.approx(6.0, abs=0.05) and "arc length" in msg
+    assert x == pytest.approx(6.0, abs=0.01) and "arc length" in msg  # the waypoint, to the path's sampling
 
 
 def test_a_path_too_tight_for_the_steering_names_the_point():
