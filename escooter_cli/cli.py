@@ -23,8 +23,8 @@ from typer.core import TyperGroup
 
 from . import __version__, labels
 from .console import (_PlainProgress, _progress_bar, announce_study, err_console, out_console, print_montecarlo,
-                      print_rare_events, print_recommendation, print_sizing, print_sobol, print_stability,
-                      print_summary, print_written)
+                      print_rare_events, print_recommendation, print_recover, print_sizing, print_sobol,
+                      print_stability, print_summary, print_tune, print_written)
 from .errors import EscooterError
 
 
@@ -624,6 +624,58 @@ def stability(
 
 
 @app.command()
+def recover(
+    scenario: ScenarioArg,
+    controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) (default: all).")] = None,
+    resolution_deg: Annotated[float, typer.Option("--resolution-deg", help="Width of the final bracket along each ray [deg], > 0.")] = 0.1,
+    directions: Annotated[int, typer.Option("--directions", help="Rays in the (theta_0, theta_dot_0) plane, a multiple of 4.")] = 48,
+    duration: Annotated[Optional[float], typer.Option("--duration", callback=_finite_in(0.0, None, True, " [s]"), help="Length of each run [s] (default: the scenario's duration).")] = None,
+    tolerance_deg: Annotated[float, typer.Option("--tolerance-deg", help="A recovered run stays this close to upright over the second half of the run [deg].")] = 0.5,
+    max_rate_deg_s: Annotated[Optional[float], typer.Option("--max-rate-deg-s", help="Bound of the search in the initial roll rate [deg/s] (default: 4 sqrt(G/M) x the fall angle).")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>_recover).")] = None,
+    force: ForceOpt = False,
+    fmt: ExtraFormatOpt = [],  # noqa: B006
+    workers: WorkersOpt = None,
+    chunk_size: ChunkOpt = None,
+):
+    """The largest lean (and roll rate) each controller recovers from, by bisection on runs in straight running."""
+
+    def body():
+        from . import outputs
+        from .executor import make_executor
+        from .recover import check_options, recoverable_region
+        from .scenario import load_scenario
+
+        started = time.perf_counter()
+        sc = load_scenario(scenario)
+        refuse_plant(sc, "recover")
+        check_options(sc, controller, resolution_deg, directions, tolerance_deg, max_rate_deg_s)
+        target = out if out is not None else Path("out") / f"{scenario.stem}_recover"
+        formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        with _open_output(target, force) as od:  # checked and locked before the runs
+            executor = make_executor(workers)
+            with numerical_warnings() as numeric:
+                result = _run_with_progress(executor, "batches of runs", None, lambda progress: recoverable_region(
+                    sc, controller, resolution_deg, directions, duration, tolerance_deg, max_rate_deg_s, executor,
+                    chunk_size, progress))
+            result.notes += numeric
+            with od.writing():
+                outputs.write_recover(od, result, formats)
+            od.commit(outputs.base_manifest(
+                "recover", scenario, started, mode="recover", controllers=list(result.summary["controller"]),
+                directions=directions, resolution_deg=resolution_deg, tolerance_deg=tolerance_deg,
+                rounds=result.rounds, runs=result.runs, workers=result.workers,
+                simulation_wall_time_s=round(result.wall_time_s, 3)))
+        print_recover(result)
+        print_written(target, [*outputs.TABLES["recover"], *(f"recover.{f}" for f in formats), outputs.NOTES["recover"],
+                               outputs.RESOLVED, outputs.MANIFEST],
+                      f"{result.runs} runs in {result.rounds + 2} batches (the bound, {result.rounds} bisection rounds, "
+                      f"the interior check; {result.wall_time_s:.1f} s on {result.workers} worker(s))")
+
+    run_guarded(body, engine=True)
+
+
+@app.command()
 def report(
     dirs: Annotated[list[Path], typer.Argument(help="Output directories of escooter simulate, sweep and stability.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="The HTML file to write (a Markdown twin goes beside it).")],
@@ -729,6 +781,71 @@ def schema(
             return
         for note in outputs.write_file(out, text, "--out", force):
             _note(note)
+
+    run_guarded(body)
+
+
+@app.command()
+def tune(
+    scenario: ScenarioArg,
+    roll_limit_deg: Annotated[float, typer.Option("--roll-limit-deg", help="Roll limit X [deg]: a run violates when its max |θ| in the analysis window exceeds it (or it falls).")],
+    epsilon: Annotated[float, typer.Option("--epsilon", help="Allowed probability of a violation, 0 < epsilon < 1.")],
+    confidence: Annotated[float, typer.Option("--confidence", help="Confidence of the certificate, 0 < confidence < 1 (beta = 1 - confidence).")],
+    controller: Annotated[Optional[list[str]], typer.Option("--controller", help="Controller(s) to tune (default: all).")] = None,
+    objective: Annotated[str, typer.Option("--objective", help="q95-peak-torque (95 % quantile of peak |τ|) or rms-torque (95 % quantile of RMS τ).")] = "q95-peak-torque",
+    kp_range: Annotated[Optional[str], typer.Option("--kp-range", help="K_p bounds LOW:HIGH [N m/rad] (default: from stability).")] = None,
+    kd_range: Annotated[Optional[str], typer.Option("--kd-range", help="K_d bounds LOW:HIGH [N m s/rad] (default: a tenth to ten times the scenario's).")] = None,
+    grid: Annotated[int, typer.Option("--grid", help="Points per axis of the coarse grid.")] = 7,
+    tolerance: Annotated[float, typer.Option("--tolerance", help="Relative step at which the local refinement stops.")] = 0.01,
+    design_runs: Annotated[Optional[int], typer.Option("--design-runs", help="Runs of the design sample (default: ceil(10 / (F epsilon))).")] = None,
+    verify_runs: Annotated[Optional[int], typer.Option("--verify-runs", help="Runs of the verification sample (default: the least with --power).")] = None,
+    power: Annotated[float, typer.Option("--power", help="Wanted chance of certifying a design whose violation probability is the design's aim, F epsilon.")] = 0.9,
+    design_fraction: Annotated[float, typer.Option("--design-fraction", help="F: the design sample may violate in a fraction F epsilon of its runs (the (1 - F epsilon) quantile), 0 < F < 1.")] = 0.5,
+    settle_time_s: Annotated[Optional[float], typer.Option("--settle-time-s", help="Start of the fixed analysis window [s] (default: the scenario's, or the automatic one of its own gains).")] = None,
+    seed: SeedOpt = None,
+    verify_seed: Annotated[Optional[int], typer.Option("--verify-seed", help="Seed of the verification sample (default: derived from the seed).")] = None,
+    max_designs: Annotated[int, typer.Option("--max-designs", help="Most designs evaluated per controller.")] = 400,
+    out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>_tune).")] = None,
+    force: ForceOpt = False,
+    fmt: ExtraFormatOpt = [],  # noqa: B006
+    workers: WorkersOpt = None,
+    chunk_size: ChunkOpt = None,
+    scheduler: SchedulerOpt = None,
+    executor_name: ExecutorOpt = None,
+):
+    """Tune K_p and K_d for the least actuator torque under P(max |θ| > X or fall) <= epsilon; certify them."""
+
+    def body():
+        from . import outputs
+        from .executor import make_executor
+        from .scenario import load_scenario
+        from .tune import TuneRequest, manifest_entries, parse_range, plan_text, plan_tuning
+        from .tune import tune as run_tune
+
+        started = time.perf_counter()
+        sc = load_scenario(scenario)
+        refuse_plant(sc, "tune")
+        target = out if out is not None else Path("out") / f"{scenario.stem}_tune"
+        outputs.check_output_dir(target, force)
+        req = TuneRequest(roll_limit_deg, epsilon, confidence, objective, tuple(controller) if controller else None,
+                          parse_range(kp_range, "--kp-range"), parse_range(kd_range, "--kd-range"), grid, tolerance,
+                          design_runs, verify_runs, power, settle_time_s, seed, verify_seed, max_designs,
+                          design_fraction=design_fraction)
+        plan = plan_tuning(sc, req)  # every option, both samples, before a worker starts
+        formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        out_console.print(plan_text(req), markup=False)
+        executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
+        result = _run_with_progress(executor, "runs", None, lambda progress: run_tune(
+            sc, req, executor=executor, chunk_size=chunk_size, progress=progress, plan=plan))
+        with outputs.output_dir(target, force) as od:
+            outputs.write_tune(od, result, formats)
+            od.commit(outputs.base_manifest(
+                "tune", scenario, started, mode="tune", controllers=list(result.certificates["controller"]),
+                workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
+                **manifest_entries(result)))
+        print_tune(result)
+        print_written(target, [*outputs.TABLES["tune"], outputs.CHOSEN, "tune_*.png", outputs.MANIFEST],
+                      f"{result.runs_simulated:,} runs in {result.wall_time_s:.1f} s on {result.workers} worker(s)")
 
     run_guarded(body)
 

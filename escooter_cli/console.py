@@ -325,6 +325,67 @@ def print_recommendation(result) -> None:
             out_console.print(f"note: {note}", markup=False)
 
 
+def print_recover(result) -> None:
+    """Per controller, the largest recoverable lean from rest and push from upright, with their brackets."""
+    for note in result.notes:
+        if note.startswith("NOT COMPUTED"):
+            out_console.print(note, markup=False)
+    fall = result.scenario.analysis.fall_angle_deg
+
+    def bracket(ok, bad, censored, unit, bound):
+        if censored:
+            return f"every value up to {bound:.4g} {unit} (the bound of the search)"
+        return f"{ok:.4g} {unit} (did not: {bad:.4g})"
+
+    for _, r in result.summary.iterrows():
+        if not r["upright_stable"]:
+            out_console.print(f"{r['controller']}: upright unstable in the linearised loop: no lean is recoverable",
+                              markup=False)
+            continue
+        out_console.print(
+            f"{r['controller']}: recovers from rest from a lean of +{bracket(r['lean_ok_pos_deg'], r['lean_fail_pos_deg'], r['lean_censored_pos'], 'deg', fall)}"
+            f", -{bracket(r['lean_ok_neg_deg'], r['lean_fail_neg_deg'], r['lean_censored_neg'], 'deg', fall)}; "
+            f"from upright, a roll rate of +{bracket(r['rate_ok_pos_deg_s'], r['rate_fail_pos_deg_s'], r['rate_censored_pos'], 'deg/s', r['max_rate_deg_s'])}"
+            f", -{bracket(r['rate_ok_neg_deg_s'], r['rate_fail_neg_deg_s'], r['rate_censored_neg'], 'deg/s', r['max_rate_deg_s'])}",
+            markup=False)
+    for note in result.notes:
+        if not note.startswith("NOT COMPUTED"):
+            out_console.print(f"note: {note}", markup=False)
+
+
+def print_tune(result) -> None:
+    """Per tuned controller: the scenario's gains, the LQR design and the chosen one on the
+    design sample, then the certificate in words."""
+    top = [n for n in result.notes if n.startswith("NOT COMPUTED")]
+    for note in top:
+        out_console.print(note, markup=False)
+    req = result.request
+    t = result.table
+    obj = "q95 peak |τ|" if req.objective == "q95-peak-torque" else "q95 RMS τ"
+    for _, c in result.certificates.iterrows():
+        name = c["controller"]
+        g = t[t["controller"] == name]
+        table = Table(title=f"{name}: P(max |θ| > {req.roll_limit_deg:g} deg or fall) <= {req.epsilon:g}, least "
+                            f"{obj} ({result.design_runs:,} design runs)")
+        for h in ("design", "K_p\n[N m/rad]", "K_d\n[N m s/rad]", f"{obj}\n[N m]",
+                  f"max |θ|, {1 - req.design_level:.6g}\nquantile [deg]", "violations\n(design)", "meets it"):
+            table.add_column(escape(h), justify="left" if h == "design" else "right")
+        for phase, label in (("scenario", "scenario's gains"), ("lqr", "LQR"), ("chosen", "chosen")):
+            rows = g[g["chosen"]] if phase == "chosen" else g[g["phase"] == phase]
+            for _, r in rows.iterrows():
+                ran = r["step_check"] == "ok"
+                table.add_row(escape(label), _fmt(r["kp_Nm_rad"]), _fmt(r["kd_Nms_rad"]),
+                              _fmt(r["objective_Nm"]) if ran else "-",
+                              _fmt(r["theta_max_quantile_rad"] / DEG) if ran else "-",
+                              f"{int(r['violations'])} of {int(r['runs'])}" if ran else f"step check: {r['step_check']}",
+                              "yes" if r["feasible"] else "no")
+        out_console.print(table)
+        out_console.print(f"{name}: {c['verdict']}", markup=False)
+    for note in result.notes:
+        if note not in top:
+            out_console.print(f"note: {note}", markup=False)
+
+
 def print_stability(st, speeds) -> None:
     """The weave and capsize speeds of a whipple plant (``st``, from
     :func:`escooter_cli.plants.stability.analyse` at ``speeds`` [m/s]) and its self-stable range."""

@@ -9,7 +9,6 @@ any chunk size and any number of workers.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,16 +24,12 @@ from .scenario import Scenario
 from . import stepcheck
 from .params import build_params, final_values
 from .simulation import (STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems,
-                         bound_inputs, check_rows, noise_updates, prepare, run_status, simulate, tau_rms,
-                         timeseries_frame)
-from .chunks import Plan, Task, run_chunk
+                         bound_inputs, check_rows, prepare, run_status, simulate, tau_rms, timeseries_frame)
+from .chunks import (NOISE_COLUMNS, Plan, Task, batch_plan, default_chunk_size, make_tasks,  # noqa: F401
+                     noisy_controllers, run_chunk)
 from .uncertainty import (Design, check_runs_option, check_sampled_ranges, reservoir_runs, study_design,
                           with_runs_and_seed)
 from .units import RPM
-
-#: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
-NOISE_BUDGET = 64 * 2**20
-
 
 # ----------------------------------------------------------------------------- the result
 
@@ -99,51 +94,6 @@ def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndar
     check_rows([c.name for c in scenario.controllers], params, scenario.time_step, "sampled run",
                lambda j, i: f"run {i}")
     return params
-
-
-def default_chunk_size(runs: int, workers: int, noise_bytes_per_run: int) -> int:
-    """Chunks of up to 2048 runs (the engine's speed rises with the chunk size) in a
-    number that is a multiple of the workers, so that none sits idle at the end; none
-    larger than the noise budget."""
-    n_chunks = max(1, workers) * max(1, math.ceil(runs / (max(1, workers) * 2048)))
-    size = max(16, math.ceil(runs / n_chunks))
-    if noise_bytes_per_run:
-        size = max(1, min(size, NOISE_BUDGET // noise_bytes_per_run))
-    return size
-
-
-NOISE_COLUMNS = [P[f"noise_{k}"] for k in engine.NOISE]
-
-
-def noisy_controllers(params: np.ndarray) -> np.ndarray:
-    """(n_ctrl,) bool: the controller's runs (params (n_ctrl, runs, NP)) draw sensor noise."""
-    return np.array([bool(np.any(p[:, NOISE_COLUMNS] > 0)) for p in params])
-
-
-def batch_plan(grid, params: np.ndarray, seed: int, record_every: int, noise_ids=None, nominal: bool = False) -> Plan:
-    """The shared data of a batch of runs (params (n_ctrl, runs, NP)) on one input grid:
-    which controllers draw noise, and how many samples a run draws."""
-    n_upd = np.array([max(noise_updates(grid.n_steps, int(u)) for u in np.unique(p[:, P["update_steps"]]))
-                      for p in params])
-    return Plan(grid, seed, noisy_controllers(params), n_upd, record_every, noise_ids=noise_ids, nominal=nominal)
-
-
-def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk_size: int | None = None, executor=None,
-               tag: int = 0, run_ids: np.ndarray | None = None) -> list[Task]:
-    """The chunks of a batch: chunk_size runs each, or automatic (from the runs, the workers
-    and the noise memory); each with the reservoir runs it holds."""
-    if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1):
-        raise ScenarioError([("--chunk-size", f"must be a whole number of runs >= 1, got {chunk_size}")])
-    runs = params.shape[1]
-    bytes_per_run = int(sum(n * engine.N_NOISE * 8 for n, noisy in zip(plan.n_updates, plan.noisy) if noisy))
-    chunk = int(chunk_size or default_chunk_size(runs, getattr(executor, "workers", 1), bytes_per_run))
-    tasks = []
-    for start in range(0, runs, chunk):
-        stop = min(runs, start + chunk)
-        res = reservoir[(reservoir >= start) & (reservoir < stop)]
-        tasks.append(Task(plan, start, np.ascontiguousarray(params[:, start:stop]), res, tag,
-                          None if run_ids is None else run_ids[start:stop]))
-    return tasks
 
 
 def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None = None, executor=None,

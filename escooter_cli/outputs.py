@@ -710,12 +710,17 @@ TABLES: dict[str, tuple[str, ...]] = {
     "rare": ("rare_events.csv", "rare_levels.csv"),
     "sweep": ("sweep.csv", "recommended.csv"),
     "sizing": ("sizing.csv",),
+    "tune": ("tune.csv", "certificate.csv"),
     "stability": ("eigenvalues.csv", "stability_summary.csv"),
+    "recover": ("recover.csv", "recover_summary.csv"),
 }
 #: the notes (one per line) a study's directory holds, by the kind of study
-NOTES: dict[str, str] = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt"}
+NOTES: dict[str, str] = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt", "tune": "tune_notes.txt",
+                         "recover": "recover_notes.txt"}
 #: the scenario as it was run, every default filled in
 RESOLVED = "scenario.resolved.yaml"
+#: a tuning's chosen scenario (its gains set), to run as it is
+CHOSEN = "chosen.yaml"
 
 
 def _write_tables(od: OutputDir, part: str, frames) -> None:
@@ -775,3 +780,29 @@ def write_stability(od: OutputDir, st, scenario, formats: list[str]) -> None:
     _write_tables(od, "stability", (stab.table(st), stab.summary(st)))
     od.write_text(RESOLVED, dump_scenario(scenario))
     stability_figures(st, od.tmp, formats, od.path, title=scenario.title)
+
+
+def write_recover(od: OutputDir, result, formats: list[str]) -> None:
+    """The recoverable region of :func:`escooter_cli.recover.recoverable_region`: its boundary,
+    summary, notes, the resolved scenario and the figures."""
+    from . import plots
+    from .scenario import dump_scenario
+
+    _write_tables(od, "recover", (result.boundary, result.summary))
+    od.write_text(NOTES["recover"], "\n".join(result.notes) + "\n")
+    od.write_text(RESOLVED, dump_scenario(result.scenario))
+    plots.recover_figures(result, od.tmp, formats, od.path)
+
+
+def write_tune(od: OutputDir, result, formats: list[str]) -> None:
+    """A tuning (:func:`escooter_cli.tune.tune`): its designs, certificates, the chosen scenario,
+    the resolved scenario, the notes and the figures."""
+    from .scenario import dump_scenario
+    from .tune import chosen_yaml
+    from .tune_plots import tune_figures
+
+    _write_tables(od, "tune", (result.table, result.certificates))
+    od.write_text(CHOSEN, chosen_yaml(result, dump_scenario))
+    od.write_text(RESOLVED, dump_scenario(result.scenario))
+    od.write_text(NOTES["tune"], "\n".join(result.notes) + "\n")
+    tune_figures(result, od.tmp, formats, od.path)

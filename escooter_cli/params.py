@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import engine, model
+from . import engine, model, plants
 from ._fields import field_unit
 from .engine import P
 from .control import ACTUATORS, LAWS
@@ -87,7 +87,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     cols = {
         "mass": truth["mass"], "com_height": truth["com_height"], "com_distance": truth["com_distance"],
         "roll_inertia": truth["roll_inertia"], "wheelbase": truth["wheelbase"], "gravity": g,
-        "sign": model.model_sign(scenario.model),
+        "sign": model.model_sign(scenario.model), "plant": plants.code(plants.engine_plant(scenario.plant.type)),
         "theta0": si("initial.roll_deg", scenario.initial.roll_deg),
         "theta_dot0": si("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s),
         "law": getattr(engine, LAWS[ctrl.law].engine_code), "kp": kp, "kd": kd,

@@ -13,8 +13,8 @@ import pandas as pd
 
 from . import bounds as bnd
 from . import engine, model
-from . import stepcheck
-from .engine import P, S
+from . import margins, stepcheck
+from .engine import P, S, noise_updates
 from .errors import ScenarioError
 from .inputs import Planner
 # the conversion between scenario and engine rows, moved to params; re-exported for its importers
@@ -285,6 +285,7 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
     status = run_status(batch.summary)
     ck = prep.step
     h_max = ck.largest_stable_step()
+    loop_margins = margins.loop_margins(prep.params, sc.time_step)  # gain, phase and delay margins
     for j, (c, info) in enumerate(zip(sc.controllers, prep.loops)):
         s = batch.summary[j]
         fallen = status[j] == STATUS_FELL  # a non-finite state is a numerical failure, not a fall
@@ -312,6 +313,7 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "step_check": "ok" if ck.trusted[j] else ("inaccurate" if ck.stable[j] else "unstable"),
             "discrete_spectral_radius": dl.spectral_radius if dl is not None else np.nan,
             "discrete_poles": dl.poles_text() if dl is not None else "",
+            **margins.margin_columns(loop_margins[j]),
         })
     return pd.DataFrame(rows)
 
@@ -632,11 +634,6 @@ def _identical_notes(prep: Prepared, batch: engine.BatchResult) -> list[str]:
                 why = "their differences did not change the run"
             notes.append(f"{a.name} and {b.name} have identical trajectories: {why}")
     return notes
-
-
-def noise_updates(n_steps: int, update_steps: int) -> int:
-    """Number of noise samples a run draws: one per control update (per step if continuous)."""
-    return n_steps + 1 if update_steps == 0 else n_steps // update_steps + 1
 
 
 def nominal_noise(prep: Prepared) -> np.ndarray | None:

@@ -1,2 +1,121 @@
-"""Plant models other than the paper's one-body roll equation (numerics only: no pydantic,
-yaml or matplotlib, so that the engine's workers can import them cheaply)."""
+"""Plants: the equations of the true vehicle that the controllers balance.
+
+The scenario's ``plant.type`` chooses the plant (the simulated truth); ``model``
+(``corrected`` or ``paper-as-printed``) stays the controllers' model and the sign of the
+speed term of the one-body equation, carried per run in the parameter column ``sign``.
+The package holds numerics only (no yaml or matplotlib, so that the engine's workers can
+import it cheaply), besides :mod:`~escooter_cli.plants.params`, the scenario's plant
+models. The multibody modules (:mod:`~escooter_cli.plants.whipple`, its generated
+equations, :mod:`~escooter_cli.plants.stability`) are not registered as engine plants yet:
+simulate and sweep refuse ``plant.type`` other than ``paper``.
+
+The engine integrates every plant with the same kernel; it reaches a plant only through
+the functions below. A plant is a module of plain functions plus one entry in
+:data:`PLANTS` (``PLANTS.add(name, description, module=..., **options)``), named like the
+scenario's ``plant.type``; nothing else changes when one is added.
+
+The module declares
+
+``PARAMETERS``
+    the parameter columns it reads beyond the engine's (they join
+    :data:`escooter_cli.engine.PARAMS`; ``column`` below also gives the engine's own, such
+    as ``alpha``, the planner's steering factor);
+``CONSTANTS``
+    a :class:`~escooter_cli.layout.Layout` of its per-run constant table ``P``;
+``COEFFICIENTS``
+    the names of what it evaluates once per stage time from the inputs (so stages sharing
+    a time share them);
+``STATES``
+    the names of its states beyond the roll angle theta and rate theta_dot (may be empty);
+
+and defines, on numpy arrays (``column(name)`` gives a parameter column of every run),
+
+``constants(column, **options) -> dict``
+    the rows of ``P`` by name (``options`` are the registry entry's);
+``linear_terms(column) -> (M, G)``
+    the linearised upright loop M theta'' = tau + G theta + ... [kg m^2], [N m], for the
+    bounds and the automatic settle time;
+
+and, compiled by the engine (run ``i``, its constants in column ``i`` of ``P``):
+
+``initial_states(P, i) -> tuple``
+    the further states at t = 0 (``len(STATES)`` floats);
+``coefficients(P, i, u) -> tuple``
+    ``len(COEFFICIENTS)`` floats at the inputs u = (v [m/s], v_dot [m/s^2], x, y) of a stage
+    time (see :class:`escooter_cli.engine.InputGrid`);
+``acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau) -> (theta_ddot, C, z_dot)``
+    theta'' [rad/s^2] under the actuator's roll torque tau [N m] on the frame, with the
+    coefficients c of the stage time and the further states z; C [N m] is the torque the
+    bounds call the centrifugal disturbance (C~ = C - C^ is tracked along the run);
+    z_dot the rates of z;
+``disturbance_coefficients(P, i, c) -> (c1, c2)``
+    C = c1 + c2 sin(theta) at every roll angle at the stage time, the form the a priori
+    bounds need [N m] (a plant whose C has no such form returns nan, nan: no a priori
+    bound);
+``external_torque(P, i, c, sin_theta, cos_theta) -> D``
+    the roll torque on the frame besides the actuator's [N m] (a momentum wheel at its
+    speed limit may only slow down, which depends on it).
+
+What a multibody plant needs beyond this (not built yet; nothing here stands in its way):
+its roll equation contains the steer acceleration, so the input grid carries one more
+series (the planner's steering series differentiated once more, beside x and y) and
+``coefficients`` receives it in ``u``; the steer torque the servo must supply is one
+more value returned by ``acceleration``, recorded and summarised like C.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import model
+from ..registry import Entry, Registry
+from . import one_body
+
+PLANTS = Registry("plant")
+PLANTS.add("paper", "the paper's one-body roll equation M theta'' = tau + C cos theta + G sin theta; the "
+           "scenario's model (corrected or paper-as-printed) sets the sign of the speed term", module=one_body)
+
+#: The compiled plant interface (the engine compiles these functions of each plant module).
+COMPILED = ("initial_states", "coefficients", "acceleration", "disturbance_coefficients", "external_torque")
+
+
+def engine_plant(plant_type: str) -> str:
+    """The registry entry the engine integrates for the scenario's ``plant.type``.
+
+    A type the engine does not run yet (karnopp, whipple) is given the paper's plant, so
+    that the derived quantities and the step check of a scenario can still be computed
+    (``escooter validate``); simulate and sweep refuse such a scenario before any run.
+    """
+    return plant_type if plant_type in PLANTS else "paper"
+
+
+def code(name: str) -> float:
+    """The value of the parameter column ``plant`` for the plant ``name``."""
+    return float(PLANTS.names().index(PLANTS[name].name))
+
+
+def from_code(value: float) -> Entry:
+    """The registry entry of a ``plant`` column value."""
+    names = PLANTS.names()
+    k = int(value)
+    if k != value or not 0 <= k < len(names):
+        raise ValueError(f"plant code {value!r} is not one of 0..{len(names) - 1}")
+    return PLANTS[names[k]]
+
+
+def parameter_names() -> tuple[str, ...]:
+    """Every registered plant's parameter columns, each once, in registration order."""
+    out: list[str] = []
+    for entry in PLANTS:
+        out += [p for p in entry.module.PARAMETERS if p not in out]
+    return tuple(out)
+
+
+def options(entry: Entry) -> dict:
+    """The entry's options for its module's ``constants`` (all but ``module``)."""
+    return {k: v for k, v in entry.impl.items() if k != "module"}
+
+
+def constant_table(entry: Entry, column) -> np.ndarray:
+    """The plant's (len(CONSTANTS), n) per-run constant table."""
+    return entry.module.CONSTANTS.stack(entry.module.constants(column, **options(entry)))

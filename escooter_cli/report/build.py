@@ -22,8 +22,10 @@ from .md_render import render_md
 from .montecarlo import _glance_mc, montecarlo_section
 from .provenance import provenance_table
 from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
+from .recover import recover_glance, recover_section
 from .stability import stability_glance, stability_scenario, stability_section
 from .sweep import _glance_sweep, _sweep_axis, sweep_section
+from .tune import _glance_tune, tune_section
 from .writing import _check_out, _check_out_of_studies, _commit
 
 
@@ -86,9 +88,22 @@ KINDS: dict[str, StudyKind] = {
         "sweep", _sweep_heading, trust.sweep_headline, _glance_sweep,
         _scenario(lambda st: [P("The sweep changes the swept values of this scenario; all else is as listed.")]),
         sweep_section),
+    "tune": StudyKind(
+        "tuning under a chance constraint", lambda st: "tuning under a chance constraint", lambda st: [], _glance_tune,
+        _scenario(lambda st: uncertainty_blocks(st.scenario, st.manifest), lambda st: [
+            P("The tuning changes the gains of the tuned controllers and fixes the analysis window for every "
+              "design (below); its design sample draws the distributions above as stated, its verification "
+              "sample draws them again with another seed and independent random sampling; all else is as "
+              "listed.")]),
+        tune_section),
     "stability": StudyKind(
         "free-steer stability", lambda st: "free-steer stability", lambda st: [], stability_glance,
         lambda st: stability_scenario(st.scenario), stability_section),
+    "recover": StudyKind(
+        "recoverable lean", lambda st: "recoverable lean", lambda st: [], recover_glance,
+        _scenario(lambda st: [P("As run: straight running (no steering), each run from its own initial state; all "
+                                "else is as listed.")]),
+        recover_section),
 }
 
 

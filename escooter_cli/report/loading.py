@@ -28,6 +28,7 @@ from .. import __version__, readers
 from ..errors import OutputError, ScenarioError
 from .. import outputs
 from ..outputs import FORMAT_VERSION, MANIFEST, RESOLVED, TOOL
+from ..units import DEG
 
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -47,7 +48,7 @@ class Image:
 class Study:
     path: Path
     manifest: dict
-    kind: str  # deterministic | montecarlo | sweep | stability
+    kind: str  # deterministic | montecarlo | sweep | tune | stability | recover
     tables: dict[str, pd.DataFrame] = field(default_factory=dict)
     scenario: dict | None = None
     texts: dict[str, str] = field(default_factory=dict)
@@ -73,11 +74,19 @@ REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
     "sweep.csv": ("point", "controller", "upright_stable", "theta_max_q95_rad", "tau_peak_q95_Nm", "fall_rate"),
     "recommended.csv": ("controller", "found"),
     "sizing.csv": ("controller", "found"),
+    "tune.csv": ("controller", "design", "phase", "kp_Nm_rad", "kd_Nms_rad", "step_check", "feasible",
+                 "objective_Nm", "theta_max_quantile_rad", "on_path", "path_step", "chosen"),
+    "certificate.csv": ("controller", "found", "certified", "kp_Nm_rad", "kd_Nms_rad", "verify_runs", "violations",
+                        "allowed_violations", "upper_bound", "power", "verdict"),
     "rare_events.csv": ("controller", "event", "threshold", "probability", "cov", "ci_low", "ci_high", "resolved",
                         "probability_below", "runs", "levels"),
     "rare_levels.csv": ("controller", "event", "level", "threshold", "probability"),
     "eigenvalues.csv": ("speed_m_s", "mode", "real_1_s", "imag_rad_s", "stable"),
     "stability_summary.csv": ("quantity", "value"),
+    "recover.csv": ("controller", "direction_deg", "radius_ok_deg", "radius_fail_deg", "theta0_ok_deg",
+                    "theta_dot0_ok_deg_s", "censored"),
+    "recover_summary.csv": ("controller", "upright_stable", "lean_ok_pos_deg", "lean_fail_pos_deg", "lean_ok_neg_deg",
+                            "lean_fail_neg_deg", "rate_ok_pos_deg_s", "rate_ok_neg_deg_s", "resolution_deg"),
 }
 
 
@@ -88,16 +97,23 @@ NUMERIC_COLUMNS: dict[str, tuple[str, ...]] = {
     "sensitivity.csv": ("spearman",),
     "runs.csv": ("run", "theta_max_rad"),
     "sweep.csv": ("point", "theta_max_q95_rad", "tau_peak_q95_Nm", "fall_rate"),
+    "tune.csv": ("design", "kp_Nm_rad", "kd_Nms_rad", "objective_Nm", "theta_max_quantile_rad", "path_step"),
+    "certificate.csv": ("kp_Nm_rad", "kd_Nms_rad", "verify_runs", "violations", "allowed_violations",
+                        "upper_bound", "power"),
     "rare_events.csv": ("threshold", "probability", "cov", "ci_low", "ci_high", "probability_below", "runs",
                         "levels"),
     "rare_levels.csv": ("level", "threshold", "probability"),
     "eigenvalues.csv": ("speed_m_s", "real_1_s", "imag_rad_s"),
     "stability_summary.csv": ("value",),
+    "recover.csv": ("direction_deg", "radius_ok_deg", "radius_fail_deg", "theta0_ok_deg", "theta_dot0_ok_deg_s"),
+    "recover_summary.csv": ("lean_ok_pos_deg", "lean_fail_pos_deg", "lean_ok_neg_deg", "lean_fail_neg_deg",
+                            "rate_ok_pos_deg_s", "rate_ok_neg_deg_s", "resolution_deg"),
 }
 
 
-NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.csv", "rare_events.csv",
-            "rare_levels.csv", "eigenvalues.csv", "stability_summary.csv"}
+NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.csv", "tune.csv", "certificate.csv",
+            "rare_events.csv", "rare_levels.csv", "eigenvalues.csv", "stability_summary.csv", "recover.csv",
+            "recover_summary.csv"}
 
 
 SKIP_TABLES = {"timeseries.csv"}  # large; its content is in the figures
@@ -111,7 +127,9 @@ TABLES = {
     "deterministic": _SIMULATION,
     "montecarlo": _SIMULATION + outputs.TABLES["montecarlo"],
     "sweep": outputs.TABLES["sweep"],
+    "tune": outputs.TABLES["tune"],
     "stability": outputs.TABLES["stability"],
+    "recover": outputs.TABLES["recover"],
 }
 
 
@@ -175,7 +193,7 @@ def _check_manifest_fields(p: Path, m: dict) -> None:
         if twice:
             raise _fail(p, f"controllers names {twice[0]!r} twice")
     for key, least in (("runs", 1), ("reservoir_runs", 0), ("workers", 1), ("sobol_base_runs", 1),
-                       ("rare_event_runs", 0)):
+                       ("rare_event_runs", 0), ("directions", 4), ("rounds", 1)):
         v = m.get(key)
         if v is not None and (not _is_int(v) or v < least):
             raise _fail(p, f"{key} is {_short(v)}, not a whole number of at least {least}")
@@ -187,10 +205,23 @@ def _check_manifest_fields(p: Path, m: dict) -> None:
         v = m.get(key)
         if v is not None and not isinstance(v, str):
             raise _fail(p, f"{key} is {_short(v)}, not a text")
-    for key in ("wall_time_s", "simulation_wall_time_s", "weave_speed_m_s", "capsize_speed_m_s"):
+    for key in ("wall_time_s", "simulation_wall_time_s", "weave_speed_m_s", "capsize_speed_m_s", "resolution_deg",
+                "tolerance_deg"):
         v = m.get(key)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
             raise _fail(p, f"{key} is {_short(v)}, not a number")
+    for key in ("roll_limit_deg", "epsilon", "confidence", "settle_time_s", "tolerance"):
+        v = m.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v)):
+            raise _fail(p, f"{key} is {_short(v)}, not a number")
+    for key in ("verify_runs", "verify_seed"):
+        v = m.get(key)
+        if v is not None and (not _is_int(v) or v < (1 if key == "verify_runs" else 0)):
+            raise _fail(p, f"{key} is {_short(v)}, not a whole number")
+    designs = m.get("designs")
+    if designs is not None and (not isinstance(designs, dict) or not all(_is_int(v) and v >= 1
+                                                                         for v in designs.values())):
+        raise _fail(p, f"designs is {_short(designs)}, not a count of designs per controller")
     speeds = m.get("speeds")
     if speeds is not None and (not isinstance(speeds, list) or not speeds or not all(
             isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in speeds)):
@@ -223,10 +254,14 @@ def _study_kind(d: Path, m: dict) -> str:
         return "deterministic"
     if kind == "sweep":
         return "sweep"
+    if kind == "tune":
+        return "tune"
     if kind == "stability":
         return "stability"
+    if kind == "recover":
+        return "recover"
     raise _fail(d / MANIFEST, f"kind {kind!r}, mode {mode!r}: not a study this escooter can report "
-                              f"(simulate, deterministic or Monte Carlo, sweep and stability)")
+                              f"(simulate, deterministic or Monte Carlo, sweep, tune, stability and recover)")
 
 
 def _check_csv_shape(p: Path, text: str) -> None:
@@ -409,12 +444,41 @@ def load_study(d: Path) -> Study:
             st.texts[note] = (d / note).read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as exc:
             raise _fail(d / note, f"unreadable ({exc})") from None
+    if kind == "tune":
+        st.texts[CHOSEN] = _read_chosen(d)
     names = listed if listed is not None else sorted(x.name for x in d.iterdir() if x.is_file())
     for name in names:
         if name.lower().endswith(".png"):
             st.images[name] = Image(d / name, *decode_png(d / name))
     _check_rows(st)
     return st
+
+
+CHOSEN = outputs.CHOSEN
+
+
+def _read_chosen(d: Path) -> str:
+    """The chosen scenario of a tuning, as text, checked to be a valid scenario."""
+    from ..scenario import scenario_from_dict
+
+    p = d / CHOSEN
+    if not p.is_file():
+        raise _fail(p, "missing (every tuning output has it); the directory is incomplete")
+    try:
+        text = p.read_text(encoding="utf-8")
+        data = yaml.safe_load(text)
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise _fail(p, f"unreadable ({first})") from None
+    except RecursionError:
+        raise _fail(p, "unreadable (nested too deeply)") from None
+    if not isinstance(data, dict):
+        raise _fail(p, "not a scenario (expected a mapping)")
+    try:
+        scenario_from_dict(data, base_dir=d)
+    except ScenarioError as exc:
+        raise _fail(p, f"not a valid scenario ({exc.lines()[0]})") from None
+    return text
 
 
 def _read_scenario(d: Path) -> dict:
@@ -542,6 +606,16 @@ def _check_rows(st: Study) -> None:
         _check_rare_events(st, names)
     if st.kind == "stability":
         _check_stability(st)
+    if st.kind == "recover":
+        names = m.get("controllers") or list(dict.fromkeys(st.tables["recover_summary.csv"]["controller"]))
+        _complete(st, "recover_summary.csv", names, (), [()], "controllers")
+        n_dir = m.get("directions")
+        if n_dir:
+            _complete(st, "recover.csv", names, ("direction_deg",),
+                      # as escooter_cli.recover writes them (to 9 decimals) and the CSV keeps them (10 digits)
+                      [(float(f"{round(i * (2.0 * math.pi / n_dir) / DEG, 9):.10g}"),)
+                       for i in range(n_dir)],
+                      f"{n_dir} rays 0 to {360.0 * (n_dir - 1) / n_dir:g} deg of the {n_dir} directions in {MANIFEST}")
     if st.kind == "sweep":
         names = m.get("controllers") or list(dict.fromkeys(st.tables["sweep.csv"]["controller"]))
         axes = m.get("axes")
@@ -552,6 +626,13 @@ def _check_rows(st: Study) -> None:
                       f"grid in {MANIFEST}")
         _complete(st, "recommended.csv", names, (), [()], "controllers")
         _complete(st, "sizing.csv", names, (), [()], "controllers")
+    if st.kind == "tune":
+        names = m.get("controllers") or list(dict.fromkeys(st.tables["certificate.csv"]["controller"]))
+        _complete(st, "certificate.csv", names, (), [()], "controllers")
+        designs = m.get("designs")
+        if isinstance(designs, dict):
+            per = {n: [(i,) for i in range(int(designs.get(n, 0)))] for n in names}
+            _complete(st, "tune.csv", names, ("design",), per, f"designs each controller evaluated ({MANIFEST})")
 
 
 def _need_columns(st: Study, name: str, columns: tuple[str, ...], why: str) -> None:
