@@ -54,7 +54,6 @@ try:
 except ImportError:  # deleted once the comparison is no longer wanted
     legacy = None
 
-DEG = np.pi / 180
 REPEATS = 3  # throughput measurements
 STUDIES = Path(str(resources.files("escooter_cli") / "studies"))
 

@@ -54,11 +54,12 @@ from . import engine
 from .engine import P, S
 from .errors import ScenarioError
 from .executor import SerialExecutor
-from .inputs import DEG
+from .units import DEG
 from .montecarlo import batch_plan, make_tasks
 from .chunks import run_chunk
 from .scenario import Scenario, scenario_from_dict, scenario_to_dict
-from .simulation import STATUS_FELL, STATUS_NOT_COMPUTED, build_params, check_rows, loop_info, prepare, run_status
+from .params import build_params
+from .simulation import STATUS_FELL, STATUS_NOT_COMPUTED, check_rows, loop_info, prepare, run_status
 
 #: largest resolution / most rays accepted
 MAX_DIRECTIONS = 720

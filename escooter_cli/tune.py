@@ -82,7 +82,7 @@ from .chunks import run_chunk
 from .engine import P, S
 from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
-from .inputs import DEG
+from .units import DEG
 from .montecarlo import batch_plan, make_tasks
 from .scenario import Scenario, key_field, scenario_from_dict, scenario_to_dict
 from .simulation import STATUS_NOT_COMPUTED, loop_info, model_checks, prepare, run_status, tau_rms
@@ -423,7 +423,7 @@ class Evaluator:
         self.executor = executor or SerialExecutor()
         self.chunk_size = chunk_size
         self.progress = progress
-        self.roll_limit_rad = float(np.deg2rad(req.roll_limit_deg))
+        self.roll_limit_rad = float(req.roll_limit_deg * DEG)
         self.runs_done = 0
 
     def evaluate(self, designs: list[tuple[int, float, float]]) -> list[dict]:

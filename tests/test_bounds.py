@@ -53,7 +53,10 @@ def l1_by_quadrature(M, D, K, which):
     return val
 
 
-@pytest.mark.parametrize("zeta", [0.05, 0.1, 0.268, 0.5, 0.9, 0.999, 1.0, 1.001, 1.5, 3.0, 5.0])
+# the lightly damped and the nearly critical cases take seconds of quadrature: in the slow tier
+@pytest.mark.parametrize("zeta", [pytest.param(0.05, marks=pytest.mark.slow), pytest.param(0.1, marks=pytest.mark.slow),
+                                  0.268, 0.5, 0.9, 0.999, 1.0, pytest.param(1.001, marks=pytest.mark.slow), 1.5, 3.0,
+                                  5.0])
 def test_l1_norms_against_quadrature(zeta):
     M, K = M_PAPER, 300.0
     D = 2 * zeta * np.sqrt(K * M)
@@ -205,7 +208,9 @@ def test_u_equals_sqrt_c2_g2_along_the_run_for_pd(paper_result):
     assert pd_["U_Nm"].to_numpy() == pytest.approx(np.hypot(pd_["C_Nm"], G).to_numpy(), rel=1e-12)
     assert pd_["U_tilde_Nm"].to_numpy() == pytest.approx(pd_["U_Nm"].to_numpy(), rel=1e-12)
     sup = paper_result.bounds.query("controller == 'PD' and supremum == 'a_posteriori'")["disturbance_sup_Nm"]
-    assert sup.iloc[0] == pytest.approx(pd_["U_Nm"].max(), rel=1e-3)
+    # the supremum is over every step, the series is sampled at the output interval: at least its
+    # maximum, and U varies slowly enough between samples to exceed it by less than 1e-5
+    assert pd_["U_Nm"].max() <= sup.iloc[0] <= pd_["U_Nm"].max() * (1 + 1e-5)
 
 
 def test_stress_study_breaks_the_papers_bounds_not_the_worst_case_ones():

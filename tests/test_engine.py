@@ -63,6 +63,7 @@ def test_paper_scenario_agrees_with_solve_ivp(paper_dict):
         assert np.max(np.abs(r.batch.records[j, :, 1] - ref.y[1])) < 1e-5
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model_variant", ["corrected", "paper-as-printed"])
 def test_perfect_fl_pd_follows_the_linear_free_response(paper_dict, model_variant):
     """The corollary: with exact estimates FL-PD cancels C and G; theta decays as the linear loop."""
@@ -122,7 +123,7 @@ def test_nonfinite_state_is_reported_as_a_fall(paper_dict):
     res = engine.run_batch(grid, prep.params[:1])
     s = res.summary[0]
     assert s[engine.S["nonfinite"]] == 1 and s[engine.S["fallen"]] == 1
-    assert s[engine.S["fall_time"]] == pytest.approx(5.0, abs=1e-3)
+    assert s[engine.S["fall_time"]] == pytest.approx(5.0, abs=1e-12)  # the first step with a nan speed
 
 
 def test_summary_maxima_match_the_recorded_series(paper_dict):

@@ -8,7 +8,6 @@ import copy
 import os
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -51,6 +50,7 @@ def scen(tmp_path) -> Path:
 # ============================================================================ sweeps
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kp, kd", [("100:400:4", "80"), ("300", "80"), ("300", "log:10:200:5")])
 def test_a_gain_line_is_an_ordinary_sweep_drawn_as_lines(cli, scen, tmp_path, kp, kd):
     out = tmp_path / "g"
@@ -60,6 +60,7 @@ def test_a_gain_line_is_an_ordinary_sweep_drawn_as_lines(cli, scen, tmp_path, kp
         assert (out / name).stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_a_one_value_parameter_sweep_is_drawn(cli, scen, tmp_path):
     out = tmp_path / "p"
     res = cli("sweep", "param", scen, "--key", "scooter.mass", "--values", "14", "--controller", "PD", "--workers",
@@ -276,7 +277,7 @@ def _bomb(levels: int, width: int = 9) -> str:
     return "\n".join(lines) + "\n"
 
 
-def test_an_alias_bomb_is_refused_at_once(tmp_path, cli):
+def test_an_alias_bomb_is_refused_at_once(tmp_path, cli, monkeypatch):
     bomb = _bomb(9)
     assert len(bomb.encode()) < 400
     d = short()
@@ -284,9 +285,15 @@ def test_an_alias_bomb_is_refused_at_once(tmp_path, cli):
     p = tmp_path / "bomb.yaml"
     # the bomb where a list is expected: controllers
     p.write_text(text + yaml.safe_dump({k: v for k, v in d.items() if k != "controllers"}) + "controllers: *i\n")
-    t0 = time.process_time()
+    # refused by the reader, before the expanded document (9^9 strings) reaches validation, where
+    # the old reader spent 45 s of CPU: validation is never called
+    import escooter_cli.scenario as scenario
+
+    def never(*args, **kwargs):
+        raise AssertionError("the alias bomb reached validation")
+
+    monkeypatch.setattr(scenario, "scenario_from_dict", never)
     one_error_line(cli("validate", p), str(p), "aliases expand to more than 10,000 nodes")
-    assert time.process_time() - t0 < 10  # the old reader took 45 s of CPU; this is a hang guard, not a benchmark
 
 
 def test_ordinary_anchors_and_merge_keys_still_load(tmp_path):
@@ -348,6 +355,7 @@ def study_out(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, text, words", [
     ("manifest.json", "[" * 5000 + "]" * 5000, ("manifest.json", "nested more than 32 levels")),
     ("manifest.json", '{"tool": "escooter", "x": ' + "[" * 3000 + "]" * 3000 + "}", ("nested more than 32",)),
@@ -454,6 +462,7 @@ def _run_cli(*args, timeout=120):
                           text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
 def test_a_table_file_that_is_a_fifo_or_a_device_is_refused(tmp_path):
     fifo = tmp_path / "speed.csv"
@@ -468,6 +477,7 @@ def test_a_table_file_that_is_a_fifo_or_a_device_is_refused(tmp_path):
         assert len(proc.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="no FIFOs here")
 def test_a_scenario_that_is_a_fifo_or_a_device_is_refused(tmp_path):
     fifo = tmp_path / "s.yaml"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -139,6 +140,7 @@ main()
 """
 
 
+@pytest.mark.slow
 def test_an_interrupt_dropped_on_its_way_still_stops_the_command(tmp_path):
     script = tmp_path / "swallow.py"
     script.write_text(SWALLOWING)
@@ -166,6 +168,7 @@ def test_an_interrupt_while_the_tables_are_written_leaves_nothing(cli, tmp_path,
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_an_interrupt_during_the_renames_is_held_until_the_output_is_whole(cli, tmp_path, monkeypatch):
     out = tmp_path / "o"
     assert cli("simulate", STUDY, "--out", out).exit_code == 0
@@ -258,7 +261,9 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads process states from /proc")
+@pytest.mark.slow
+@pytest.mark.skipif(not os.path.isdir("/proc") or not hasattr(os, "pidfd_open"),
+                    reason="reads process states from /proc and waits on pidfds")
 def test_workers_exit_when_the_main_process_is_killed(tmp_path):
     script = tmp_path / "killed.py"
     script.write_text(KILLED_MAIN)
@@ -266,10 +271,29 @@ def test_workers_exit_when_the_main_process_is_killed(tmp_path):
     assert res.returncode == -signal.SIGKILL, res.stderr
     workers = [int(p) for p in res.stdout.split()]
     assert workers and os.getpid() not in workers
-    deadline = time.monotonic() + 20.0
-    while time.monotonic() < deadline and any(_alive(p) for p in workers):
-        time.sleep(0.2)
+    _wait_for_exit(workers)
     assert not [p for p in workers if _alive(p)], "worker processes outlived the killed main process"
+
+
+def _wait_for_exit(pids: list[int], timeout: float = 600.0) -> None:
+    """Return when every process of ``pids`` has exited: the kernel makes a process's pidfd
+    readable then (no polling). ``timeout`` only bounds a broken run; nothing depends on how
+    fast the workers go."""
+    fds = []
+    for pid in pids:
+        try:
+            fds.append(os.pidfd_open(pid))
+        except ProcessLookupError:  # gone already
+            pass
+    try:
+        deadline = time.monotonic() + timeout
+        pending = list(fds)
+        while pending and time.monotonic() < deadline:
+            ready, _, _ = select.select(pending, [], [], deadline - time.monotonic())
+            pending = [fd for fd in pending if fd not in ready]
+    finally:
+        for fd in fds:
+            os.close(fd)
 
 
 def _sigint_blocked_or_ignored(pid: int) -> bool:
@@ -279,6 +303,7 @@ def _sigint_blocked_or_ignored(pid: int) -> bool:
     return bool((blocked | ignored) >> (signal.SIGINT - 1) & 1)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads signal masks from /proc")
 def test_the_fork_server_and_the_workers_leave_ctrl_c_to_the_main_process():
     """A Ctrl-C reaches the whole process group: the fork server (while it imports the

@@ -26,7 +26,9 @@ import yaml
 
 from .. import __version__, readers
 from ..errors import OutputError, ScenarioError
-from ..outputs import FORMAT_VERSION, MANIFEST, TOOL
+from .. import outputs
+from ..outputs import FORMAT_VERSION, MANIFEST, RESOLVED, TOOL
+from ..units import DEG
 
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -114,25 +116,27 @@ NONEMPTY = {"summary.csv", "bounds.csv", "mc_summary.csv", "runs.csv", "sweep.cs
             "recover_summary.csv"}
 
 
-TABLES = {
-    "deterministic": ("summary.csv", "bounds.csv", "warnings.csv"),
-    "montecarlo": ("summary.csv", "bounds.csv", "warnings.csv", "mc_summary.csv", "sensitivity.csv", "runs.csv"),
-    "sweep": ("sweep.csv", "recommended.csv"),
-    "tune": ("tune.csv", "certificate.csv"),
-    "stability": ("eigenvalues.csv", "stability_summary.csv"),
-    "recover": ("recover.csv", "recover_summary.csv"),
-}
-
-
-NOTES = {"montecarlo": "mc_notes.txt", "sweep": "sweep_notes.txt", "tune": "tune_notes.txt",
-         "recover": "recover_notes.txt"}
-
-
 SKIP_TABLES = {"timeseries.csv"}  # large; its content is in the figures
 
 
-KNOWN_TABLES = ({n for names in TABLES.values() for n in names} | {"sizing.csv", "rare_events.csv", "rare_levels.csv"}
-                | SKIP_TABLES)
+_SIMULATION = tuple(n for n in outputs.TABLES["simulation"] if n not in SKIP_TABLES)
+
+#: the tables every study of a kind has (the names its writer in :mod:`escooter_cli.outputs`
+#: gives them); optional ones (sizing, rare events) are read when the manifest lists them
+TABLES = {
+    "deterministic": _SIMULATION,
+    "montecarlo": _SIMULATION + outputs.TABLES["montecarlo"],
+    "sweep": outputs.TABLES["sweep"],
+    "tune": outputs.TABLES["tune"],
+    "stability": outputs.TABLES["stability"],
+    "recover": outputs.TABLES["recover"],
+}
+
+
+NOTES = outputs.NOTES
+
+
+KNOWN_TABLES = {n for names in outputs.TABLES.values() for n in names}
 
 
 def _fail(where: Path | str, why: str) -> OutputError:
@@ -450,8 +454,7 @@ def load_study(d: Path) -> Study:
     return st
 
 
-RESOLVED = "scenario.resolved.yaml"
-CHOSEN = "chosen.yaml"
+CHOSEN = outputs.CHOSEN
 
 
 def _read_chosen(d: Path) -> str:
@@ -610,7 +613,7 @@ def _check_rows(st: Study) -> None:
         if n_dir:
             _complete(st, "recover.csv", names, ("direction_deg",),
                       # as escooter_cli.recover writes them (to 9 decimals) and the CSV keeps them (10 digits)
-                      [(float(f"{round(i * (2.0 * math.pi / n_dir) / (math.pi / 180.0), 9):.10g}"),)
+                      [(float(f"{round(i * (2.0 * math.pi / n_dir) / DEG, 9):.10g}"),)
                        for i in range(n_dir)],
                       f"{n_dir} rays 0 to {360.0 * (n_dir - 1) / n_dir:g} deg of the {n_dir} directions in {MANIFEST}")
     if st.kind == "sweep":
