@@ -115,7 +115,8 @@ def _noise_updates(scenario: Scenario) -> list[int]:
 
 
 def estimate(scenario: Scenario, runs: int | None = None, points: int = 1, controllers: int | None = None,
-             workers: int = 1, chunk_size: int | None = None, sweep: bool = False) -> Estimate:
+             workers: int = 1, chunk_size: int | None = None, sweep: bool = False,
+             streamed: bool = False) -> Estimate:
     """The memory a study of ``scenario`` needs.
 
     Parameters
@@ -164,11 +165,11 @@ def estimate(scenario: Scenario, runs: int | None = None, points: int = 1, contr
 
 
 def check(scenario: Scenario, where: str, runs: int | None = None, points: int = 1, controllers: int | None = None,
-          workers: int = 1, chunk_size: int | None = None, sweep: bool = False) -> Estimate:
+          workers: int = 1, chunk_size: int | None = None, sweep: bool = False, streamed: bool = False) -> Estimate:
     """Raise :class:`ScenarioError` (named ``where``: ``--runs``, ``uncertainty.runs``,
     ``duration``, ``--kp x --kd``) when the study's estimate does not fit in the memory
     available; return the estimate otherwise."""
-    est = estimate(scenario, runs, points, controllers, workers, chunk_size, sweep)
+    est = estimate(scenario, runs, points, controllers, workers, chunk_size, sweep, streamed)
     free = available_memory()
     if free is None or est.total <= HEADROOM * free:
         return est

@@ -206,6 +206,16 @@ class ImageFormat(str, Enum):
     pdf = "pdf"
 
 
+class SimulateFormat(str, Enum):
+    """Figure formats, and the per-run table's (csv or parquet) of a Monte Carlo study."""
+
+    png = "png"
+    svg = "svg"
+    pdf = "pdf"
+    csv = "csv"
+    parquet = "parquet"
+
+
 # Options shared by simulate and the sweeps: one declaration each, so their names and help agree.
 ScenarioArg = Annotated[Path, typer.Argument(help="Scenario YAML file.")]
 ForceOpt = Annotated[bool, typer.Option("--force", help="Replace an earlier escooter output in --out.")]
@@ -583,7 +593,9 @@ def simulate(
     scenario: ScenarioArg,
     out: Annotated[Optional[Path], typer.Option("--out", "-o", help="Output directory (default: out/<scenario name>).")] = None,
     force: ForceOpt = False,
-    fmt: Annotated[list[ImageFormat], typer.Option("--format", help="Figure formats (repeatable); png is always written.")] = [],  # noqa: B006
+    fmt: Annotated[list[SimulateFormat], typer.Option("--format", help=(
+        "Figure formats (repeatable); png is always written. Monte Carlo: csv or parquet for the per-run table "
+        "(default: runs.csv up to 100,000 rows, else the Parquet dataset runs/, streamed as the runs finish)."))] = [],  # noqa: B006
     runs: Annotated[Optional[int], typer.Option("--runs", help="Monte Carlo: number of runs (overrides uncertainty.runs).")] = None,
     seed: SeedOpt = None,
     workers: WorkersOpt = None,
@@ -605,8 +617,14 @@ def simulate(
         sc = load_scenario(scenario)
         refuse_plant(sc, "simulate")
         target = out if out is not None else Path("out") / scenario.stem
-        formats = ["png"] + [f.value for f in fmt if f.value != "png"]
+        tables = list(dict.fromkeys(f.value for f in fmt if f.value in ("csv", "parquet")))
+        formats = ["png"] + [f.value for f in fmt if f.value not in ("png", "csv", "parquet")]
+        if len(tables) > 1:
+            fail("--format: give csv or parquet for the per-run table, not both")
         if sc.uncertainty is None:
+            if tables:
+                fail(f"--format {tables[0]}: the per-run table is a Monte Carlo output; this scenario has no "
+                     f"uncertainty section")
             if runs is not None or seed is not None:
                 fail("--runs and --seed need an uncertainty section in the scenario (see `escooter schema`)")
             check_memory(sc, scenario, "duration")
@@ -630,22 +648,28 @@ def simulate(
         check_runs_option(sc, runs)
         sc = with_runs_and_seed(sc, runs, seed)  # checked before any worker starts
         total = design_runs(sc, runs)
+        from . import store
+
+        streamed = store.streams(tables[0] if tables else None, total * len(sc.controllers),
+                                 sc.uncertainty.sobol_indices is not None)
         check_memory(sc, scenario, "--runs" if runs is not None else "uncertainty.runs", workers=workers,
-                     chunk_size=chunk_size, scheduler=scheduler, runs=total)
+                     chunk_size=chunk_size, scheduler=scheduler, runs=total, streamed=streamed)
         announce_study(sc, total)
 
         with _open_output(target, force) as od:  # checked and locked before the runs
             executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
+            runs_dir = od.tmp / store.RUNS_DIR if streamed else None
             with numerical_warnings() as numeric:
                 mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
-                    sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress))
+                    sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress,
+                    store=runs_dir))
             mc.nominal.warnings = with_numerical_warnings(mc.nominal.warnings, numeric)
             mc.notes += numeric
             _note(f"writing {target}/")
             extra = {}
             with od.writing():
                 write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
-                od.write_csv("runs.csv", mc.runs)
+                runs_written = store.write_runs(od, mc.runs, tables[0] if tables else None)
                 od.write_csv("mc_summary.csv", mc.summary)
                 od.write_csv("sensitivity.csv", mc.sensitivity)
                 od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
@@ -660,6 +684,7 @@ def simulate(
             od.commit(outputs.base_manifest(
                 "simulate", scenario, started, mode="montecarlo", runs=mc.design.runs, seed=mc.design.seed,
                 plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
+                runs_format="csv" if runs_written == "runs.csv" else "parquet",
                 reservoir_runs=int(mc.reservoir.size), executor_events=list(getattr(executor, "events", [])),
                 controllers=[c.name for c in mc.scenario.controllers], **extra))
         print_summary(mc.nominal)
@@ -669,7 +694,7 @@ def simulate(
         rare_files = ", rare_events.csv, rare_levels.csv" if rare is not None else ""
         rare_runs = f" and {rare.runs} rare-event runs" if rare is not None else ""
         out_console.print(f"{mc.design.runs} runs{rare_runs} in {mc.wall_time_s + (rare.wall_time_s if rare else 0):.1f}"
-                          f" s on {mc.workers} worker(s); wrote {target}/ (runs.csv, mc_summary.csv, sensitivity.csv"
+                          f" s on {mc.workers} worker(s); wrote {target}/ ({runs_written}, mc_summary.csv, sensitivity.csv"
                           f"{rare_files}, timeseries.csv, figures, manifest.json)", markup=False)
 
     run_guarded(body, engine=True)

@@ -72,8 +72,11 @@ class MonteCarloResult:
 # ----------------------------------------------------------------------------- building
 
 
-def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndarray:
-    """(n_ctrl, runs, N_PARAMS) parameter rows of every sampled run; checks the sampled ranges."""
+def study_params(scenario: Scenario, design: Design, path_mode: bool, first_run: int = 0) -> np.ndarray:
+    """(n_ctrl, runs, N_PARAMS) parameter rows of every sampled run; checks the sampled ranges.
+
+    ``first_run``: the study's index of the design's first row, for messages (a design cut
+    into blocks, :func:`escooter_cli.store.design_rows`)."""
     unc = scenario.uncertainty
     out = []
     finals = {}
@@ -90,12 +93,12 @@ def study_params(scenario: Scenario, design: Design, path_mode: bool) -> np.ndar
         raise ScenarioError([(
             "analysis.settle_time",
             f"the automatic settle time reaches {params[j, i, P['settle_time']]:.4g} s in {int(long.sum())} sampled "
-            f"run(s) (first: run {i}, controller {scenario.controllers[j].name}), not shorter than the duration "
+            f"run(s) (first: run {i + first_run}, controller {scenario.controllers[j].name}), not shorter than the duration "
             f"{scenario.duration} s; set analysis.settle_time or lengthen the run",
         )])
     # what the model cannot compute, or RK4 cannot integrate at this step, is refused before any run
     check_rows([c.name for c in scenario.controllers], params, scenario.time_step, "sampled run",
-               lambda j, i: f"run {i}")
+               lambda j, i: f"run {i + first_run}")
     return params
 
 
@@ -145,7 +148,7 @@ def make_tasks(plan: Plan, params: np.ndarray, reservoir: np.ndarray, chunk_size
 
 
 def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None = None, executor=None,
-                   chunk_size: int | None = None, progress=None) -> MonteCarloResult:
+                   chunk_size: int | None = None, progress=None, store=None) -> MonteCarloResult:
     """Monte Carlo study of a scenario with an ``uncertainty`` section.
 
     Parameters
@@ -154,6 +157,10 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     executor : :mod:`escooter_cli.executor` executor (default: serial in this process)
     chunk_size : runs per chunk (default: from the run count, workers and noise memory)
     progress : callable(done_runs, total_runs), called as chunks complete
+    store : directory [path]: stream the per-run rows to a Parquet dataset there, chunk by
+        chunk, and compute the tables from it (:mod:`escooter_cli.store`); ``runs`` of the
+        result is then a :class:`escooter_cli.store.RunTable`. A Saltelli design keeps its
+        rows in memory (its indices need every row at once).
     """
     import time
 
@@ -167,6 +174,13 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     prep = nominal.prepared
     sc = prep.scenario
     design = study_design(sc)
+    if store is not None and design.saltelli is None:
+        from .store import run_streamed
+
+        mc = run_streamed(sc, design, nominal, executor or SerialExecutor(), chunk_size, progress, store)
+        mc.wall_time_s = time.perf_counter() - t0
+        mc.workers = getattr(executor, "workers", 1)
+        return mc
     params = study_params(sc, design, prep.planner.path_mode)
     every = int(round(unc.reservoir_interval / sc.time_step))
     reservoir = reservoir_runs(design.seed, design.runs, unc.reservoir)
@@ -211,8 +225,10 @@ def bound_columns(q: str, fam: str, sup: str) -> tuple[str, str, str]:
     return f"{stem}_bound_{unit}", f"{stem}_ratio", f"{stem}_violated"
 
 
-def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.ndarray) -> pd.DataFrame:
-    """One row per run and controller: sampled values, measured peaks, every bound, flags."""
+def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.ndarray,
+               first_run: int = 0) -> pd.DataFrame:
+    """One row per run and controller: sampled values, measured peaks, every bound, flags
+    (``first_run``: the run index of the design's first row, for a block of a study)."""
     frames = []
     for j, ctrl in enumerate(sc.controllers):
         s = summary[:, j]
@@ -222,7 +238,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         step_ok = stepcheck.check_step(p, sc.time_step).trusted
         trusted = (status != STATUS_NOT_COMPUTED) & step_ok
         rms = tau_rms(s)
-        cols = {"run": np.arange(design.runs), "controller": ctrl.name, "replicate": design.replicate}
+        cols = {"run": np.arange(design.runs) + first_run, "controller": ctrl.name, "replicate": design.replicate}
         finals = final_values(sc, p)
         for d in design.dims:
             if d.controller is None or d.applies_to(ctrl.name):
@@ -360,6 +376,22 @@ def _assemble(sc, design, params, summary, results, reservoir, nominal, every) -
                                                r.records[j, s_idx, :n], every).assign(run=int(run)))
     ts = pd.concat(frames, ignore_index=True)
     ts = ts[["run"] + [c for c in ts.columns if c != "run"]]
+    failed = runs[runs["status"] == STATUS_NOT_COMPUTED]
+    per_failed = dict(failed.groupby("controller", sort=False).size().items())
+    acc = [accuracy_note(ctrl.name, stepcheck.check_step(params[j], sc.time_step), params[j], "sampled run",
+                         lambda i: f"run {i}") for j, ctrl in enumerate(sc.controllers)]
+    limits = [{"torque": float(summary[:, j, S["torque_limit_time"]].max()),
+               "wheel": float(summary[:, j, S["wheel_limit_time"]].max())} for j in range(len(sc.controllers))]
+    notes = study_notes(sc, design, nominal, per_failed, len(runs), acc, noisy_controllers(params), limits)
+    return MonteCarloResult(sc, nominal, runs, summ, sens, ts, design, reservoir, notes)
+
+
+def study_notes(sc, design, nominal, failed: dict, n_rows: int, accuracy: list, noisy: np.ndarray,
+                limits: list[dict]) -> list[str]:
+    """The statements of mc_notes.txt: the design, not-computed runs (``failed``: per
+    controller, of ``n_rows`` rows), step-check notes (``accuracy``, one per controller or
+    None), and the bounds' unmet assumptions (``limits``: per controller, the longest time
+    at the torque and wheel-speed limits [s])."""
     notes = [
         f"{design.runs} runs, plan {design.plan}"
         + (f" in {design.n_replicates} independent replicates" if design.plan != "random" else "")
@@ -367,22 +399,15 @@ def _assemble(sc, design, params, summary, results, reservoir, nominal, every) -
         + (f" ({', '.join(d.key for d in design.dims)})" if design.dims else ""),
         f"estimates: {sc.uncertainty.estimates}",
     ] + list(design.warnings) + list(nominal.notes)
-    failed = runs[runs["status"] == STATUS_NOT_COMPUTED]
-    if len(failed):
-        per = ", ".join(f"{c}: {k}" for c, k in failed.groupby("controller", sort=False).size().items())
-        notes.insert(0, f"NOT COMPUTED: {len(failed)} of {len(runs)} runs ({per}) produced non-finite states, "
+    n_failed = int(sum(failed.values()))
+    if n_failed:
+        per = ", ".join(f"{c}: {k}" for c, k in failed.items() if k)
+        notes.insert(0, f"NOT COMPUTED: {n_failed} of {n_rows} runs ({per}) produced non-finite states, "
                         f"numerical failures, not falls; they are excluded from P(fall), every other probability, "
                         f"quantile and the sensitivity ranking (status column of runs.csv)")
+    notes += [note for note in accuracy if note]
     for j, ctrl in enumerate(sc.controllers):
-        note = accuracy_note(ctrl.name, stepcheck.check_step(params[j], sc.time_step), params[j], "sampled run",
-                             lambda i: f"run {i}")
-        if note:
-            notes.append(note)
-    noisy = noisy_controllers(params)
-    for j, ctrl in enumerate(sc.controllers):
-        limits = {"torque": float(summary[:, j, S["torque_limit_time"]].max()),
-                  "wheel": float(summary[:, j, S["wheel_limit_time"]].max())}
-        unmet = assumption_problems(sc, ctrl, True, bool(noisy[j]), limits=limits)["l1"]
+        unmet = assumption_problems(sc, ctrl, True, bool(noisy[j]), limits=limits[j])["l1"]
         if unmet:
             notes.append(f"{ctrl.name}: bounds are not guarantees here ({'; '.join(unmet)})")
-    return MonteCarloResult(sc, nominal, runs, summ, sens, ts, design, reservoir, notes)
+    return notes

@@ -288,14 +288,21 @@ def mc_envelope_figure(mc):
     return fig
 
 
-def _computed_runs(runs: pd.DataFrame) -> pd.DataFrame:
-    """The runs that are results: those not computed (non-finite states) are left out."""
-    return runs[runs["status"] != "not computed"] if "status" in runs else runs
+def _thin(n: int, log: bool = False) -> np.ndarray:
+    """Indices of at most FIGURE_POINTS of n points to draw (all of them for a smaller study)."""
+    from .store import FIGURE_POINTS
+
+    if n <= FIGURE_POINTS:
+        return np.arange(n)
+    pts = np.geomspace(1, n, FIGURE_POINTS) if log else np.linspace(1, n, FIGURE_POINTS)
+    return np.unique(np.round(pts).astype(np.int64)) - 1
 
 
 def mc_ecdf_figure(mc):
     """ECDF of measured max |theta| per controller, with ECDFs of the per-run bounds."""
-    runs = _computed_runs(mc.runs)
+    from .store import figure_runs
+
+    runs = figure_runs(mc.runs, ["theta_max_rad", "theta_paper_post_bound_rad", "theta_tight_post_bound_rad"])
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
@@ -307,7 +314,8 @@ def mc_ecdf_figure(mc):
                                    ("theta_tight_post_bound_rad", ":", "tight bound")):
                 x = np.sort(g[col].dropna().to_numpy()) / DEG
                 if x.size:
-                    ax.step(x, np.arange(1, x.size + 1) / x.size, where="post", color=colors[n], ls=ls, lw=1.2,
+                    k = _thin(x.size)  # a large study's ECDF at evenly spaced ranks
+                    ax.step(x[k], (k + 1) / x.size, where="post", color=colors[n], ls=ls, lw=1.2,
                             label=f"{n} {label}")
         ax.set_xlabel(labels.label("theta_max", " after the settle time", plain=True))
         ax.set_ylabel("fraction of runs [-]")
@@ -320,10 +328,17 @@ def mc_ecdf_figure(mc):
 
 def mc_scatter_figure(mc):
     """Measured max |theta| against each bound family, per run; above y = x means violated."""
-    runs = mc.runs
+    from .store import FIGURE_POINTS, RunTable
+
+    fams = (("paper", "paper (Theorem 1)"), ("l1", "L1 worst case"), ("tight", "tight"))
+    if isinstance(mc.runs, RunTable):
+        runs = mc.runs.read(["theta_max_rad"] + [f"theta_{f}_post_{k}" for f, _ in fams
+                                                 for k in ("bound_rad", "violated")])
+    else:
+        runs = mc.runs
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
-    fams = (("paper", "paper (Theorem 1)"), ("l1", "L1 worst case"), ("tight", "tight"))
+    stride = max(1, -(-mc.design.runs // FIGURE_POINTS))  # every stride-th run of a large study is drawn
     with plt.rc_context(STYLE):
         fig, axes = plt.subplots(1, 3, figsize=(14, 4.6))
         for ax, (fam, title) in zip(axes, fams):
@@ -334,8 +349,9 @@ def mc_scatter_figure(mc):
             for n in names:
                 g = runs[(runs["controller"] == n) & runs[col].notna()]
                 x, y = g[col].to_numpy() / DEG, g["theta_max_rad"].to_numpy() / DEG
-                ax.scatter(x, y, s=6, alpha=0.5, color=colors[n], label=n, lw=0)
                 hi = max(hi, float(np.max(x, initial=0)), float(np.max(y, initial=0)))
+                x, y = x[::stride], y[::stride]
+                ax.scatter(x, y, s=6, alpha=0.5, color=colors[n], label=n, lw=0)
                 n_viol += int(g[vcol].fillna(False).astype(bool).sum())
             ax.plot([0, hi * 1.05], [0, hi * 1.05], "k-", lw=0.8, label="y = x")
             ax.set_xlim(0, hi * 1.05)
@@ -344,8 +360,9 @@ def mc_scatter_figure(mc):
             ax.set_ylabel("measured " + labels.label("theta_max", plain=True))
             ax.set_title(f"{title}: {n_viol} violation(s)")
         axes[0].legend(loc="upper left", fontsize=7)
-        fig.suptitle(f"Measured peak against bound, one point per run and controller ({mc.design.runs} runs)",
-                     fontsize=10)
+        shown = f"every {stride}th of {mc.design.runs} runs drawn, all counted" if stride > 1 else \
+            f"{mc.design.runs} runs"
+        fig.suptitle(f"Measured peak against bound, one point per run and controller ({shown})", fontsize=10)
         fig.tight_layout()
     return fig
 
@@ -354,7 +371,9 @@ def mc_convergence_figure(mc):
     """Running mean of max |theta| and running violation / fall probabilities with 95 % bands."""
     from .stats import Z95, wilson_interval
 
-    runs = _computed_runs(mc.runs)
+    from .store import figure_runs
+
+    runs = figure_runs(mc.runs, ["theta_max_rad", "theta_paper_post_violated", "fallen"])
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
@@ -366,16 +385,17 @@ def mc_convergence_figure(mc):
             mean = np.cumsum(x) / k
             var = np.maximum(np.cumsum(x * x) / k - mean**2, 0.0) * k / np.maximum(k - 1, 1)
             half = Z95 * np.sqrt(var / k)
-            a1.plot(k, mean, color=colors[n], lw=1.1, label=n)
-            a1.fill_between(k, mean - half, mean + half, color=colors[n], alpha=0.2, lw=0)
+            t = _thin(x.size, log=True)  # a large study's curves at log-spaced run counts
+            a1.plot(k[t], mean[t], color=colors[n], lw=1.1, label=n)
+            a1.fill_between(k[t], (mean - half)[t], (mean + half)[t], color=colors[n], alpha=0.2, lw=0)
             v = g["theta_paper_post_violated"].fillna(False).astype(float).to_numpy()
             p = np.cumsum(v) / k
             lo, hi = wilson_interval(np.cumsum(v), k)
-            a2.plot(k, p, color=colors[n], lw=1.1, label=f"{n}: paper bound on |theta| violated")
-            a2.fill_between(k, lo, hi, color=colors[n], alpha=0.15, lw=0)
+            a2.plot(k[t], p[t], color=colors[n], lw=1.1, label=f"{n}: paper bound on |theta| violated")
+            a2.fill_between(k[t], lo[t], hi[t], color=colors[n], alpha=0.15, lw=0)
             f = g["fallen"].astype(float).to_numpy()
             if f.any():
-                a2.plot(k, np.cumsum(f) / k, color=colors[n], ls="--", lw=1.0, label=f"{n}: fell")
+                a2.plot(k[t], (np.cumsum(f) / k)[t], color=colors[n], ls="--", lw=1.0, label=f"{n}: fell")
         for ax in (a1, a2):
             ax.set_xscale("log")
             ax.set_xlabel("number of runs [-]")

@@ -15,6 +15,7 @@ import csv
 import io
 import itertools
 import math
+import re
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -150,7 +151,9 @@ def _read_manifest(d: Path) -> dict:
     files = data.get("files")
     if files is not None and (not isinstance(files, list) or not all(isinstance(f, str) for f in files)):
         raise _fail(p, "files is not a list of file names")
-    outside = [f for f in files or [] if f in ("", ".", "..") or "/" in f or "\\" in f]
+    # the one subdirectory a study writes: the part files of its Parquet runs dataset
+    outside = [f for f in files or [] if (f in ("", ".", "..") or "/" in f or "\\" in f)
+               and not re.fullmatch(r"runs/part-\d{10}\.parquet", f)]
     if outside:
         raise _fail(p, f"files names {outside[0]!r}, not a file of this directory")
     _check_manifest_fields(p, data)
@@ -283,6 +286,46 @@ def _read_csv(d: Path, name: str) -> pd.DataFrame:
     return frame
 
 
+#: the columns of a Parquet runs dataset the report reads (with the sampled inputs)
+RUNS_COLUMNS = ("run", "controller", "replicate", "theta_max_rad", "tau_peak_Nm", "theta_dot_max_rad_s", "fallen",
+                "status", "step_check", "nonfinite_time_s", "sobol_matrix", "sobol_input", "base_sample")
+
+
+def _has_runs_dataset(d: Path) -> bool:
+    """The study wrote its per-run rows as the Parquet dataset runs/ (not runs.csv)."""
+    return not (d / "runs.csv").exists() and (d / "runs").is_dir()
+
+
+def _read_runs_dataset(d: Path) -> pd.DataFrame:
+    """The columns of the Parquet dataset runs/ that the report uses, in the order of runs.csv."""
+    p = d / "runs"
+    files = sorted(p.glob("part-*.parquet"))
+    if not files:
+        raise _fail(p, "holds no part files (part-*.parquet); the directory is incomplete")
+    try:
+        import pyarrow.dataset as ds
+
+        dataset = ds.dataset([str(f) for f in files], format="parquet")
+        names = dataset.schema.names
+        cols = [c for c in names if c in RUNS_COLUMNS or c.startswith(("scooter.", "initial.", "controllers.",
+                                                                       "inputs."))]
+        frame = dataset.to_table(columns=cols).to_pandas()
+    except ImportError:  # pragma: no cover - pyarrow is a dependency
+        raise _fail(p, "is a Parquet dataset; reading it needs pyarrow") from None
+    except Exception as exc:  # noqa: BLE001 - pyarrow's errors: a corrupt or foreign file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise _fail(p, f"corrupt Parquet dataset ({first})") from None
+    missing = [c for c in REQUIRED_COLUMNS["runs.csv"] if c not in frame.columns]
+    if missing:
+        raise _fail(p, f"corrupt or not written by escooter: missing column(s) {', '.join(missing)}")
+    if frame.empty:
+        raise _fail(p, "has no rows")
+    frame["controller"] = frame["controller"].astype(str)
+    order = {c: i for i, c in enumerate(dict.fromkeys(frame["controller"]))}
+    frame = frame.assign(_c=frame["controller"].map(order)).sort_values(["_c", "run"], kind="stable")
+    return frame.drop(columns="_c").reset_index(drop=True)
+
+
 # channels per PNG colour type, and the bit depths each allows (PNG specification, section 11.2.2)
 PNG_CHANNELS = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}
 
@@ -393,7 +436,7 @@ def load_study(d: Path) -> Study:
             raise _fail(d, f"{', '.join(missing[:3])}{more} listed in {MANIFEST} but missing; the directory is "
                            f"incomplete")
     for name in TABLES[kind]:
-        st.tables[name] = _read_csv(d, name)
+        st.tables[name] = _read_runs_dataset(d) if name == "runs.csv" and _has_runs_dataset(d) else _read_csv(d, name)
     for name in listed or []:
         # optional tables (sizing.csv) and ones added by newer engines: read when listed
         if name.lower().endswith(".csv") and name not in st.tables and name not in SKIP_TABLES:
