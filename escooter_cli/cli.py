@@ -669,11 +669,12 @@ def simulate(
             extra = {}
             with od.writing():
                 write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
-                runs_written = store.write_runs(od, mc.runs, tables[0] if tables else None)
                 od.write_csv("mc_summary.csv", mc.summary)
                 od.write_csv("sensitivity.csv", mc.sensitivity)
                 od.write_text("mc_notes.txt", "\n".join(mc.notes) + "\n")
                 plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+                # after the figures, which read the streamed dataset; a CSV written from it replaces it
+                runs_written = store.write_runs(od, mc.runs, tables[0] if tables else None)
                 if rare is not None:
                     od.write_csv("rare_events.csv", rare.table)
                     od.write_csv("rare_levels.csv", rare.levels)
@@ -684,7 +685,7 @@ def simulate(
             od.commit(outputs.base_manifest(
                 "simulate", scenario, started, mode="montecarlo", runs=mc.design.runs, seed=mc.design.seed,
                 plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
-                runs_format="csv" if runs_written == "runs.csv" else "parquet",
+                runs_format="csv" if runs_written == "runs.csv" else "parquet", engine_cpu_s=mc.engine_cpu_s,
                 reservoir_runs=int(mc.reservoir.size), executor_events=list(getattr(executor, "events", [])),
                 controllers=[c.name for c in mc.scenario.controllers], **extra))
         print_summary(mc.nominal)

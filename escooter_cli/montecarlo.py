@@ -64,6 +64,7 @@ class MonteCarloResult:
     notes: list[str] = field(default_factory=list)
     wall_time_s: float = 0.0
     workers: int = 1
+    engine_cpu_s: float | None = None   # CPU time of the engine in the chunks (streamed studies)
 
     def to_pandas(self) -> pd.DataFrame:
         return self.runs

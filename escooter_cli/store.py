@@ -345,6 +345,7 @@ class StreamResult:
     start: int
     n: int
     stats: BlockStats
+    engine_cpu_s: float
     reservoir: np.ndarray
     records: np.ndarray
     record_len: np.ndarray
@@ -361,8 +362,8 @@ def finish_chunk(st_task: StreamTask, res) -> StreamResult:
     frame = runs_frame(sc, design, task.params, res.summary, first_run=task.start)
     stats = block_stats([c.name for c in sc.controllers], frame, res.summary, design.plan != "random")
     local = task.reservoir - task.start
-    out = StreamResult(task.start, res.summary.shape[0], stats, res.reservoir, res.records, res.record_len,
-                       task.params[:, local].copy(), None)
+    out = StreamResult(task.start, res.summary.shape[0], stats, getattr(res, "engine_cpu_s", 0.0), res.reservoir,
+                       res.records, res.record_len, task.params[:, local].copy(), None)
     if st_task.directory is None:
         out.frame = frame
     else:
@@ -381,9 +382,8 @@ def finish_chunk(st_task: StreamTask, res) -> StreamResult:
 
 def run_stream_task(st_task: StreamTask) -> StreamResult:
     """A chunk on a cluster worker: run it, write its rows, send back statistics only."""
-    from .chunks import run_chunk
-
-    return finish_chunk(st_task, run_chunk(st_task.task))
+    out = finish_chunk(st_task, _run_local(st_task))
+    return out
 
 
 class _LazyTasks(Sequence):
@@ -529,7 +529,7 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     writer = _Writer(directory)
     blocks: dict[int, BlockStats] = {}
     kept: dict[int, StreamResult] = {}
-    done = [0]
+    done, cpu = [0], [0.0]
 
     def on_done(i, res):
         if not remote:
@@ -544,6 +544,7 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
         if res.reservoir.size:
             kept[i] = res
         done[0] += res.n
+        cpu[0] += res.engine_cpu_s
         if progress:
             progress(done[0], design.runs)
 
@@ -575,15 +576,22 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     acc = [_accuracy(sc, name, worst[j]) for j, name in enumerate(names)]
     notes = study_notes(sc, design, nominal, failed, design.runs * n_ctrl, acc, noisy,
                         [total.limits[n] for n in names])
-    return MonteCarloResult(sc, nominal, table, summary, sens, ts, design, reservoir, notes)
+    mc = MonteCarloResult(sc, nominal, table, summary, sens, ts, design, reservoir, notes)
+    mc.engine_cpu_s = cpu[0]
+    return mc
 
 
 def _run_local(st_task):
     """A chunk of a streamed study in a local worker: only the engine output comes back
     (the main process builds and writes the rows)."""
+    import time
+
     from .chunks import run_chunk
 
-    return run_chunk(st_task.task)
+    t0 = time.process_time()
+    res = run_chunk(st_task.task)
+    res.engine_cpu_s = time.process_time() - t0  # the engine's own CPU time, for benchmarks/bench_stream.py
+    return res
 
 
 def _computed_mask(table: RunTable, name: str) -> np.ndarray:

@@ -1,0 +1,164 @@
+"""Memory and time of a whole Monte Carlo command, streamed to Parquet or held in memory.
+
+The case: ``escooter simulate studies/paper_montecarlo.yaml`` (the paper's Monte Carlo: two
+controllers, 30 s at a 1 ms step, Latin hypercube), run as a user runs it, in a process of
+its own. Prints for each run count
+
+* the wall time of the whole command (from start to exit: loading, the runs, the tables,
+  the figures, the output written);
+* its engine time: the CPU seconds the engine spent integrating the chunks in the worker
+  processes, divided by the workers (what the runs alone would take with every core
+  busy), and for runs held in memory the executor's wall time of the same runs;
+* the peak memory of the command: the PSS (shared pages divided among their sharers)
+  summed over the command and all its descendant processes, sampled from
+  /proc/PID/smaps_rollup every 0.1 s;
+* the size of the per-run output (runs.csv or the runs/ dataset).
+
+Usage::
+
+    python benchmarks/bench_stream.py                   # 1e4 (CSV and Parquet) and 1e5 runs
+    python benchmarks/bench_stream.py --runs 1000000    # one run count, streamed
+    python benchmarks/bench_stream.py --duration 3 --runs 1000000   # a shorter run, same count
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from importlib import resources
+from pathlib import Path
+
+STUDY = Path(str(resources.files("escooter_cli") / "studies" / "paper_montecarlo.yaml"))
+
+
+def _tree(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        try:
+            for task in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{task}/children") as fh:
+                    todo += [int(c) for c in fh.read().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _pss(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            for line in fh:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def command(runs: int, workers: int, fmt: str | None, duration: float | None, out: Path) -> dict:
+    """Run the command in a process of its own; its wall time, peak PSS and manifest."""
+    study = STUDY
+    if duration is not None:
+        import yaml
+
+        data = yaml.safe_load(STUDY.read_text())
+        data["duration"] = float(duration)
+        study = out.parent / f"paper_montecarlo_{duration:g}s.yaml"
+        study.write_text(yaml.safe_dump(data))
+    cmd = [sys.executable, "-m", "escooter_cli", "simulate", str(study), "--runs", str(runs), "--workers",
+           str(workers), "-o", str(out), "--force"] + (["--format", fmt] if fmt else [])
+    peak = [0]
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    stop = threading.Event()
+
+    def sample():
+        while not stop.is_set():
+            peak[0] = max(peak[0], sum(_pss(p) for p in _tree(proc.pid)))
+            stop.wait(0.1)
+
+    th = threading.Thread(target=sample, daemon=True)
+    th.start()
+    _, err = proc.communicate()
+    wall = time.perf_counter() - t0
+    stop.set()
+    th.join()
+    if proc.returncode != 0:
+        raise SystemExit(f"the command failed ({proc.returncode}):\n{err}")
+    manifest = json.loads((out / "manifest.json").read_text())
+    size = sum(f.stat().st_size for f in ([out / "runs.csv"] if (out / "runs.csv").exists()
+                                          else list((out / "runs").glob("*.parquet"))))
+    return {"wall": wall, "pss": peak[0], "manifest": manifest, "bytes": size}
+
+
+def engine_wall(runs: int, workers: int, duration: float | None) -> float:
+    """The executor's wall time of the runs held in memory (no rows streamed)."""
+    from escooter_cli import load_scenario
+    from escooter_cli.executor import make_executor
+    from escooter_cli.montecarlo import run_montecarlo
+
+    sc = load_scenario(STUDY)
+    if duration is not None:
+        sc = sc.model_copy(update={"duration": float(duration)})
+    ex = make_executor(workers)
+    timings = {}
+    orig = ex.map
+
+    def timed(fn, tasks, on_done=None):
+        t0 = time.perf_counter()
+        out = orig(fn, tasks, on_done)
+        timings["map"] = time.perf_counter() - t0
+        return out
+
+    ex.map = timed
+    try:
+        run_montecarlo(sc, runs=runs, executor=ex)
+    finally:
+        ex.close()
+    return timings["map"]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, action="append", help="run counts (repeatable; default 1e4 and 1e5)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--duration", type=float, default=None, help="shorten the runs to this duration [s]")
+    ap.add_argument("--no-memory-reference", action="store_true",
+                    help="skip the in-memory engine-time reference (it holds every row)")
+    args = ap.parse_args(argv)
+    counts = args.runs or [10_000, 100_000]
+    print(f"case: {STUDY.name}{'' if args.duration is None else f' at duration {args.duration:g} s'}, "
+          f"{args.workers} workers, {os.cpu_count()} cores")
+    head = (f"{'runs':>9} {'format':>8} {'whole [s]':>10} {'engine [s]':>11} {'ratio':>6} {'engine ref [s]':>15} "
+            f"{'peak PSS [MiB]':>15} {'output [MB]':>12}")
+    print(head)
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in counts:
+            fmts = ["csv", "parquet"] if n <= 10_000 else ["parquet"]
+            ref = None
+            if n <= 10_000 and not args.no_memory_reference:
+                ref = engine_wall(n, args.workers, args.duration)
+            for fmt in fmts:
+                r = command(n, args.workers, fmt, args.duration, Path(tmp) / f"out_{n}_{fmt}")
+                cpu = r["manifest"].get("engine_cpu_s")
+                eng = cpu / args.workers if cpu else None
+                base = eng if eng else ref
+                ratio = f"{r['wall'] / base:6.2f}" if base else "     -"
+                print(f"{n:>9} {fmt:>8} {r['wall']:>10.1f} {eng if eng else float('nan'):>11.1f} {ratio} "
+                      f"{ref if ref else float('nan'):>15.1f} {r['pss'] / 2**20:>15.0f} {r['bytes'] / 1e6:>12.1f}",
+                      flush=True)
+    print("engine: CPU seconds of the engine in the chunks / workers (streamed runs); engine ref: the executor's "
+          "wall time of the same runs held in memory; ratio: whole / engine (engine ref where there is no engine "
+          "figure)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

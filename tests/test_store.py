@@ -1,0 +1,256 @@
+"""Streaming per-run rows to Parquet: the same tables as a study held in memory, for any
+chunk size, number of workers and output format; bounded failure on a store that cannot
+be written."""
+
+from __future__ import annotations
+
+import copy
+import errno
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hs
+
+from escooter_cli import store
+from escooter_cli.montecarlo import run_montecarlo
+from escooter_cli.scenario import scenario_from_dict
+
+from .conftest import study_dict, write_yaml
+
+#: columns of mc_summary.csv that are counts, flags or labels: equal, not close
+EXACT = ["controller", "metric", "kind", "n", "count", "interval", "note", "not_computed", "q05", "q50", "q95", "q99"]
+#: moments: the accumulator and numpy's two-pass mean agree to rounding
+MOMENTS = ["mean", "std"]
+
+
+def scenario_dict(runs=120, duration=4.0, plan=None):
+    d = copy.deepcopy(study_dict("paper_montecarlo"))
+    d["duration"] = duration
+    d["uncertainty"].update({"runs": runs, "reservoir": 3})
+    if plan is not None:
+        d["uncertainty"]["plan"] = plan
+    return d
+
+
+def scenario(**kw):
+    return scenario_from_dict(scenario_dict(**kw))
+
+
+@pytest.fixture(scope="module")
+def in_memory():
+    return run_montecarlo(scenario(), chunk_size=32)
+
+
+@pytest.fixture(scope="module")
+def streamed(tmp_path_factory):
+    d = tmp_path_factory.mktemp("stream") / "runs"
+    return run_montecarlo(scenario(), chunk_size=17, store=d)
+
+
+def assert_summaries_agree(a: pd.DataFrame, b: pd.DataFrame) -> None:
+    """Counts, Wilson intervals and quantiles equal; moments within 1e-12 relative; the
+    standard errors (a difference of nearly equal replicate means) within 1e-12 of the
+    mean's magnitude, the rounding both computations carry."""
+    assert list(a.columns) == list(b.columns)
+    pd.testing.assert_frame_equal(a[EXACT], b[EXACT], check_exact=True)
+    for c in ("ci_low", "ci_high"):  # Wilson intervals of probability rows: from the counts alone
+        p = a["kind"] == "probability"
+        np.testing.assert_array_equal(a.loc[p, c].to_numpy(float), b.loc[p, c].to_numpy(float))
+    for c in MOMENTS:
+        np.testing.assert_allclose(b[c].to_numpy(float), a[c].to_numpy(float), rtol=1e-12, atol=0)
+    scale = np.abs(a["mean"].to_numpy(float))
+    for c in ("mean_se", "ci_low", "ci_high"):
+        x, y = a[c].to_numpy(float), b[c].to_numpy(float)
+        assert np.array_equal(np.isnan(x), np.isnan(y))
+        ok = ~np.isnan(x)
+        assert np.all(np.abs(x[ok] - y[ok]) <= 1e-12 * np.maximum(scale[ok], np.abs(x[ok])))
+
+
+# ----------------------------------------------------------------------------- the accumulator
+
+
+@settings(max_examples=60, deadline=None)
+@given(hs.lists(hs.floats(-1e6, 1e6), min_size=2, max_size=300), hs.lists(hs.integers(0, 300), max_size=8),
+       hs.floats(-1e8, 1e8))
+def test_merged_moments_equal_the_two_pass_moments_of_the_whole(values, cuts, shift):
+    x = np.asarray(values) + shift
+    edges = sorted({0, len(x), *[min(c, len(x)) for c in cuts]})
+    m = store.Moments()
+    for a, b in zip(edges[:-1], edges[1:]):
+        m = m.merge(store.Moments.of(x[a:b]))
+    assert m.n == x.size
+    spread = np.max(np.abs(x - x.mean())) + 1e-300
+    assert abs(m.mean - x.mean()) <= 1e-13 * max(abs(x.mean()), spread)
+    # the variance of a shifted sample: exact to rounding of the deviations' scale
+    assert abs(m.std - np.std(x, ddof=1)) <= 1e-9 * (np.std(x, ddof=1) + 1e-12 * np.abs(x).max())
+
+
+def test_moments_of_one_value_and_of_none():
+    assert store.Moments.of(np.array([]).astype(float)).n == 0
+    one = store.Moments.of(np.array([3.0]))
+    assert (one.n, one.mean, one.m2) == (1, 3.0, 0.0) and np.isnan(one.std)
+    assert store.Moments().merge(one) == one and one.merge(store.Moments()) == one
+
+
+# ----------------------------------------------------------------------------- the study
+
+
+def test_streamed_rows_are_the_rows_held_in_memory(in_memory, streamed):
+    a = in_memory.runs
+    b = streamed.runs.read()
+    assert isinstance(streamed.runs, store.RunTable) and len(streamed.runs) == len(a)
+    assert list(b.columns) == list(a.columns)
+    for c in a.columns:
+        x, y = a[c], b[c]
+        if x.dtype.kind == "f":
+            np.testing.assert_array_equal(y.to_numpy(float), x.to_numpy(float))
+        else:
+            assert [str(v) for v in y.astype(object)] == [str(v) for v in x.astype(object).where(x.notna(), None)], c
+
+
+def test_streamed_summary_sensitivity_notes_and_series_match(in_memory, streamed):
+    assert_summaries_agree(in_memory.summary, streamed.summary)
+    pd.testing.assert_frame_equal(streamed.sensitivity, in_memory.sensitivity, check_exact=False, rtol=1e-12,
+                                  atol=1e-14)
+    assert streamed.notes == in_memory.notes
+    pd.testing.assert_frame_equal(streamed.timeseries, in_memory.timeseries, check_exact=True)
+
+
+def test_the_second_pass_reads_one_column_at_a_time(streamed, monkeypatch):
+    asked = []
+    orig = store.RunTable.column
+
+    def spy(self, name):
+        asked.append(name)
+        return orig(self, name)
+
+    monkeypatch.setattr(store.RunTable, "column", spy)
+    store.streamed_summary(streamed.scenario, streamed.design, _merged(streamed), streamed.runs)
+    assert asked and all(isinstance(n, str) for n in asked)
+
+
+def _merged(mc):
+    """Statistics of a streamed result's rows, recomputed from its dataset (for the spy test)."""
+    frame = mc.runs.read()
+    from escooter_cli import engine
+
+    summary = np.zeros((mc.design.runs, len(mc.scenario.controllers), engine.N_SUMMARY))
+    return store.block_stats([c.name for c in mc.scenario.controllers], frame, summary, mc.design.plan != "random")
+
+
+def test_chunk_sizes_and_random_plan_give_the_same_tables(tmp_path):
+    sc = scenario(runs=90, plan="random")
+    ref = run_montecarlo(sc, chunk_size=90)
+    for k, chunk in enumerate((7, 45)):
+        s = run_montecarlo(sc, chunk_size=chunk, store=tmp_path / f"r{k}")
+        assert_summaries_agree(ref.summary, s.summary)
+        assert s.notes == ref.notes
+
+
+@pytest.mark.slow
+def test_one_and_two_workers_stream_identical_numbers(tmp_path):
+    from escooter_cli.executor import ProcessExecutor
+
+    sc = scenario(runs=96)
+    one = run_montecarlo(sc, chunk_size=12, store=tmp_path / "one")
+    ex = ProcessExecutor(2)
+    try:
+        two = run_montecarlo(sc, chunk_size=12, executor=ex, store=tmp_path / "two")
+    finally:
+        ex.close()
+    pd.testing.assert_frame_equal(two.summary, one.summary, check_exact=True)
+    pd.testing.assert_frame_equal(two.sensitivity, one.sensitivity, check_exact=True)
+    pd.testing.assert_frame_equal(two.runs.read(), one.runs.read(), check_exact=True)
+    assert [p.name for p in two.runs.files()] == [p.name for p in one.runs.files()]
+
+
+def test_parts_are_written_in_run_order_whatever_order_chunks_finish(tmp_path, monkeypatch):
+    monkeypatch.setattr(store, "PART_ROWS", 50)
+    mc = run_montecarlo(scenario(runs=60), chunk_size=10, store=tmp_path / "runs")
+    files = mc.runs.files()
+    assert len(files) > 1
+    import pyarrow.parquet as pq
+
+    starts = [int(pq.read_table(f, columns=["run"]).column(0)[0].as_py()) for f in files]
+    assert starts == sorted(starts) and [f"part-{s:010d}.parquet" for s in starts] == [f.name for f in files]
+
+
+# ----------------------------------------------------------------------------- the command line
+
+
+@pytest.fixture(scope="module")
+def study_file(tmp_path_factory):
+    return write_yaml(tmp_path_factory.mktemp("study") / "mc.yaml", scenario_dict(runs=40))
+
+
+def _run(cli_args, runner):
+    from escooter_cli.cli import app
+
+    return runner.invoke(app, [str(a) for a in cli_args])
+
+
+def test_format_parquet_writes_the_dataset_and_report_reads_it(study_file, tmp_path, runner):
+    csv_out, pq_out = tmp_path / "csv", tmp_path / "pq"
+    r1 = _run(["simulate", study_file, "--out", csv_out, "--workers", 1], runner)
+    r2 = _run(["simulate", study_file, "--out", pq_out, "--workers", 1, "--format", "parquet"], runner)
+    assert r1.exit_code == 0 and r2.exit_code == 0, r1.output + r2.output
+    assert (csv_out / "runs.csv").is_file() and not (csv_out / "runs").exists()
+    assert not (pq_out / "runs.csv").exists() and list((pq_out / "runs").glob("part-*.parquet"))
+    m = json.loads((pq_out / "manifest.json").read_text())
+    assert m["runs_format"] == "parquet" and any(f.startswith("runs/part-") for f in m["files"])
+    assert json.loads((csv_out / "manifest.json").read_text())["runs_format"] == "csv"
+    # the tables agree: runs.csv keeps 10 significant digits, the dataset every bit
+    a = pd.read_csv(csv_out / "runs.csv")
+    b = store.RunTable(pq_out / "runs", ["PD", "PDFLU"]).read()
+    for c in a.columns:
+        if a[c].dtype.kind == "f":
+            np.testing.assert_allclose(b[c].to_numpy(float), a[c].to_numpy(float), rtol=1e-9, atol=0)
+    assert_summaries_agree(pd.read_csv(csv_out / "mc_summary.csv"), pd.read_csv(pq_out / "mc_summary.csv"))
+    from escooter_cli.report.loading import load_study
+
+    ra, rb = load_study(csv_out).tables["runs.csv"], load_study(pq_out).tables["runs.csv"]
+    assert list(rb["run"]) == list(ra["run"]) and list(rb["controller"]) == list(ra["controller"])
+    np.testing.assert_allclose(rb["theta_max_rad"], ra["theta_max_rad"], rtol=1e-9)
+    rep = _run(["report", pq_out, "--out", tmp_path / "rep" / "r.html"], runner)
+    assert rep.exit_code == 0, rep.output
+
+
+def test_a_large_study_asked_for_csv_writes_the_same_runs_csv(study_file, tmp_path, runner, monkeypatch):
+    mem = tmp_path / "mem"
+    assert _run(["simulate", study_file, "--out", mem, "--workers", 1], runner).exit_code == 0
+    monkeypatch.setattr(store, "STREAM_ROWS", 10)  # 80 rows: streamed
+    big = tmp_path / "big"
+    r = _run(["simulate", study_file, "--out", big, "--workers", 1, "--format", "csv"], runner)
+    assert r.exit_code == 0, r.output
+    assert not (big / "runs").exists()
+    assert (big / "runs.csv").read_bytes() == (mem / "runs.csv").read_bytes()
+    assert (big / "sensitivity.csv").read_bytes() == (mem / "sensitivity.csv").read_bytes()
+    auto = tmp_path / "auto"
+    assert _run(["simulate", study_file, "--out", auto, "--workers", 1], runner).exit_code == 0
+    assert (auto / "runs").is_dir() and not (auto / "runs.csv").exists()
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EACCES])
+def test_a_store_that_cannot_be_written_is_one_line_and_nothing_is_left(study_file, tmp_path, runner, monkeypatch,
+                                                                        code):
+    import os
+
+    def full(directory, start, frame):
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(store, "_write_part", full)
+    out = tmp_path / "o"
+    r = _run(["simulate", study_file, "--out", out, "--workers", 1, "--format", "parquet"], runner)
+    assert r.exit_code == 2
+    lines = [x for x in r.output.splitlines() if x.startswith("error:")]
+    assert len(lines) == 1 and os.strerror(code) in lines[0] and "nothing was written" in lines[0], r.output
+    assert "Traceback" not in r.output
+    assert not out.exists() and [p.name for p in tmp_path.iterdir()] == []
+
+
+def test_both_table_formats_at_once_are_refused(study_file, tmp_path, runner):
+    r = _run(["simulate", study_file, "--out", tmp_path / "o", "--format", "csv", "--format", "parquet"], runner)
+    assert r.exit_code == 2 and "not both" in r.output
