@@ -104,12 +104,28 @@ class DaskExecutor:
         from . import interrupt
         from .errors import EscooterError
 
-        futures = [self.client.submit(fn, t, retries=self.retries, pure=False) for t in tasks]
-        index = {f.key: i for i, f in enumerate(futures)}
+        # a bounded number of chunks in flight: a chunk's parameter rows are built when it is
+        # submitted (a streamed study's tasks are lazy), so the client never holds them all
+        window = max(4, 4 * self.workers)
+        futures: list = []
+        index: dict = {}
+
+        def submit(i):
+            f = self.client.submit(fn, tasks[i], retries=self.retries, pure=False)
+            index[f.key] = i
+            futures.append(f)
+            return f
+
         results: list = [None] * len(tasks)
+        pending = iter(range(len(tasks)))
+        first = [submit(i) for _, i in zip(range(window), pending)]
         try:
-            for fut in as_completed(futures):  # waits in steps of 0.1 s: Ctrl-C is seen at once
+            flow = as_completed(first)
+            for fut in flow:  # waits in steps of 0.1 s: Ctrl-C is seen at once
                 interrupt.check()
+                nxt = next(pending, None)
+                if nxt is not None:
+                    flow.add(submit(nxt))
                 i = index[fut.key]
                 if fut.status != "finished":
                     exc = fut.exception()

@@ -254,3 +254,60 @@ def test_a_store_that_cannot_be_written_is_one_line_and_nothing_is_left(study_fi
 def test_both_table_formats_at_once_are_refused(study_file, tmp_path, runner):
     r = _run(["simulate", study_file, "--out", tmp_path / "o", "--format", "csv", "--format", "parquet"], runner)
     assert r.exit_code == 2 and "not both" in r.output
+
+
+# ----------------------------------------------------------------------------- a cluster
+
+
+@pytest.mark.slow
+def test_dask_workers_write_their_own_parts_and_give_the_local_tables(tmp_path):
+    pytest.importorskip("dask.distributed")
+    from escooter_cli.distributed import DaskExecutor
+
+    sc = scenario(runs=48)
+    local = run_montecarlo(sc, chunk_size=8, store=tmp_path / "local")
+    ex = DaskExecutor(None, n_workers=2)
+    try:
+        pids = set(ex.client.run(lambda: __import__("os").getpid()).values())
+        remote = run_montecarlo(sc, chunk_size=8, executor=ex, store=tmp_path / "remote")
+    finally:
+        ex.close()
+    # one part per chunk, each written by the worker that ran it (their temporary names carry its pid)
+    assert [p.name for p in remote.runs.files()] == [f"part-{s:010d}.parquet" for s in range(0, 48, 8)]
+    assert len(local.runs.files()) == 1  # the main process gathers chunks into parts of PART_ROWS rows
+    assert pids and os_getpid() not in pids
+    pd.testing.assert_frame_equal(remote.runs.read(), local.runs.read(), check_exact=True)
+    pd.testing.assert_frame_equal(remote.summary, local.summary, check_exact=True)
+    pd.testing.assert_frame_equal(remote.sensitivity, local.sensitivity, check_exact=True)
+    pd.testing.assert_frame_equal(remote.timeseries, local.timeseries, check_exact=True)
+    assert remote.notes == local.notes
+
+
+def os_getpid():
+    import os
+
+    return os.getpid()
+
+
+def test_a_worker_that_cannot_see_the_output_directory_says_so(tmp_path):
+    from escooter_cli.chunks import run_chunk
+    from escooter_cli.errors import SimulationError
+
+    sc = scenario(runs=4)
+    mc = run_montecarlo(sc, chunk_size=4, store=tmp_path / "runs")  # a chunk to hand over
+    missing = tmp_path / "not-mounted" / "runs"
+    task = _first_task(sc, mc)
+    with pytest.raises(SimulationError, match="not visible on the worker .*mounts at the same path"):
+        store.finish_chunk(store.StreamTask(task, mc.scenario, store.design_rows(mc.design, 0, 4), str(missing)),
+                           run_chunk(task))
+
+
+def _first_task(sc, mc):
+    from escooter_cli.chunks import Task
+    from escooter_cli.montecarlo import batch_plan, study_params
+
+    prep = mc.nominal.prepared
+    params = study_params(mc.scenario, mc.design, prep.planner.path_mode)
+    plan = batch_plan(prep.grid, params, mc.design.seed, int(round(mc.scenario.uncertainty.reservoir_interval /
+                                                                   mc.scenario.time_step)))
+    return Task(plan, 0, params, np.array([], dtype=np.int64))
