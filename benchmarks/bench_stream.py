@@ -6,9 +6,14 @@ its own. Prints for each run count
 
 * the wall time of the whole command (from start to exit: loading, the runs, the tables,
   the figures, the output written);
+* its CPU time: user and system seconds of the command and every process it started
+  (on a shared host the wall time grows with the other programs' load, the CPU time
+  much less);
 * its engine time: the CPU seconds the engine spent integrating the chunks in the worker
   processes, divided by the workers (what the runs alone would take with every core
-  busy), and for runs held in memory the executor's wall time of the same runs;
+  busy), and for runs held in memory the executor's wall time of the same runs; the
+  ratios whole / engine in wall time and in CPU time (CPU of the command / CPU of the
+  engine);
 * the peak memory of the command: the PSS (shared pages divided among their sharers)
   summed over the command and all its descendant processes, sampled from
   /proc/PID/smaps_rollup every 0.1 s;
@@ -74,7 +79,10 @@ def command(runs: int, workers: int, fmt: str | None, duration: float | None, ou
         study.write_text(yaml.safe_dump(data))
     cmd = [sys.executable, "-m", "escooter_cli", "simulate", str(study), "--runs", str(runs), "--workers",
            str(workers), "-o", str(out), "--force"] + (["--format", fmt] if fmt else [])
+    import resource
+
     peak = [0]
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     stop = threading.Event()
@@ -88,6 +96,8 @@ def command(runs: int, workers: int, fmt: str | None, duration: float | None, ou
     th.start()
     _, err = proc.communicate()
     wall = time.perf_counter() - t0
+    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
     stop.set()
     th.join()
     if proc.returncode != 0:
@@ -95,7 +105,7 @@ def command(runs: int, workers: int, fmt: str | None, duration: float | None, ou
     manifest = json.loads((out / "manifest.json").read_text())
     size = sum(f.stat().st_size for f in ([out / "runs.csv"] if (out / "runs.csv").exists()
                                           else list((out / "runs").glob("*.parquet"))))
-    return {"wall": wall, "pss": peak[0], "manifest": manifest, "bytes": size}
+    return {"wall": wall, "cpu": cpu, "pss": peak[0], "manifest": manifest, "bytes": size}
 
 
 def engine_wall(runs: int, workers: int, duration: float | None) -> float:
@@ -137,7 +147,7 @@ def main(argv=None) -> int:
     print(f"case: {STUDY.name}{'' if args.duration is None else f' at duration {args.duration:g} s'}, "
           f"{args.workers} workers, {os.cpu_count()} cores")
     head = (f"{'runs':>9} {'format':>8} {'whole [s]':>10} {'engine [s]':>11} {'ratio':>6} {'engine ref [s]':>15} "
-            f"{'peak PSS [MiB]':>15} {'output [MB]':>12}")
+            f"{'CPU [s]':>9} {'CPU ratio':>10} {'peak PSS [MiB]':>15} {'output [MB]':>12}")
     print(head)
     with tempfile.TemporaryDirectory() as tmp:
         for n in counts:
@@ -151,9 +161,10 @@ def main(argv=None) -> int:
                 eng = cpu / args.workers if cpu else None
                 base = eng if eng else ref
                 ratio = f"{r['wall'] / base:6.2f}" if base else "     -"
+                cpu_ratio = f"{r['cpu'] / cpu:10.2f}" if cpu else "         -"
                 print(f"{n:>9} {fmt:>8} {r['wall']:>10.1f} {eng if eng else float('nan'):>11.1f} {ratio} "
-                      f"{ref if ref else float('nan'):>15.1f} {r['pss'] / 2**20:>15.0f} {r['bytes'] / 1e6:>12.1f}",
-                      flush=True)
+                      f"{ref if ref else float('nan'):>15.1f} {r['cpu']:>9.1f} {cpu_ratio} {r['pss'] / 2**20:>15.0f} "
+                      f"{r['bytes'] / 1e6:>12.1f}", flush=True)
     print("engine: CPU seconds of the engine in the chunks / workers (streamed runs); engine ref: the executor's "
           "wall time of the same runs held in memory; ratio: whole / engine (engine ref where there is no engine "
           "figure)")

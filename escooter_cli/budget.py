@@ -1,8 +1,11 @@
 """The memory a study needs, estimated before it starts and checked against what is free.
 
-Until the studies stream their output, a study holds in memory its input series (one
-value per half step), the recorded time series, and one row of parameters, summaries and
-table columns per run and controller; each worker process holds one chunk of runs. The
+A study holds in memory its input series (one value per half step), the recorded time
+series, and, unless it streams its rows (:mod:`escooter_cli.store`), one row of
+parameters, summaries and table columns per run and controller; each worker process holds
+one chunk of runs. A streamed Monte Carlo study holds the sampling design (a few values
+per run), a part file's rows being gathered, and, after the runs, the few columns its
+statistics and figures read at a time. The
 coefficients below were measured (peak resident memory of ``escooter simulate`` and
 ``escooter sweep`` on x86_64 Linux, numpy 2.4, pandas 3.1) and rounded up; the script
 ``benchmarks/bench_memory.py`` prints the estimate next to the measured peak. A study
@@ -30,6 +33,15 @@ RECORD_BYTES_PER_ROW = 400
 #: its statistics [bytes], plus per sampled quantity
 RUN_BYTES = 3_600
 RUN_BYTES_PER_DIMENSION = 48
+#: a streamed study, per run: its sampling design (unit-cube point and value per sampled
+#: quantity, replicate, noise stream) [bytes], per sampled quantity and fixed
+STREAM_DESIGN_BYTES_PER_DIMENSION = 16
+STREAM_DESIGN_BYTES = 16
+#: a streamed study, per run and controller: the columns the summary, the rank
+#: correlations and the figures read from the dataset after the runs, at their largest [bytes]
+STREAM_READ_BYTES = 260
+#: a streamed study: the rows gathered for one part file, and their Parquet encoding [bytes]
+STREAM_PART_BYTES = 2 * 65_536 * 500
 #: one run of one controller at one grid point of a sweep [bytes]
 SWEEP_RUN_BYTES = 3_000
 #: one standard-normal noise sample set (5 signals) of one update [bytes]
@@ -127,6 +139,7 @@ def estimate(scenario: Scenario, runs: int | None = None, points: int = 1, contr
     workers : local worker processes (1: in this process; 0: remote workers only)
     chunk_size : runs per chunk (default: automatic, as the study chooses it)
     sweep : the study is a sweep (every point's runs held at once)
+    streamed : the study streams its rows to a Parquet dataset (:func:`escooter_cli.store.streams`)
     """
     from .montecarlo import default_chunk_size
 
@@ -146,6 +159,11 @@ def estimate(scenario: Scenario, runs: int | None = None, points: int = 1, contr
     if sweep:
         rows = points * n_runs * n_ctrl
         est.parts["per-run tables"] = SWEEP_RUN_BYTES * rows
+    elif streamed:
+        dims = sum(1 for d in unc.parameters.values() if getattr(d, "distribution", "") != "fixed")
+        est.parts["sampling design"] = (STREAM_DESIGN_BYTES + STREAM_DESIGN_BYTES_PER_DIMENSION * dims) * n_runs
+        est.parts["per-run tables"] = STREAM_READ_BYTES * n_runs * n_ctrl
+        est.parts["rows being written"] = STREAM_PART_BYTES
     else:
         dims = sum(1 for d in unc.parameters.values() if getattr(d, "distribution", "") != "fixed")
         est.parts["per-run tables"] = (RUN_BYTES + RUN_BYTES_PER_DIMENSION * dims) * n_runs * n_ctrl
@@ -174,12 +192,19 @@ def check(scenario: Scenario, where: str, runs: int | None = None, points: int =
     if free is None or est.total <= HEADROOM * free:
         return est
     advice = _advice(scenario, est, free, runs, points, sweep)
+    if streamed and "At most about" in advice:
+        from .store import STREAM_ROWS
+
+        fit = int(advice.split("At most about ")[1].split(" runs")[0].replace(",", ""))
+        if fit * (controllers or len(scenario.controllers)) <= STREAM_ROWS:  # so few runs are held in memory
+            advice = _advice(scenario, estimate(scenario, runs, points, controllers, workers, chunk_size, sweep),
+                             free, runs, points, sweep)
     raise ScenarioError([(where, f"the study would need about {_gib(est.total)} of memory ({est.describe()}); "
                                  f"{_gib(free)} is available. {advice}")])
 
 
 def _advice(scenario: Scenario, est: Estimate, free: float, runs, points: int, sweep: bool) -> str:
-    per_run = est.parts.get("per-run tables", 0.0)
+    per_run = est.parts.get("per-run tables", 0.0) + est.parts.get("sampling design", 0.0)
     fixed = est.total - per_run
     unc = scenario.uncertainty
     n_runs = int(runs if runs is not None else (unc.runs if unc is not None else 1))

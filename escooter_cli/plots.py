@@ -302,13 +302,13 @@ def mc_ecdf_figure(mc):
     """ECDF of measured max |theta| per controller, with ECDFs of the per-run bounds."""
     from .store import figure_runs
 
-    runs = figure_runs(mc.runs, ["theta_max_rad", "theta_paper_post_bound_rad", "theta_tight_post_bound_rad"])
+    cols = ["theta_max_rad", "theta_paper_post_bound_rad", "theta_tight_post_bound_rad"]
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(9.5, 4.8))
         for n in names:
-            g = runs[runs["controller"] == n]
+            g = figure_runs(mc.runs, cols, n)
             for col, ls, label in (("theta_max_rad", "-", "measured"),
                                    ("theta_paper_post_bound_rad", "--", "paper bound"),
                                    ("theta_tight_post_bound_rad", ":", "tight bound")):
@@ -331,12 +331,13 @@ def mc_scatter_figure(mc):
     from .store import FIGURE_POINTS, RunTable
 
     fams = (("paper", "paper (Theorem 1)"), ("l1", "L1 worst case"), ("tight", "tight"))
-    if isinstance(mc.runs, RunTable):
-        runs = mc.runs.read(["theta_max_rad"] + [f"theta_{f}_post_{k}" for f, _ in fams
-                                                 for k in ("bound_rad", "violated")])
-    else:
-        runs = mc.runs
     names = [c.name for c in mc.scenario.controllers]
+
+    def rows(n, col, vcol):
+        if isinstance(mc.runs, RunTable):  # a streamed study: one controller's three columns at a time
+            return mc.runs.read(["theta_max_rad", col, vcol], controller=n)
+        return mc.runs[mc.runs["controller"] == n]
+
     colors = controller_colors(names)
     stride = max(1, -(-mc.design.runs // FIGURE_POINTS))  # every stride-th run of a large study is drawn
     with plt.rc_context(STYLE):
@@ -347,7 +348,8 @@ def mc_scatter_figure(mc):
             hi = 0.0
             n_viol = 0
             for n in names:
-                g = runs[(runs["controller"] == n) & runs[col].notna()]
+                g = rows(n, col, vcol)
+                g = g[g[col].notna()]
                 x, y = g[col].to_numpy() / DEG, g["theta_max_rad"].to_numpy() / DEG
                 hi = max(hi, float(np.max(x, initial=0)), float(np.max(y, initial=0)))
                 x, y = x[::stride], y[::stride]
@@ -373,13 +375,13 @@ def mc_convergence_figure(mc):
 
     from .store import figure_runs
 
-    runs = figure_runs(mc.runs, ["theta_max_rad", "theta_paper_post_violated", "fallen"])
+    cols = ["theta_max_rad", "theta_paper_post_violated", "fallen"]
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.4))
         for n in names:
-            g = runs[runs["controller"] == n].sort_values("run")
+            g = figure_runs(mc.runs, cols, n).sort_values("run")
             x = g["theta_max_rad"].to_numpy() / DEG
             k = np.arange(1, x.size + 1)
             mean = np.cumsum(x) / k

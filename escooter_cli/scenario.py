@@ -45,9 +45,12 @@ from .plants.params import PaperPlant, Plant
 Name = Annotated[str, Field(pattern=r"^[A-Za-z][A-Za-z0-9_\-]*$", max_length=40)]
 
 
-#: most runs of a Monte Carlo study (and grid points x runs of a sweep): every run's
-#: summary and parameters are held in memory until the tables are written
-MAX_RUNS = 1_000_000
+#: most runs of a Monte Carlo study: beyond 100,000 rows its rows are streamed to a
+#: Parquet dataset (escooter_cli.store), so this process holds a few values per run
+MAX_RUNS = 10_000_000
+#: most grid points x runs of a sweep: every run's summary and parameters are held in
+#: memory until the tables are written
+MAX_SWEEP_RUNS = 1_000_000
 #: most integration steps of a run (duration / time_step): the input series and the
 #: recorded time series are held in memory
 MAX_STEPS = 10_000_000
@@ -1103,7 +1106,8 @@ def schema_reference() -> str:
         "(path relative to the scenario file); the resolved scenario holds the values inline.",
         "",
         f"Limits: a run has at most {MAX_STEPS:,} time steps (duration / time_step), a table at most",
-        f"{MAX_TABLE_ROWS:,} rows, a Monte Carlo study at most {MAX_RUNS:,} runs (a sweep: grid points x runs);",
+        f"{MAX_TABLE_ROWS:,} rows, a Monte Carlo study at most {MAX_RUNS:,} runs, a sweep {MAX_SWEEP_RUNS:,} (grid",
+        "points x runs);",
         f"a scenario file is at most {readers.MAX_YAML_BYTES // 2**20} MiB, a CSV file {readers.MAX_CSV_BYTES // 2**20} "
         f"MiB, nested at most {readers.MAX_DEPTH} levels deep.",
         "The memory a study needs (input series, recorded series, one row per run and controller) is",

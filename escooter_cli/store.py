@@ -33,10 +33,11 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-import pandas as pd
 
-from . import stats as st
 from .errors import OutputError, SimulationError
+
+# pandas, pyarrow and the statistics are imported where they are used: local worker
+# processes import this module for _run_local alone and should load the engine only
 
 #: rows (runs x controllers) above which a study streams its runs to Parquet by default
 STREAM_ROWS = 100_000
@@ -202,9 +203,19 @@ def _se(s: ColumnStats, replicated: bool) -> float:
 # ----------------------------------------------------------------------------- the dataset
 
 
+def _arrow():
+    """pyarrow, allocating from the C library's heap: its default pool (mimalloc) keeps
+    the pages of every column read, so this process's memory would grow with each pass."""
+    import pyarrow as pa
+
+    if pa.default_memory_pool().backend_name != "system":
+        pa.set_memory_pool(pa.system_memory_pool())
+    return pa
+
+
 def _write_part(directory: Path, start: int, frame: pd.DataFrame) -> Path:
     """Write one part file whole: a temporary name, then a rename."""
-    import pyarrow as pa
+    pa = _arrow()
     import pyarrow.parquet as pq
 
     final = Path(directory) / f"part-{start:010d}.parquet"
@@ -250,6 +261,7 @@ class RunTable:
         return sorted(self.directory.glob("part-*.parquet"))
 
     def _dataset(self):
+        _arrow()
         import pyarrow.dataset as ds
 
         if self._ds is None:
@@ -382,17 +394,19 @@ def finish_chunk(st_task: StreamTask, res) -> StreamResult:
 
 def run_stream_task(st_task: StreamTask) -> StreamResult:
     """A chunk on a cluster worker: run it, write its rows, send back statistics only."""
-    out = finish_chunk(st_task, _run_local(st_task))
-    return out
+    return finish_chunk(st_task, _run_local(st_task.task))
 
 
 class _LazyTasks(Sequence):
     """The chunks of a streamed study, each built when an executor asks for it (so the
-    parameter rows of the whole study never exist at once) and kept until it is done."""
+    parameter rows of the whole study never exist at once) and kept until it is done.
+    ``remote``: the executor gets the whole :class:`StreamTask` (a cluster worker writes
+    the rows), else the engine's task alone (a local worker needs nothing more)."""
 
-    def __init__(self, make, starts: list[int]):
+    def __init__(self, make, starts: list[int], remote: bool):
         self._make = make
         self.starts = starts
+        self.remote = remote
         self._cache: dict[int, object] = {}
 
     def __len__(self) -> int:
@@ -403,7 +417,7 @@ class _LazyTasks(Sequence):
             return [self[k] for k in range(*i.indices(len(self)))]
         if i not in self._cache:
             self._cache[i] = self._make(i)
-        return self._cache[i]
+        return self._cache[i] if self.remote else self._cache[i].task
 
     def done(self, i: int):
         return self._cache.pop(i, None) or self._make(i)
@@ -436,6 +450,8 @@ class _Writer:
                 self.flush()
 
     def flush(self) -> None:
+        import pandas as pd
+
         if self.buffer:
             frame = pd.concat(self.buffer, ignore_index=True) if len(self.buffer) > 1 else self.buffer[0]
             self.buffer, self.rows = [], 0
@@ -462,8 +478,10 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     """The Monte Carlo study of :func:`escooter_cli.montecarlo.run_montecarlo`, its rows
     streamed to ``directory``; a :class:`~escooter_cli.montecarlo.MonteCarloResult` whose
     ``runs`` is a :class:`RunTable`."""
+    import pandas as pd
+
     from . import engine, stepcheck
-    from .chunks import Plan, Task, run_chunk
+    from .chunks import Plan, Task
     from .engine import P
     from .montecarlo import NOISE_COLUMNS, MonteCarloResult, default_chunk_size, study_notes, study_params
     from .simulation import noise_updates, timeseries_frame
@@ -525,7 +543,7 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
                     None if design.noise_runs is None else design.noise_runs[a:b])
         return StreamTask(task, sc, rows, str(directory) if remote else None)
 
-    tasks = _LazyTasks(make, starts)
+    tasks = _LazyTasks(make, starts, remote)
     writer = _Writer(directory)
     blocks: dict[int, BlockStats] = {}
     kept: dict[int, StreamResult] = {}
@@ -581,7 +599,7 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     return mc
 
 
-def _run_local(st_task):
+def _run_local(task):
     """A chunk of a streamed study in a local worker: only the engine output comes back
     (the main process builds and writes the rows)."""
     import time
@@ -589,22 +607,29 @@ def _run_local(st_task):
     from .chunks import run_chunk
 
     t0 = time.process_time()
-    res = run_chunk(st_task.task)
+    res = run_chunk(task)
     res.engine_cpu_s = time.process_time() - t0  # the engine's own CPU time, for benchmarks/bench_stream.py
     return res
 
 
 def _computed_mask(table: RunTable, name: str) -> np.ndarray:
+    """(rows,) bool: the controller's computed runs (compared in Arrow: no Python strings)."""
+    import pyarrow.compute as pc
+
     from .simulation import STATUS_NOT_COMPUTED
 
-    ctrl = table.column("controller")
-    status = table.column("status")
-    return (ctrl == name) & (status != STATUS_NOT_COMPUTED)
+    t = table._dataset().to_table(columns=["controller", "status"])
+    keep = pc.and_(pc.equal(t.column("controller"), name), pc.not_equal(t.column("status"), STATUS_NOT_COMPUTED))
+    return keep.to_numpy(zero_copy_only=False).astype(bool)
 
 
 def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataFrame:
     """mc_summary.csv of a streamed study: counts and moments from the merged statistics,
     quantiles by a pass over the dataset, one column at a time."""
+    import pandas as pd
+
+    from . import stats as st
+
     cont, binaries = summary_columns(table.columns)
     replicated = design.plan != "random"
     rows = []
@@ -661,37 +686,102 @@ def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataF
     return df[cols]
 
 
+def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = None) -> np.ndarray:
+    """Spearman and partial rank correlations of ``k`` inputs with each output, from the
+    ranks alone.
+
+    ``ranks`` (n, k + n_out): the rank of every run's value of each input, then of each
+    output. Spearman's rho is the Pearson correlation of the ranks; the partial rank
+    correlation of input j with output y, the others held fixed, is
+    ``-P[j, y] / sqrt(P[j, j] P[y, y])`` with P the inverse of the rank correlation matrix
+    of the live inputs and y (the correlation of the residuals of j and y regressed on the
+    other inputs, which :func:`escooter_cli.stats.prcc_with_ci` computes by least squares).
+    Only the (k + n_out)^2 cross products are formed, so the memory is the ranks'. Returns
+    (n_out, k, 6): rho, its interval, prcc, its interval (Fisher z, as in
+    :mod:`escooter_cli.stats`); nan where those are (constant columns, too few runs).
+    ``n_dims``: the inputs the in-memory computation counts (live or not), for its
+    minimum number of runs.
+    """
+    from . import stats as st
+
+    z = st.Z95 if z is None else z
+    n, m = ranks.shape
+    n_out = m - k
+    out = np.full((n_out, k, 6), np.nan)
+    if n == 0:
+        return out
+    spread = np.ptp(ranks, axis=0) > 0
+    centred = ranks - ranks.mean(axis=0)
+    gram = centred.T @ centred
+    del centred
+    live = [j for j in range(k) if spread[j]]
+    for o in range(n_out):
+        y = k + o
+        if n >= 4 and spread[y]:
+            for j in live:
+                rho = float(gram[j, y] / np.sqrt(gram[j, j] * gram[y, y]))
+                r = np.clip(rho, -0.999999, 0.999999)
+                se = 1.03 / np.sqrt(n - 3)
+                out[o, j, 0:3] = rho, np.tanh(np.arctanh(r) - z * se), np.tanh(np.arctanh(r) + z * se)
+        if n < n_dims + 4 or not spread[y] or not live:
+            continue
+        idx = live + [y]
+        d = np.sqrt(np.diag(gram)[idx])
+        corr = gram[np.ix_(idx, idx)] / np.outer(d, d)
+        prec = np.linalg.inv(corr)
+        for a, j in enumerate(live):
+            denom = prec[a, a] * prec[-1, -1]
+            if not denom > 0:
+                continue
+            rho = float(np.clip(-prec[a, -1] / np.sqrt(denom), -1.0, 1.0))
+            se = 1.0 / np.sqrt(max(n - 3 - (len(live) - 1), 1))
+            zr = np.arctanh(np.clip(rho, -0.999999, 0.999999))
+            out[o, j, 3:6] = rho, np.tanh(zr - z * se), np.tanh(zr + z * se)
+    return out
+
+
 def streamed_sensitivity(sc, design, table: RunTable) -> pd.DataFrame:
-    """sensitivity.csv of a streamed study: per controller, only its sampled inputs and the
-    two outputs are read."""
-    from .montecarlo import sensitivity_frame
+    """sensitivity.csv of a streamed study: per controller, its sampled inputs and the two
+    outputs are read one column at a time and replaced by their ranks; the correlations
+    come from the ranks' cross products (:func:`rank_correlations`)."""
+    import pandas as pd
+    from scipy import stats as sps
 
     present = set(table.columns)
-    parts = []
+    outputs = ("theta_max_rad", "tau_peak_Nm")
+    rows = []
     for ctrl in sc.controllers:
         dims = [d.column for d in design.dims if (d.controller is None or d.applies_to(ctrl.name)) and
                 d.column in present]
         if not dims:
             continue
-        g = table.read(dims + ["theta_max_rad", "tau_peak_Nm", "status"], computed=True, controller=ctrl.name)
-        one = sensitivity_frame(sc, g, design)
-        parts.append(one[one["controller"] == ctrl.name])
-        del g
-    cols = ["controller", "output", "input", "spearman", "spearman_low", "spearman_high", "prcc", "prcc_low",
-            "prcc_high"]
-    if not parts:
-        return pd.DataFrame(columns=cols)
-    return pd.concat(parts, ignore_index=True)[cols]
+        mask = _computed_mask(table, ctrl.name)
+        n = int(mask.sum())
+        ranks = np.empty((n, len(dims) + len(outputs)))
+        for c, col in enumerate(dims + list(outputs)):
+            ranks[:, c] = sps.rankdata(table.column(col)[mask])
+        res = rank_correlations(ranks, len(dims), len(dims))
+        del ranks
+        for o, out in enumerate(outputs):
+            for j, col in enumerate(dims):
+                r = res[o, j]
+                rows.append({"controller": ctrl.name, "output": out, "input": col, "spearman": r[0],
+                             "spearman_low": r[1], "spearman_high": r[2], "prcc": r[3], "prcc_low": r[4],
+                             "prcc_high": r[5]})
+    return pd.DataFrame(rows, columns=["controller", "output", "input", "spearman", "spearman_low",
+                                       "spearman_high", "prcc", "prcc_low", "prcc_high"])
 
 
-def figure_runs(runs, columns: Sequence[str]) -> pd.DataFrame:
-    """The columns a figure draws, of the computed runs: from the table in memory, or read
-    from a streamed study's dataset."""
-    if isinstance(runs, RunTable):
-        return runs.read(list(columns) + ["status"], computed=True)
+def figure_runs(runs, columns: Sequence[str], controller: str):
+    """The columns a figure draws, of one controller's computed runs: from the table in
+    memory, or read from a streamed study's dataset."""
     from .simulation import STATUS_NOT_COMPUTED
 
-    return runs[runs["status"] != STATUS_NOT_COMPUTED] if "status" in runs else runs
+    if isinstance(runs, RunTable):
+        g = runs.read(list(columns) + ["status"], computed=True, controller=controller)
+        return g
+    g = runs[runs["status"] != STATUS_NOT_COMPUTED] if "status" in runs else runs
+    return g[g["controller"] == controller]
 
 
 def write_runs(od, runs, runs_format: str | None) -> str:

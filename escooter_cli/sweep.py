@@ -26,7 +26,7 @@ from .errors import ScenarioError, SimulationError
 from .executor import SerialExecutor
 from .inputs import DEG
 from .montecarlo import batch_plan, make_tasks
-from .scenario import MAX_RUNS, Scenario, key_field, scenario_from_dict, scenario_to_dict
+from .scenario import MAX_SWEEP_RUNS, Scenario, key_field, scenario_from_dict, scenario_to_dict
 from . import stepcheck
 from .simulation import (RPM, STATUS_NOT_COMPUTED, bound_inputs, build_params, check_rows, final_values, prepare,
                          run_status, tau_rms)
@@ -39,7 +39,7 @@ from .uncertainty import check_sampled_ranges, make_design, with_runs_and_seed
 MAX_AXIS_VALUES = 10_000
 #: most grid points of a sweep (K_p values x K_d values); a sweep holds every run of every
 #: point in memory, so points x runs per point is limited to the most runs of a study
-MAX_GRID_POINTS = MAX_RUNS
+MAX_GRID_POINTS = MAX_SWEEP_RUNS
 
 
 def parse_spec(text: str, option: str) -> np.ndarray:
@@ -113,12 +113,12 @@ def grid_values(values, option: str, shown: str | None = None) -> np.ndarray:
 
 def check_grid_size(n_points: int, runs: int, what: str = "the grid") -> None:
     """Refuse a sweep of more than :data:`MAX_GRID_POINTS` points, or more than
-    :data:`MAX_RUNS` runs in all (points x runs per point), before anything is allocated."""
+    :data:`MAX_SWEEP_RUNS` runs in all (points x runs per point), before anything is allocated."""
     if n_points > MAX_GRID_POINTS:
         raise ScenarioError([(what, f"{n_points:,} grid points; at most {MAX_GRID_POINTS:,} are allowed")])
-    if n_points * runs > MAX_RUNS:
+    if n_points * runs > MAX_SWEEP_RUNS:
         raise ScenarioError([(what, f"{n_points:,} grid points x {runs:,} runs = {n_points * runs:,} runs; at most "
-                                    f"{MAX_RUNS:,} are allowed (use fewer points or --runs)")])
+                                    f"{MAX_SWEEP_RUNS:,} are allowed (use fewer points or --runs)")])
 
 
 def set_key(data: dict, key: str, value) -> None:

@@ -381,9 +381,9 @@ def test_the_documented_run_maximum_is_what_the_schema_allows():
     from escooter_cli.uncertainty import with_runs_and_seed
 
     sc = load_scenario(STUDIES / "paper_montecarlo.yaml")
-    with pytest.raises(ScenarioError, match=r"--runs: Input should be less than or equal to 1000000, got 10000000"):
-        with_runs_and_seed(sc, 10_000_000, None)
-    assert with_runs_and_seed(sc, 1_000_000, None).uncertainty.runs == 1_000_000
+    with pytest.raises(ScenarioError, match=r"--runs: Input should be less than or equal to 10000000, got 10000001"):
+        with_runs_and_seed(sc, 10_000_001, None)
+    assert with_runs_and_seed(sc, 10_000_000, None).uncertainty.runs == 10_000_000
 
 
 def test_a_study_that_does_not_fit_in_memory_is_refused_up_front(cli, tmp_path, monkeypatch):
@@ -401,7 +401,10 @@ def test_a_study_that_does_not_fit_in_memory_is_refused_up_front(cli, tmp_path, 
     sc = load_scenario(STUDIES / "paper_montecarlo.yaml")
     from escooter_cli.uncertainty import with_runs_and_seed
 
-    budget.check(with_runs_and_seed(sc, fit, None), "--runs", workers=1)
+    from escooter_cli.store import streams
+
+    budget.check(with_runs_and_seed(sc, fit, None), "--runs", workers=1,
+                 streamed=streams(None, fit * len(sc.controllers), False))
 
 
 def test_a_deterministic_run_too_long_for_memory_is_refused(cli, tmp_path, monkeypatch):
