@@ -4,8 +4,8 @@
     python benchmarks/snapshot.py compare OLD NEW      # compare two snapshots column by column
 
 ``write`` runs, through the library, every shipped study deterministically (its nominal
-scenario), the Monte Carlo studies with a few hundred runs (one with many falls), a gain
-sweep and a parameter sweep, and pickles each table (full float64 precision, unlike the
+scenario), the Monte Carlo studies with a few hundred runs (one with many falls; these two
+also with their rows streamed to Parquet and read back), a gain sweep and a parameter sweep, and pickles each table (full float64 precision, unlike the
 CSV files, which keep 10 significant digits). ``compare`` reports, per table and shared
 column, whether the values are identical, else the largest relative difference; columns
 only one snapshot has are listed, not compared. Exit code 0 when every shared column is
@@ -44,14 +44,20 @@ def cases():
             return _tables_of_simulation(simulate(sc))
         return run
 
-    def mc(stem, runs, update=None):
+    def mc(stem, runs, update=None, streamed=False):
         def run():
+            import tempfile
+
             data = yaml.safe_load((STUDIES / f"{stem}.yaml").read_text(encoding="utf-8"))
             if update:
                 update(data)
             sc = scenario_from_dict(data, base_dir=STUDIES)
-            res = run_montecarlo(sc, runs=runs, seed=11, chunk_size=97)
-            return {"runs": res.runs, "mc_summary": res.summary, "sensitivity": res.sensitivity,
+            with tempfile.TemporaryDirectory() as tmp:
+                # streamed: the rows go to a Parquet dataset and are read back whole (every bit kept)
+                res = run_montecarlo(sc, runs=runs, seed=11, chunk_size=97,
+                                     store=Path(tmp) / "runs" if streamed else None)
+                rows = res.runs.read() if streamed else res.runs
+            return {"runs": rows, "mc_summary": res.summary, "sensitivity": res.sensitivity,
                     "timeseries": res.timeseries}
         return run
 
@@ -76,6 +82,8 @@ def cases():
     out = [(f"simulate_{p.stem}", det(p.stem)) for p in sorted(STUDIES.glob("*.yaml"))]
     out += [("mc_paper", mc("paper_montecarlo", 300)), ("mc_paper_falls", mc("paper_montecarlo", 300, falls)),
             ("mc_noisy_roll", mc("noisy_roll", 60)), ("mc_momentum_wheel", mc("momentum_wheel", 60)),
+            ("mc_paper_streamed", mc("paper_montecarlo", 300, streamed=True)),
+            ("mc_paper_falls_streamed", mc("paper_montecarlo", 300, falls, streamed=True)),
             ("sweep_gains_paper", gains), ("sweep_param_wheel", param)]
     return out
 

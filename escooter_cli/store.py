@@ -545,7 +545,8 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
 
     tasks = _LazyTasks(make, starts, remote)
     writer = _Writer(directory)
-    blocks: dict[int, BlockStats] = {}
+    blocks: dict[int, BlockStats] = {}   # finished chunks not yet merged (an earlier one is still out)
+    merged = {"next": 0, "total": None}
     kept: dict[int, StreamResult] = {}
     done, cpu = [0], [0.0]
 
@@ -559,6 +560,10 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
         else:
             tasks.done(i)
         blocks[i] = res.stats
+        while merged["next"] in blocks:  # merged in chunk order: the same numbers for any worker count
+            b = blocks.pop(merged["next"])
+            merged["total"] = b if merged["total"] is None else merged["total"].merge(b)
+            merged["next"] += 1
         if res.reservoir.size:
             kept[i] = res
         done[0] += res.n
@@ -570,13 +575,10 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     results = executor.map(fn, tasks, on_done)
     got = done[0]
     del results
-    if got != design.runs or sorted(blocks) != list(range(len(starts))):
+    if got != design.runs or blocks or merged["next"] != len(starts):
         raise SimulationError(f"the executor returned {got} of {design.runs} runs; refusing to write a partial study")
     writer.flush()
-
-    total = blocks[0]
-    for i in range(1, len(starts)):
-        total = total.merge(blocks[i])
+    total = merged["total"]
     table = RunTable(directory, names)
     summary = streamed_summary(sc, design, total, table)
     sens = streamed_sensitivity(sc, design, table)

@@ -311,3 +311,66 @@ def _first_task(sc, mc):
     plan = batch_plan(prep.grid, params, mc.design.seed, int(round(mc.scenario.uncertainty.reservoir_interval /
                                                                    mc.scenario.time_step)))
     return Task(plan, 0, params, np.array([], dtype=np.int64))
+
+
+# ----------------------------------------------------------------------------- rank correlations
+
+
+@settings(max_examples=40, deadline=None)
+@given(hs.integers(0, 2**32 - 1), hs.integers(5, 400), hs.integers(1, 5), hs.booleans())
+def test_rank_correlations_equal_the_least_squares_ones(seed, n, k, constant):
+    """The Gram-matrix route gives what stats.spearman_with_ci and stats.prcc_with_ci
+    (scipy's spearmanr, residuals of least-squares fits) give, also with a constant input."""
+    from scipy.stats import rankdata
+
+    from escooter_cli import stats as st
+
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(n, k))
+    if constant:
+        X[:, 0] = 1.5
+    y = X @ rng.normal(size=k) + rng.normal(size=n)
+    ranks = np.column_stack([rankdata(X[:, j]) for j in range(k)] + [rankdata(y)])
+    got = store.rank_correlations(ranks, k, k)[0]
+    pr = st.prcc_with_ci(X, y)
+    for j in range(k):
+        want = list(st.spearman_with_ci(X[:, j], y)) + list(pr[j])
+        np.testing.assert_allclose(got[j], want, rtol=1e-9, atol=1e-12, equal_nan=True)
+
+
+def test_partial_rank_correlation_of_a_closed_form_case():
+    """y = x1 + x2 with x1, x2 independent and uniform: ranks are the values' order, and
+    x1's partial rank correlation is near 1 (x2 held fixed), its Spearman rho near 1/sqrt(2)
+    (Pearson of two equal-variance independent parts); tolerance from n = 20,000 samples."""
+    from scipy.stats import rankdata
+
+    rng = np.random.default_rng(7)
+    x = rng.uniform(size=(20_000, 2))
+    y = x[:, 0] + x[:, 1]
+    ranks = np.column_stack([rankdata(x[:, 0]), rankdata(x[:, 1]), rankdata(y)])
+    r = store.rank_correlations(ranks, 2, 2)[0]
+    assert abs(r[0, 0] - 1 / np.sqrt(2)) < 0.02 and r[0, 3] > 0.95
+
+
+# ----------------------------------------------------------------------------- the limits
+
+
+def test_a_streamed_million_run_study_is_estimated_within_a_gigabyte_and_ten_million_says_what_it_needs(
+        monkeypatch):
+    from escooter_cli import budget
+    from escooter_cli.errors import ScenarioError
+    from escooter_cli.uncertainty import with_runs_and_seed
+
+    sc = scenario_from_dict(study_dict("paper_montecarlo"))
+    held = budget.estimate(with_runs_and_seed(sc, 1_000_000, None), workers=2)
+    streamed = budget.estimate(with_runs_and_seed(sc, 1_000_000, None), workers=2, streamed=True)
+    assert streamed.total < 2**30 < held.total
+    monkeypatch.setattr(budget, "available_memory", lambda: 2 * 2**30)
+    budget.check(with_runs_and_seed(sc, 1_000_000, None), "--runs", workers=2, streamed=True)
+    with pytest.raises(ScenarioError) as exc:
+        budget.check(with_runs_and_seed(sc, 10_000_000, None), "--runs", workers=2, streamed=True)
+    line = exc.value.lines()[0] if hasattr(exc.value, "lines") else str(exc.value)
+    assert "would need about" in line and "2.0 GiB is available" in line and "At most about" in line
+    fit = int(line.split("At most about ")[1].split(" runs")[0].replace(",", ""))
+    assert 1_000_000 < fit < 10_000_000
+    budget.check(with_runs_and_seed(sc, fit, None), "--runs", workers=2, streamed=True)
