@@ -6,9 +6,9 @@ its own. Prints for each run count
 
 * the wall time of the whole command (from start to exit: loading, the runs, the tables,
   the figures, the output written);
-* its CPU time: user and system seconds of the command and every process it started
-  (on a shared host the wall time grows with the other programs' load, the CPU time
-  much less);
+* its CPU time: user and system seconds of the command and every process it started,
+  sampled from /proc/PID/stat (on a shared host the wall time grows with the other
+  programs' load, the CPU time much less);
 * its engine time: the CPU seconds the engine spent integrating the chunks in the worker
   processes, divided by the workers (what the runs alone would take with every core
   busy), and for runs held in memory the executor's wall time of the same runs; the
@@ -67,6 +67,15 @@ def _pss(pid: int) -> int:
     return 0
 
 
+def _cpu_ticks(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[11]) + int(fields[12])   # utime, stime (fields 14 and 15 of stat)
+
+
 def command(runs: int, workers: int, fmt: str | None, duration: float | None, out: Path) -> dict:
     """Run the command in a process of its own; its wall time, peak PSS and manifest."""
     study = STUDY
@@ -79,25 +88,29 @@ def command(runs: int, workers: int, fmt: str | None, duration: float | None, ou
         study.write_text(yaml.safe_dump(data))
     cmd = [sys.executable, "-m", "escooter_cli", "simulate", str(study), "--runs", str(runs), "--workers",
            str(workers), "-o", str(out), "--force"] + (["--format", fmt] if fmt else [])
-    import resource
-
     peak = [0]
-    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    ticks: dict[int, int] = {}   # pid -> user + system clock ticks, as last seen
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     stop = threading.Event()
 
     def sample():
         while not stop.is_set():
-            peak[0] = max(peak[0], sum(_pss(p) for p in _tree(proc.pid)))
+            tree = _tree(proc.pid)
+            peak[0] = max(peak[0], sum(_pss(p) for p in tree))
+            for p in tree:
+                t = _cpu_ticks(p)
+                if t is not None:
+                    ticks[p] = max(ticks.get(p, 0), t)
             stop.wait(0.1)
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()
     _, err = proc.communicate()
     wall = time.perf_counter() - t0
-    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
+    # every process of the tree as last sampled (the workers are not children of the
+    # command, so getrusage of the children would miss them)
+    cpu = sum(ticks.values()) / os.sysconf("SC_CLK_TCK")
     stop.set()
     th.join()
     if proc.returncode != 0:

@@ -35,13 +35,13 @@ RUN_BYTES = 3_600
 RUN_BYTES_PER_DIMENSION = 48
 #: a streamed study, per run: its sampling design (unit-cube point and value per sampled
 #: quantity, replicate, noise stream) [bytes], per sampled quantity and fixed
-STREAM_DESIGN_BYTES_PER_DIMENSION = 16
+STREAM_DESIGN_BYTES_PER_DIMENSION = 8
 STREAM_DESIGN_BYTES = 16
 #: a streamed study, per run and controller: the columns the summary, the rank
 #: correlations and the figures read from the dataset after the runs, at their largest [bytes]
-STREAM_READ_BYTES = 260
+STREAM_READ_BYTES = 120
 #: a streamed study: the rows gathered for one part file, and their Parquet encoding [bytes]
-STREAM_PART_BYTES = 2 * 65_536 * 500
+STREAM_PART_BYTES = 2 * 32_768 * 500
 #: one run of one controller at one grid point of a sweep [bytes]
 SWEEP_RUN_BYTES = 3_000
 #: one standard-normal noise sample set (5 signals) of one update [bytes]

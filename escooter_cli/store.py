@@ -44,7 +44,7 @@ STREAM_ROWS = 100_000
 #: the dataset's directory inside a study's output
 RUNS_DIR = "runs"
 #: rows the main process gathers (in run order) before it writes one part file
-PART_ROWS = 65_536
+PART_ROWS = 32_768
 #: runs per block of the check that precedes a streamed study (parameter rows built, checked, dropped)
 CHECK_RUNS = 32_768
 #: most runs per controller a scatter figure draws (every k-th run beyond; the counts use all)
@@ -335,7 +335,8 @@ class RunTable:
 def design_rows(design, start: int, stop: int):
     """The rows start:stop of a sampling design, as a design of their own."""
     return dataclasses.replace(
-        design, runs=stop - start, u=design.u[start:stop], values=design.values[start:stop],
+        design, runs=stop - start, u=None if design.u is None else design.u[start:stop],
+        values=design.values[start:stop],
         replicate=design.replicate[start:stop],
         noise_runs=None if design.noise_runs is None else design.noise_runs[start:stop])
 
@@ -487,6 +488,9 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     from .simulation import noise_updates, timeseries_frame
     from .uncertainty import reservoir_runs
 
+    # the unit-cube points are needed only to draw the values (and by a Saltelli design,
+    # which is not streamed): 8 bytes per run and sampled quantity less to hold
+    design = dataclasses.replace(design, u=None)
     directory = Path(directory)
     try:
         directory.mkdir(parents=False, exist_ok=True)
