@@ -742,18 +742,25 @@ def write_simulation(od: OutputDir, result, formats: list[str], timeseries=None,
         plots.simulation_figures(result, od.tmp, formats, od.path)
 
 
-def write_montecarlo(od: OutputDir, mc, rare, formats: list[str]) -> None:
-    """A Monte Carlo study: its nominal run's tables, the runs, summary, sensitivity and
-    notes, the figures, and (``rare`` not None) the rare-event tables and figures."""
-    from . import plots
+def write_montecarlo(od: OutputDir, mc, rare, formats: list[str], runs_format: str | None = None) -> str:
+    """A Monte Carlo study: its nominal run's tables, the runs (runs.csv or the Parquet
+    dataset runs/, ``runs_format`` csv, parquet or None: by size; see
+    :func:`escooter_cli.store.write_runs`), summary, sensitivity and notes, the figures, and
+    (``rare`` not None) the rare-event tables and figures. Returns what holds the runs."""
+    from . import plots, store
 
     write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
-    _write_tables(od, "montecarlo", (mc.runs, mc.summary, mc.sensitivity))
+    runs_name, summary_name, sensitivity_name = TABLES["montecarlo"]
+    od.write_csv(summary_name, mc.summary)
+    od.write_csv(sensitivity_name, mc.sensitivity)
     od.write_text(NOTES["montecarlo"], "\n".join(mc.notes) + "\n")
     plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+    # after the figures, which read a streamed dataset; a CSV written from it replaces it
+    runs_written = store.write_runs(od, mc.runs, runs_format)
     if rare is not None:
         _write_tables(od, "rare", (rare.table, rare.levels))
         plots.rare_figures(rare, od.tmp, formats, od.path)
+    return runs_written
 
 
 def write_sweep(od: OutputDir, result, sizing, formats: list[str]) -> None:
