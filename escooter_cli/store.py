@@ -481,7 +481,7 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     ``runs`` is a :class:`RunTable`."""
     import pandas as pd
 
-    from . import engine, stepcheck
+    from . import stepcheck
     from .chunks import Plan, Task
     from .engine import P
     from .montecarlo import NOISE_COLUMNS, MonteCarloResult, default_chunk_size, study_notes, study_params
@@ -528,12 +528,11 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     n_upd = np.array([max(noise_updates(prep.grid.n_steps, u) for u in ups) for ups in updates])
     plan = Plan(prep.grid, design.seed, noisy, n_upd, every)
     reservoir = reservoir_runs(design.seed, design.runs, unc.reservoir)
-    bytes_per_run = int(sum(n * engine.N_NOISE * 8 for n, z in zip(n_upd, noisy) if z))
     if chunk_size is not None and (isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1):
         from .errors import ScenarioError
 
         raise ScenarioError([("--chunk-size", f"must be a whole number of runs >= 1, got {chunk_size}")])
-    chunk = int(chunk_size or default_chunk_size(design.runs, getattr(executor, "workers", 1), bytes_per_run))
+    chunk = int(chunk_size or default_chunk_size(design.runs, getattr(executor, "workers", 1)))
     starts = list(range(0, design.runs, chunk))
     remote = getattr(executor, "name", "") == "dask"
 
