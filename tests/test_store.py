@@ -84,8 +84,12 @@ def test_merged_moments_equal_the_two_pass_moments_of_the_whole(values, cuts, sh
     assert m.n == x.size
     spread = np.max(np.abs(x - x.mean())) + 1e-300
     assert abs(m.mean - x.mean()) <= 1e-13 * max(abs(x.mean()), spread)
-    # the variance of a shifted sample: exact to rounding of the deviations' scale
-    assert abs(m.std - np.std(x, ddof=1)) <= 1e-9 * (np.std(x, ddof=1) + 1e-12 * np.abs(x).max())
+    # the variance of a shifted sample: exact to the rounding of the deviations' scale, the
+    # values' own representation error eps max|x| (a sample whose spread is far below its
+    # shift has a standard deviation known to no better; a merge that lost the between-chunk
+    # term would be off by the spread itself)
+    eps = np.finfo(float).eps
+    assert abs(m.std - np.std(x, ddof=1)) <= 1e-9 * np.std(x, ddof=1) + 8 * eps * np.abs(x).max()
 
 
 def test_moments_of_one_value_and_of_none():
