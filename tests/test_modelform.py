@@ -1,0 +1,213 @@
+"""The model-form study: the e-scooter parameter set, its one-body and Karnopp members, the
+one-at-a-time omissions and the side-by-side table (escooter_cli.modelform).
+
+Independent references: the paper's Table I (studies/paper.yaml, docs/model.md section 4),
+sums over the parts written out here, the Kane-derived linearised equations of the whipple
+plant (T_xx = M11 and m_T z_T = K0_11 of Meijaard et al. 2007) and the paper's linearised
+roll equation built from escooter_cli.model.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import yaml
+
+from escooter_cli import load_scenario, model, scenario_from_dict
+from escooter_cli.modelform import OMISSIONS, omission_scenarios, omission_variants, omit, one_body, plant_comparison
+from escooter_cli.plants import whipple
+from escooter_cli.plants.params import Body, Inertia, WhipplePlant, Wheel, parameter_vector
+
+from .conftest import STUDIES, study_dict
+
+G = 9.81
+MEMBERS = ("paper", "model_form_karnopp", "model_form")
+
+
+@pytest.fixture(scope="module")
+def escooter():
+    return load_scenario(STUDIES / "model_form.yaml")
+
+
+@pytest.fixture(scope="module")
+def table_one():
+    return load_scenario(STUDIES / "paper.yaml").scooter
+
+
+def _sums(plant):
+    """Total mass, COM ahead and above, and the roll inertia about the contact line, summed
+    part by part (wheels at their axles; I_xx of a wheel is about a diameter)."""
+    rw, fw, b, h = plant.rear_wheel, plant.front_wheel, plant.rear_frame, plant.front_assembly
+    parts = [(rw.mass, 0.0, rw.radius, rw.inertia_xx), (b.mass, b.com_x, -b.com_z, b.inertia.xx),
+             (h.mass, h.com_x, -h.com_z, h.inertia.xx), (fw.mass, plant.wheelbase, fw.radius, fw.inertia_xx)]
+    m = sum(p[0] for p in parts)
+    x = sum(p[0] * p[1] for p in parts) / m
+    z = sum(p[0] * p[2] for p in parts) / m
+    contact = sum(p[3] + p[0] * p[2] ** 2 for p in parts)
+    return m, x, z, contact
+
+
+def test_escooter_set_reproduces_table_one(escooter, table_one):
+    """Mass, centre of mass and roll inertia of the multibody set are Table I's: I_theta is the
+    roll moment about the centre of mass, so the roll inertia about the contact line is
+    M = I_theta + m h^2 = 2.1584 kg m^2 (docs/model.md), which is the whipple plant's T_xx."""
+    t = table_one
+    m, x, z, contact = _sums(escooter.plant)
+    M_paper = model.total_roll_inertia(t.roll_inertia, t.mass, t.com_height)
+    assert M_paper == pytest.approx(2.1584, abs=1e-12)
+    assert m == pytest.approx(t.mass, abs=1e-12)
+    assert x == pytest.approx(t.com_distance, abs=1e-6)
+    assert z == pytest.approx(t.com_height, abs=1e-6)
+    assert contact == pytest.approx(M_paper, rel=2e-6)
+    assert escooter.plant.wheelbase == t.wheelbase
+    # the Kane derivation's linearised roll row: M11 = T_xx, K0_11 = m_T z_T (z down)
+    M, _C1, K0, _K2 = whipple.linear_matrices(parameter_vector(escooter.plant, G))
+    assert M[0, 0] == pytest.approx(M_paper, rel=2e-6)
+    assert G * K0[0, 0] == pytest.approx(-model.gravity_torque(t.mass, t.com_height, G), rel=2e-6)
+    # the controllers' one-body model is Table I too
+    assert escooter.scooter == t
+
+
+def test_one_body_lumping_against_closed_forms():
+    """Two point masses and a body: the parallel-axis sums written out by hand."""
+    plant = WhipplePlant(
+        type="whipple", wheelbase=1.0, trail=0.05, steer_axis_tilt_deg=10.0,
+        rear_wheel=Wheel(radius=0.2, mass=2.0, inertia_xx=0.02, inertia_yy=0.04),
+        front_wheel=Wheel(radius=0.2, mass=2.0, inertia_xx=0.02, inertia_yy=0.04),
+        rear_frame=Body(mass=6.0, com_x=0.5, com_z=-0.6, inertia=Inertia(xx=0.3, yy=0.4, zz=0.2, xz=0.05)),
+        front_assembly=Body(mass=0.0, com_x=0.9, com_z=-0.5))
+    ob = one_body(plant)
+    m = 10.0
+    x, z = 0.5, (2 * 0.2 + 2 * 0.2 + 6 * 0.6) / m           # by symmetry x = 0.5
+    assert ob.mass == m and ob.com_distance == pytest.approx(x) and ob.com_height == pytest.approx(z)
+    dz = [0.2 - z, 0.6 - z, 0.2 - z]
+    dx = [-0.5, 0.0, 0.5]
+    ms = [2.0, 6.0, 2.0]
+    assert ob.roll_inertia == pytest.approx(0.02 + 0.3 + 0.02 + sum(mi * d * d for mi, d in zip(ms, dz)))
+    assert ob.pitch_inertia == pytest.approx(0.04 + 0.4 + 0.04 + sum(mi * (a * a + b * b)
+                                                                     for mi, a, b in zip(ms, dx, dz)))
+    assert ob.yaw_inertia == pytest.approx(0.02 + 0.2 + 0.02 + sum(mi * a * a for mi, a in zip(ms, dx)))
+    # the tensor element -integral (x - x_T)(z_down - z_T) dm: z_down = -height
+    assert ob.product_xz == pytest.approx(0.05 - sum(mi * a * (-b) for mi, a, b in zip(ms, dx, dz)))
+    assert ob.contact_roll_inertia == pytest.approx(ob.roll_inertia + m * z * z)
+    M = whipple.linear_matrices(parameter_vector(plant, G))[0]
+    assert M[0, 0] == pytest.approx(ob.contact_roll_inertia, rel=1e-12)
+
+
+def test_karnopp_member_is_the_same_body(escooter):
+    k = load_scenario(STUDIES / "model_form_karnopp.yaml")
+    ob = one_body(escooter.plant)
+    assert k.plant.type == "karnopp"
+    assert k.plant.pitch_inertia == pytest.approx(ob.pitch_inertia, abs=1e-6)
+    assert k.plant.yaw_inertia == pytest.approx(ob.yaw_inertia, abs=1e-6)
+    assert k.scooter.roll_inertia == pytest.approx(ob.roll_inertia, abs=1e-6)
+
+
+def test_members_differ_only_in_the_plant():
+    """The three members ride the same path, speed and handlebar schedule with the same controllers."""
+    resolved = []
+    for name in MEMBERS:
+        d = load_scenario(STUDIES / f"{name}.yaml").model_dump()
+        for key in ("plant", "title", "description"):
+            d.pop(key)
+        resolved.append(d)
+    assert resolved[0] == resolved[1] == resolved[2]
+    assert [load_scenario(STUDIES / f"{n}.yaml").plant.type for n in MEMBERS] == ["paper", "karnopp", "whipple"]
+
+
+def test_omission_variants_keep_the_one_body_scooter(escooter):
+    ref = one_body(escooter.plant)
+    M_ref = whipple.linear_matrices(parameter_vector(escooter.plant, G))[0][0, 0]
+    names = [n for n, _, _ in omission_variants(escooter.plant)]
+    assert names == ["all_omitted"] + [f"only_{o}" for o in OMISSIONS] + ["full"]
+    for name, _, plant in omission_variants(escooter.plant):
+        ob = one_body(plant)
+        assert (ob.mass, ob.com_distance, ob.com_height) == pytest.approx((ref.mass, ref.com_distance,
+                                                                           ref.com_height), abs=1e-12), name
+        assert ob.roll_inertia == pytest.approx(ref.roll_inertia, abs=1e-12), name
+        assert whipple.linear_matrices(parameter_vector(plant, G))[0][0, 0] == pytest.approx(M_ref, rel=1e-12)
+
+
+def test_each_variant_switches_on_one_omission_alone(escooter):
+    full = escooter.plant
+    v = {n: p for n, _, p in omission_variants(full)}
+    on = {
+        "trail": lambda p: p.trail == full.trail,
+        "steer_tilt": lambda p: p.steer_axis_tilt_deg == full.steer_axis_tilt_deg,
+        "front_assembly": lambda p: p.front_assembly.mass == full.front_assembly.mass,
+        "wheel_inertia": lambda p: p.front_wheel.inertia_yy == full.front_wheel.inertia_yy > 0,
+        "body_inertia": lambda p: p.rear_frame.inertia.xz != 0.0 or p.rear_frame.inertia.yy != p.rear_frame.inertia.zz,
+    }
+    off = {
+        "trail": lambda p: p.trail == 0.0,
+        "steer_tilt": lambda p: p.steer_axis_tilt_deg == 0.0,
+        "front_assembly": lambda p: p.front_assembly.mass == 0.0,
+        "wheel_inertia": lambda p: p.front_wheel.mass == p.rear_wheel.mass == p.front_wheel.inertia_yy == 0.0,
+        "body_inertia": lambda p: p.rear_frame.inertia.xz == 0.0 and p.rear_frame.inertia.yy == p.rear_frame.inertia.zz,
+    }
+    for o in OMISSIONS:
+        assert all(off[k](v["all_omitted"]) for k in OMISSIONS)
+        assert on[o](v[f"only_{o}"]), o
+        assert all(off[k](v[f"only_{o}"]) for k in OMISSIONS if k != o), o
+    assert all(on[k](full) for k in OMISSIONS)
+    # with every other omission applied the rear frame is the whole scooter: no product, no Karnopp term
+    ob = one_body(v["all_omitted"])
+    assert abs(ob.product_xz) < 1e-15 and ob.pitch_inertia == pytest.approx(ob.yaw_inertia, abs=1e-15)
+    with pytest.raises(ValueError, match="unknown omissions"):
+        omit(full, ["gyro"])
+
+
+@pytest.mark.parametrize("v", [0.0, 1.5, 5.0])
+def test_all_omitted_is_the_papers_linearised_roll_equation(escooter, table_one, v):
+    """M theta'' = tau + (m h r v / w) delta' + (m h v^2 / w) delta + m g h theta (docs/model.md),
+    with the handlebar prescribed: the first rows of M, v C1, g K0 + v^2 K2 in project signs."""
+    name, _, plant = omission_variants(escooter.plant)[0]
+    assert name == "all_omitted"
+    t = table_one
+    M, C1, K0, K2 = (whipple.to_project_signs(x) for x in whipple.linear_matrices(parameter_vector(plant, G)))
+    m, h, r, w = t.mass, t.com_height, t.com_distance, t.wheelbase
+    c_delta = model.centrifugal_torque(m, h, r, v / w, 0.0, v, 0.0, model.CORRECTED)
+    c_rate = model.centrifugal_torque(m, h, r, 0.0, v / w, v, 0.0, model.CORRECTED)
+    Mb = model.total_roll_inertia(t.roll_inertia, m, h)
+    np.testing.assert_allclose(M[0], [Mb, 0.0], rtol=2e-6, atol=1e-9)
+    np.testing.assert_allclose(v * C1[0], [0.0, -c_rate], rtol=2e-6, atol=1e-9)
+    np.testing.assert_allclose(G * K0[0] + v * v * K2[0], [-model.gravity_torque(m, h, G), -c_delta],
+                               rtol=2e-6, atol=1e-9)
+    # and the full plant is not: trail, tilt and the front assembly couple the steer acceleration
+    Mf = whipple.to_project_signs(whipple.linear_matrices(parameter_vector(escooter.plant, G))[0])
+    assert abs(Mf[0, 1]) > 0.05
+
+
+def test_shipped_omission_studies_are_the_generated_ones():
+    data = study_dict("model_form")
+    generated = omission_scenarios(data)
+    assert [n for n, _ in generated] == ["all_omitted"] + [f"only_{o}" for o in OMISSIONS]
+    for name, d in generated:
+        shipped = load_scenario(STUDIES / f"model_form_{name}.yaml")
+        assert shipped.model_dump() == scenario_from_dict(d).model_dump(), name
+
+
+def test_plant_comparison_side_by_side():
+    a = pd.DataFrame({"controller": ["PD", "PDFL"], "theta_max_deg": [2.0, 0.0], "tau_peak_Nm": [50.0, 40.0]})
+    b = pd.DataFrame({"controller": ["PDFL", "PD"], "theta_max_deg": [0.5, 3.0], "tau_peak_Nm": [44.0, 55.0]})
+    t = plant_comparison({"paper": a, "whipple": b})
+    row = t[(t.controller == "PD") & (t.quantity.str.startswith("peak |τ|"))].iloc[0]
+    assert (row["paper"], row["whipple"], row["whipple vs paper [%]"]) == (50.0, 55.0, pytest.approx(10.0))
+    row = t[(t.controller == "PDFL") & (t.quantity.str.startswith("max |θ|"))].iloc[0]
+    assert np.isnan(row["whipple vs paper [%]"])          # no per cent of a zero reference
+    assert set(t.quantity) == {"max |θ| after t_s [deg]", "peak |τ| [N m]"}   # only columns every table has
+
+
+def test_shipped_yaml_labels_every_estimate():
+    """Each number of the plant section carries a comment: estimated (with its reasoning
+    above it), from Table I, or Table I itself."""
+    text = (STUDIES / "model_form.yaml").read_text(encoding="utf-8")
+    plant = text[text.index("\nplant:"):text.index("\ninitial:")]
+    lines = [ln for ln in plant.splitlines() if ":" in ln and not ln.strip().startswith("#")]
+    numeric = [ln for ln in lines if any(ch.isdigit() for ch in ln.split(":", 1)[1].split("#")[0])]
+    assert len(numeric) >= 15
+    for ln in numeric:
+        assert "#" in ln and any(w in ln.split("#", 1)[1] for w in ("estimated", "Table I", "as the rear",
+                                                                       "half of")), ln
+    assert yaml.safe_load(text)["plant"]["type"] == "whipple"
