@@ -27,8 +27,8 @@ from .simulation import (RPM, STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult
                          bound_inputs, build_params, check_rows, final_values, noise_updates, prepare, run_status,
                          simulate, tau_rms, timeseries_frame)
 from .chunks import Plan, Task, run_chunk
-from .uncertainty import (Design, check_runs_option, check_sampled_ranges, reservoir_runs, study_design,
-                          with_runs_and_seed)
+from .uncertainty import (Design, check_runs_option, check_sampled_ranges, plant_values, reservoir_runs,
+                          study_design, with_runs_and_seed)
 
 #: bytes of noise samples a chunk may hold (sets the chunk size for noisy studies)
 NOISE_BUDGET = 64 * 2**20
@@ -223,7 +223,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         trusted = (status != STATUS_NOT_COMPUTED) & step_ok
         rms = tau_rms(s)
         cols = {"run": np.arange(design.runs), "controller": ctrl.name, "replicate": design.replicate}
-        finals = final_values(sc, p)
+        finals = {**final_values(sc, p), **plant_values(sc, design)}   # plant keys: the value, not a factor
         for d in design.dims:
             if d.controller is None or d.applies_to(ctrl.name):
                 cols[d.column] = finals[d.rel_key] if d.rel_key in finals else design.values[:, design.dims.index(d)]

@@ -38,7 +38,7 @@ from .inputs.paths import (PATHS, CirclePath, LaneChangePath, LemniscatePath, St
 from .inputs.speeds import SPEEDS, ConstantSpeed, SinusoidSpeed, TableSpeed, TrapezoidSpeed  # noqa: F401
 from .inputs.steering import (STEERING, ChirpSteering, ConstantSteering, RampSteering, SineSteering,  # noqa: F401
                               StepSteering, TableSteering, TriangleSteering)
-from .plants.params import PaperPlant, Plant
+from .plants.params import KarnoppPlant, PaperPlant, Plant, WhipplePlant
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -643,6 +643,8 @@ class Scenario(StrictModel):
             names_set = {c.name for c in self.controllers}
             for key, dist in u.parameters.items():
                 msg = check_uncertain_key(key, names_set)
+                if not msg and key.startswith("plant."):
+                    msg = plant_key_problem(key, self.plant)
                 if msg:
                     problems.append(f"uncertainty.parameters.{key}: {msg}")
             if u.rare_events is not None:
@@ -740,6 +742,10 @@ def key_field(key: str):
         model = _SCALAR_SECTIONS[parts[0]]
         if parts[1] in model.model_fields:
             return model.model_fields[parts[1]], None, key
+    if parts[0] == "plant" and len(parts) >= 2:
+        field = _plant_field(parts[1:])
+        if field is not None:
+            return field, None, key
     if parts[0] == "controllers" and len(parts) in (3, 4):
         name = parts[1]
         if len(parts) == 3 and parts[2] in _CONTROLLER_SCALARS:
@@ -751,11 +757,68 @@ def key_field(key: str):
     raise KeyError(key)
 
 
+#: the plant models whose numeric keys can be sampled (``plant.trail``, ``plant.front_assembly.inertia.xx``)
+_SAMPLEABLE_PLANTS = (WhipplePlant, KarnoppPlant)
+
+
+def _plant_field(parts):
+    """The field of a dotted key inside a plant model (numeric leaves only), or None."""
+    for model in _SAMPLEABLE_PLANTS:
+        m = model
+        for i, name in enumerate(parts):
+            if name not in m.model_fields or name == "type":
+                break
+            if i == len(parts) - 1:
+                if _numeric(m, name):
+                    return m.model_fields[name]
+                break
+            ann = m.model_fields[name].annotation
+            if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+                break
+            m = ann
+    return None
+
+
+def plant_keys(model) -> list[str]:
+    """Every sampleable key of a plant model: ``plant.`` and the dotted path of each numeric field."""
+    out = []
+
+    def walk(m, prefix):
+        for name in m.model_fields:
+            ann = m.model_fields[name].annotation
+            if isinstance(ann, type) and issubclass(ann, BaseModel):
+                walk(ann, f"{prefix}{name}.")
+            elif name != "type" and _numeric(m, name):
+                out.append(f"{prefix}{name}")
+
+    walk(model, "plant.")
+    return out
+
+
+def plant_key_problem(key: str, plant) -> str | None:
+    """Why a ``plant.*`` key cannot be sampled in a scenario with this plant (None: it can)."""
+    if type(plant) not in _SAMPLEABLE_PLANTS:
+        return f"the {plant.type} plant has no sampleable keys (the scooter's are under scooter.*)"
+    keys = plant_keys(type(plant))
+    if key not in keys:
+        return f"not a key of the {plant.type} plant; use one of {', '.join(keys)}"
+    return None
+
+
+def plant_value(plant, key: str) -> float:
+    """The scenario's value of a ``plant.*`` key."""
+    node = plant
+    for name in key.split(".")[1:]:
+        node = getattr(node, name)
+    return float(node)
+
+
 def sampleable_keys() -> list[str]:
     keys = [f"{s}.{f}" for s, m in _SCALAR_SECTIONS.items() for f in m.model_fields]
     keys += [f"controllers.NAME.{f}" for f in _CONTROLLER_SCALARS]
     keys += [f"controllers.NAME.{s}.{f}" for s, m in _CONTROLLER_SECTIONS.items() for f in m.model_fields
              if _numeric(m, f)]
+    keys += [k for m in _SAMPLEABLE_PLANTS for k in plant_keys(m) if k not in keys]
     return keys
 
 

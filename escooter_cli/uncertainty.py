@@ -29,7 +29,7 @@ from scipy.stats import qmc
 
 from .errors import ScenarioError
 from .scenario import (FixedDist, LogNormalDist, NormalDist, Scenario, TruncatedNormalDist, UniformDist,
-                       field_limits, key_field)
+                       field_limits, key_field, plant_value)
 
 DESIGN_KEY, RESERVOIR_KEY, SALTELLI_KEY, RARE_KEY = 0, 2, 4, 5
 
@@ -279,11 +279,89 @@ def reservoir_runs(seed: int, runs: int, size: int) -> np.ndarray:
     return np.sort(rng.choice(runs, size=k, replace=False)) if k else np.zeros(0, dtype=np.int64)
 
 
-def check_sampled_ranges(scenario: Scenario, design: Design, final: dict[str, dict[str, np.ndarray]]) -> None:
-    """Reject sampled values outside a key's allowed range (a mass <= 0, say).
+def plant_values(scenario: Scenario, design: Design) -> dict[str, np.ndarray]:
+    """Per-run values [the key's unit] of the uncertain ``plant.*`` keys (sampled or fixed;
+    a relative distribution's factor times the scenario's value)."""
+    out = {}
+    for dim in design.fixed + design.dims:
+        if not dim.key.startswith("plant."):
+            continue
+        if isinstance(dim.dist, FixedDist):
+            x = np.full(design.runs, float(dim.dist.value))
+        else:
+            x = design.values[:, design.dims.index(dim)].copy()
+        if dim.dist.relative:
+            x = x * plant_value(scenario.plant, dim.key)
+        out[dim.key] = x
+    return out
 
-    ``final`` maps controller name -> {relative key: final per-run values in scenario units}.
+
+def sampled_plants(scenario: Scenario, design: Design) -> list:
+    """The plant model of every run: the scenario's plant with the run's ``plant.*`` values,
+    each validated as a scenario's plant is (inertia tensors, the front contact's existence).
+
+    Raises ScenarioError naming the keys and the first run whose plant is not physical.
     """
+    values = plant_values(scenario, design)
+    if not values:
+        return [scenario.plant] * design.runs
+    base = scenario.plant.model_dump()
+    plants, cache = [], {}
+    for i in range(design.runs):
+        row = tuple(float(v[i]) for v in values.values())
+        if row not in cache:
+            data = _copy_nested(base)
+            for key, x in zip(values, row):
+                node = data
+                parts = key.split(".")[1:]
+                for name in parts[:-1]:
+                    node = node[name]
+                node[parts[-1]] = x
+            try:
+                cache[row] = type(scenario.plant).model_validate(data)
+            except ValidationError as exc:
+                err = exc.errors()[0]
+                where = ".".join(str(x) for x in err["loc"])
+                sampled = ", ".join(f"{k} = {x:.6g}" for k, x in zip(values, row))
+                msg = err["msg"].removeprefix("Value error, ")
+                raise ScenarioError([(f"uncertainty.parameters ({', '.join(values)})",
+                                      f"run {i} samples a plant that is not physical ({sampled}): "
+                                      f"plant{'.' + where if where else ''}: {msg}; narrow the distributions")])
+        plants.append(cache[row])
+    return plants
+
+
+def plant_parameter_rows(scenario: Scenario, design: Design) -> np.ndarray:
+    """(runs, N_PARAMS) parameter vectors of a whipple plant for every run
+    (:func:`escooter_cli.plants.params.parameter_vector` of :func:`sampled_plants`)."""
+    from .plants.params import parameter_vector
+
+    plants = sampled_plants(scenario, design)
+    cache = {}
+    rows = []
+    for pl in plants:
+        key = id(pl)
+        if key not in cache:
+            cache[key] = parameter_vector(pl, scenario.gravity)
+        rows.append(cache[key])
+    return np.array(rows)
+
+
+def _copy_nested(d):
+    return {k: _copy_nested(v) if isinstance(v, dict) else v for k, v in d.items()}
+
+
+def check_sampled_ranges(scenario: Scenario, design: Design, final: dict[str, dict[str, np.ndarray]]) -> None:
+    """Reject sampled values outside a key's allowed range (a mass <= 0, say), and sampled
+    plants that are not physical (:func:`sampled_plants`).
+
+    ``final`` maps controller name -> {relative key: final per-run values in scenario units};
+    the ``plant.*`` keys are checked on their sampled values (the plant is shared by the
+    controllers).
+    """
+    plant = plant_values(scenario, design)
+    if plant:
+        final = {name: {**vals, **plant} for name, vals in final.items()} or {"": plant}
     problems = []
     for dim in design.dims + design.fixed:
         field, _, rel = key_field(dim.key)
@@ -306,3 +384,5 @@ def check_sampled_ranges(scenario: Scenario, design: Design, final: dict[str, di
                 break
     if problems:
         raise ScenarioError(problems)
+    if plant:
+        sampled_plants(scenario, design)

@@ -211,3 +211,106 @@ def test_shipped_yaml_labels_every_estimate():
         assert "#" in ln and any(w in ln.split("#", 1)[1] for w in ("estimated", "Table I", "as the rear",
                                                                        "half of")), ln
     assert yaml.safe_load(text)["plant"]["type"] == "whipple"
+
+
+# ----------------------------------------------------------------------------- sampling the plant's keys
+
+
+def _with_uncertainty(name, parameters, runs=16):
+    d = study_dict(name)
+    d["uncertainty"] = {"runs": runs, "seed": 3, "plan": "random", "reservoir": 0, "parameters": parameters}
+    return d
+
+
+def test_geometry_keys_are_sampleable_and_reach_each_runs_plant():
+    from escooter_cli.uncertainty import make_design, plant_parameter_rows, sampled_plants
+
+    d = _with_uncertainty("model_form", {
+        "plant.trail": {"distribution": "uniform", "low": 0.01, "high": 0.05},
+        "plant.rear_frame.inertia.zz": {"distribution": "uniform", "low": 0.95, "high": 1.0, "relative": True},
+        "plant.steer_axis_tilt_deg": {"distribution": "fixed", "value": 12.0}})
+    sc = scenario_from_dict(d)
+    design = make_design(sc)
+    plants = sampled_plants(sc, design)
+    rows = plant_parameter_rows(sc, design)
+    j_trail = [dim.key for dim in design.dims].index("plant.trail")
+    j_yy = [dim.key for dim in design.dims].index("plant.rear_frame.inertia.zz")
+    for i, pl in enumerate(plants):
+        assert pl.trail == design.values[i, j_trail]
+        assert pl.rear_frame.inertia.zz == pytest.approx(design.values[i, j_yy] * 0.246, rel=1e-15)
+        assert pl.steer_axis_tilt_deg == 12.0
+        assert pl.front_assembly == sc.plant.front_assembly       # the rest as in the file
+        np.testing.assert_array_equal(rows[i], parameter_vector(pl, sc.gravity))
+    assert len({pl.trail for pl in plants}) == design.runs
+
+
+@pytest.mark.parametrize("name, key, dist, words", [
+    ("paper", "plant.trail", {"distribution": "uniform", "low": 0.0, "high": 0.1},
+     "the paper plant has no sampleable keys"),
+    ("model_form", "plant.pitch_inertia", {"distribution": "uniform", "low": 1.0, "high": 2.0},
+     "not a key of the whipple plant; use one of plant.wheelbase"),
+    ("model_form_karnopp", "plant.trail", {"distribution": "uniform", "low": 0.0, "high": 0.1},
+     "not a key of the karnopp plant; use one of plant.pitch_inertia, plant.yaw_inertia"),
+    ("model_form", "plant.front_assembly.type", {"distribution": "uniform", "low": 0.0, "high": 1.0},
+     "not a sampleable key"),
+])
+def test_plant_keys_of_another_plant_are_refused(cli, tmp_path, name, key, dist, words):
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(_with_uncertainty(name, {key: dist})))
+    res = cli("validate", path)
+    assert res.exit_code == 2 and f"uncertainty.parameters.{key}" in res.stderr and words in res.stderr, res.output
+    assert "Traceback" not in res.output
+
+
+@pytest.mark.parametrize("key, dist, words", [
+    ("plant.steer_axis_tilt_deg", {"distribution": "uniform", "low": 80.0, "high": 95.0},
+     "sampled values fall outside the allowed range (> -90, < 90)"),
+    ("plant.front_assembly.mass", {"distribution": "normal", "mean": 0.2, "std": 1.0},
+     "sampled values fall outside the allowed range (>= 0)"),
+    ("plant.front_wheel.inertia_yy", {"distribution": "uniform", "low": 0.012, "high": 0.02},
+     "samples a plant that is not physical"),
+])
+def test_unphysical_sampled_plants_are_refused_naming_the_key(cli, tmp_path, key, dist, words):
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(_with_uncertainty("model_form", {key: dist})))
+    res = cli("validate", path)
+    assert res.exit_code == 2 and key in res.stderr and words in res.stderr, res.output
+    assert "Traceback" not in res.output
+
+
+def test_shipped_geometry_study_samples_physical_plants():
+    from escooter_cli.uncertainty import make_design, sampled_plants
+
+    sc = load_scenario(STUDIES / "model_form_geometry.yaml")
+    plants = sampled_plants(sc, make_design(sc))
+    assert len(plants) == sc.uncertainty.runs
+    assert {k.split(".", 1)[0] for k in sc.uncertainty.parameters} == {"plant"}
+    base = sc.model_dump()
+    ref = load_scenario(STUDIES / "model_form.yaml").model_dump()
+    for key in ("uncertainty", "title", "description"):
+        base.pop(key), ref.pop(key, None)
+    assert base == ref        # the multibody member, with its geometry uncertain
+
+
+def _runs_the_multibody_plant() -> bool:
+    """True once the engine integrates whipple plants (its numbers differ from the paper plant's)."""
+    from escooter_cli import simulate
+
+    a = simulate(load_scenario(STUDIES / "model_form_all_omitted.yaml").model_copy(update={"duration": 3.0}))
+    b = simulate(load_scenario(STUDIES / "model_form.yaml").model_copy(update={"duration": 3.0}))
+    return not a.summary["tau_peak_Nm"].equals(b.summary["tau_peak_Nm"])
+
+
+@pytest.mark.slow
+def test_sampled_geometry_changes_the_runs_once_the_engine_runs_whipple():
+    """Guards the engine's use of the sampled plants: runs of different trails must differ."""
+    from escooter_cli.montecarlo import run_montecarlo
+
+    if not _runs_the_multibody_plant():
+        pytest.skip("the engine does not integrate whipple plants yet")
+    d = _with_uncertainty("model_form", {"plant.trail": {"distribution": "uniform", "low": 0.0, "high": 0.06}}, 8)
+    d["duration"] = 5.0
+    mc = run_montecarlo(scenario_from_dict(d))
+    runs = mc.runs[mc.runs.controller == "PD"]
+    assert runs["plant.trail_m"].nunique() == 8
+    assert runs["tau_peak_Nm"].nunique() == 8
