@@ -617,6 +617,7 @@ def simulate(
                 with od.writing():
                     write_simulation(od, result, formats)
                 od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
+                                                plant=result.scenario.plant.type,
                                                 controllers=[c.name for c in result.scenario.controllers]))
             print_summary(result)
             out_console.print(f"wrote {target}/ (timeseries.csv, summary.csv, bounds.csv, warnings.csv, "
@@ -661,7 +662,7 @@ def simulate(
                 "simulate", scenario, started, mode="montecarlo", runs=mc.design.runs, seed=mc.design.seed,
                 plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
                 reservoir_runs=int(mc.reservoir.size), executor_events=list(getattr(executor, "events", [])),
-                controllers=[c.name for c in mc.scenario.controllers], **extra))
+                controllers=[c.name for c in mc.scenario.controllers], plant=mc.scenario.plant.type, **extra))
         print_summary(mc.nominal)
         print_montecarlo(mc)
         print_sobol(mc)
@@ -745,7 +746,7 @@ def _sweep_common(kind, scenario, out, force, fmt, runs, seed, workers, chunk_si
             od.write_text("sweep_notes.txt", "\n".join(result.notes) + "\n")
             plots.sweep_figures(result, od.tmp, formats, od.path)
         od.commit(outputs.base_manifest(
-            "sweep", scenario, started, mode=f"sweep {kind}", sweep_kind=kind, key=result.key,
+            "sweep", scenario, started, mode=f"sweep {kind}", sweep_kind=kind, key=result.key, plant=sc.plant.type,
             axes={k: [float(x) for x in v] for k, v in result.axes.items()}, runs=result.runs,
             seed=sc.uncertainty.seed if sc.uncertainty is not None and seed is None else seed,
             workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
@@ -999,6 +1000,7 @@ def recover(
                 plots.recover_figures(result, od.tmp, formats, od.path)
             od.commit(outputs.base_manifest(
                 "recover", scenario, started, mode="recover", controllers=list(result.summary["controller"]),
+                plant=sc.plant.type,
                 directions=directions, resolution_deg=resolution_deg, tolerance_deg=tolerance_deg,
                 rounds=result.rounds, runs=result.runs, workers=result.workers,
                 simulation_wall_time_s=round(result.wall_time_s, 3)))

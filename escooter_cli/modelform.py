@@ -182,9 +182,10 @@ def omission_variants(plant: WhipplePlant) -> list[tuple[str, str, WhipplePlant]
 # ----------------------------------------------------------------------------- side by side
 
 #: the columns of summary.csv compared across plants, and the label of each
-COMPARED = (("theta_max_deg", "max |θ| after t_s [deg]"), ("theta_dot_max_deg_s", "max |θ̇| after t_s [deg/s]"),
-            ("tau_peak_Nm", "peak |τ| [N m]"), ("tau_rms_Nm", "RMS τ [N m]"),
-            ("steer_torque_peak_Nm", "peak steer torque [N m]"))
+COMPARED = (("theta_max_deg", "max |θ| after t_s [deg]"), ("theta_dot_max_rad_s", "max |θ̇| after t_s [rad/s]"),
+            ("tau_peak_Nm", "peak |τ| [N m]"), ("tau_rms_Nm", "RMS τ [N m]"))
+#: further columns compared when every table has them: the steer servo's torque of a multibody plant
+STEER_TORQUE_PREFIX = "steer_torque"
 
 
 def plant_comparison(summaries: dict[str, "object"], reference: str | None = None):
@@ -198,8 +199,10 @@ def plant_comparison(summaries: dict[str, "object"], reference: str | None = Non
 
     Returns
     -------
-    DataFrame, one row per controller and compared quantity present in every table, with a
-    column per label and, for each other label, its change from the reference in per cent.
+    DataFrame, one row per controller and compared quantity present in every table (the
+    peaks of :data:`COMPARED` and any ``steer_torque*_Nm`` column, the torque the steer servo
+    supplies on a multibody plant), with a column per label and, for each other label, its
+    change from the reference in per cent.
     """
     import pandas as pd
 
@@ -209,9 +212,11 @@ def plant_comparison(summaries: dict[str, "object"], reference: str | None = Non
     ref = reference or labels[0]
     tables = {k: v.set_index("controller") for k, v in summaries.items()}
     controllers = [c for c in tables[ref].index if all(c in t.index for t in tables.values())]
+    steer = [(c, f"{c.removesuffix('_Nm').replace('_', ' ')} [N m] (steer servo)") for c in tables[ref].columns
+             if c.startswith(STEER_TORQUE_PREFIX) and c.endswith("_Nm")]
     rows = []
     for c in controllers:
-        for col, label in COMPARED:
+        for col, label in COMPARED + tuple(steer):
             if not all(col in t.columns for t in tables.values()):
                 continue
             row = {"controller": c, "quantity": label}

@@ -189,14 +189,19 @@ def test_shipped_omission_studies_are_the_generated_ones():
 
 
 def test_plant_comparison_side_by_side():
-    a = pd.DataFrame({"controller": ["PD", "PDFL"], "theta_max_deg": [2.0, 0.0], "tau_peak_Nm": [50.0, 40.0]})
-    b = pd.DataFrame({"controller": ["PDFL", "PD"], "theta_max_deg": [0.5, 3.0], "tau_peak_Nm": [44.0, 55.0]})
+    a = pd.DataFrame({"controller": ["PD", "PDFL"], "theta_max_deg": [2.0, 0.0], "tau_peak_Nm": [50.0, 40.0],
+                      "steer_torque_peak_Nm": [1.0, 2.0]})
+    b = pd.DataFrame({"controller": ["PDFL", "PD"], "theta_max_deg": [0.5, 3.0], "tau_peak_Nm": [44.0, 55.0],
+                      "steer_torque_peak_Nm": [3.0, 1.5]})
     t = plant_comparison({"paper": a, "whipple": b})
     row = t[(t.controller == "PD") & (t.quantity.str.startswith("peak |τ|"))].iloc[0]
     assert (row["paper"], row["whipple"], row["whipple vs paper [%]"]) == (50.0, 55.0, pytest.approx(10.0))
     row = t[(t.controller == "PDFL") & (t.quantity.str.startswith("max |θ|"))].iloc[0]
     assert np.isnan(row["whipple vs paper [%]"])          # no per cent of a zero reference
-    assert set(t.quantity) == {"max |θ| after t_s [deg]", "peak |τ| [N m]"}   # only columns every table has
+    row = t[(t.controller == "PD") & (t.quantity.str.contains("steer servo"))].iloc[0]
+    assert row["whipple vs paper [%]"] == pytest.approx(50.0)
+    # only columns every table has
+    assert set(t.quantity) == {"max |θ| after t_s [deg]", "peak |τ| [N m]", "steer torque peak [N m] (steer servo)"}
 
 
 def test_shipped_yaml_labels_every_estimate():
@@ -314,3 +319,73 @@ def test_sampled_geometry_changes_the_runs_once_the_engine_runs_whipple():
     runs = mc.runs[mc.runs.controller == "PD"]
     assert runs["plant.trail_m"].nunique() == 8
     assert runs["tau_peak_Nm"].nunique() == 8
+
+
+# ----------------------------------------------------------------------------- the report
+
+
+@pytest.fixture(scope="module")
+def two_plants(tmp_path_factory):
+    """A paper-plant output and a copy relabelled as another plant of the same scenario with
+    10 % more peak torque (the report reads files; it does not simulate)."""
+    import json
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from escooter_cli.cli import app
+
+    base = tmp_path_factory.mktemp("plants")
+    d = study_dict("paper")
+    d["duration"] = 4.0
+    path = base / "paper_short.yaml"
+    path.write_text(yaml.safe_dump(d))
+    res = CliRunner().invoke(app, ["simulate", str(path), "--out", str(base / "one")], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    other = base / "other"
+    shutil.copytree(base / "one", other)
+    sc = yaml.safe_load((other / "scenario.resolved.yaml").read_text())
+    sc["plant"] = {"type": "karnopp", "pitch_inertia": 1.366274, "yaw_inertia": 0.870705}
+    (other / "scenario.resolved.yaml").write_text(yaml.safe_dump(sc, sort_keys=False))
+    s = pd.read_csv(other / "summary.csv")
+    s["tau_peak_Nm"] *= 1.1
+    s.to_csv(other / "summary.csv", index=False)
+    m = json.loads((other / "manifest.json").read_text())
+    m["plant"] = "karnopp"
+    (other / "manifest.json").write_text(json.dumps(m))
+    return base / "one", other
+
+
+def test_manifest_records_the_plant(two_plants):
+    import json
+
+    assert json.loads((two_plants[0] / "manifest.json").read_text())["plant"] == "paper"
+
+
+def test_report_puts_plants_side_by_side(two_plants, tmp_path):
+    from escooter_cli.report import build_report
+
+    build_report(list(two_plants), tmp_path / "r.html")
+    md = (tmp_path / "r.md").read_text()
+    assert "(deterministic simulation, plant paper, " in md and "(deterministic simulation, plant karnopp, " in md
+    assert "## 3. Plants compared: " in md and "held equal" in md
+    pd_torque = [ln for ln in md.splitlines() if ln.startswith("| PD | peak \\|τ\\| [N m]")]
+    assert pd_torque and pd_torque[0].endswith("| +10.0 % |"), pd_torque
+    assert "| PDFLU | tight | held: " in md
+    # the same plant twice, or scenarios that differ elsewhere: no comparison
+    build_report([two_plants[0], two_plants[0]], tmp_path / "s.html")
+    assert "Plants compared" not in (tmp_path / "s.md").read_text()
+
+
+def test_report_compares_only_outputs_that_differ_in_the_plant_alone(two_plants, tmp_path):
+    import shutil
+
+    from escooter_cli.report import build_report
+
+    third = tmp_path / "third"
+    shutil.copytree(two_plants[1], third)
+    sc = yaml.safe_load((third / "scenario.resolved.yaml").read_text())
+    sc["initial"]["roll_deg"] = 5.0
+    (third / "scenario.resolved.yaml").write_text(yaml.safe_dump(sc, sort_keys=False))
+    build_report([two_plants[0], third], tmp_path / "r.html")
+    assert "Plants compared" not in (tmp_path / "r.md").read_text()

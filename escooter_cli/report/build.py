@@ -18,6 +18,7 @@ from .html_render import render_html
 from .loading import KNOWN_TABLES, Study, load_study
 from .md_render import render_md
 from .montecarlo import _glance_mc, montecarlo_section
+from .plants import comparable_groups, comparison_section, plant_of
 from .provenance import provenance_table
 from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
 from .recover import recover_glance, recover_section
@@ -165,6 +166,9 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     # on is a bug of the report, and surfaces as one
     for i, st in enumerate(studies, 1):
         study_section(st, i, b)
+    groups = comparable_groups(studies)
+    for k, idx in enumerate(groups):
+        comparison_section(studies, idx, len(studies) + k + 1, b)
     now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     if len(studies) == 1:
         title = f"{studies[0].title}: escooter report"
@@ -173,8 +177,13 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     intro: list = [Heading(1, title, "top")]
     listing = []
     for i, st in enumerate(studies, 1):
-        listing.append([Link(f"{i}. {st.title}", f"s{i}"), f" ({KIND_WORDS[st.kind]}, ", Code(str(st.path)), ")"]
-                       + trust.flag(st))
+        plant = f"plant {plant_of(st)}, " if st.kind != "stability" else ""
+        listing.append([Link(f"{i}. {st.title}", f"s{i}"), f" ({KIND_WORDS[st.kind]}, {plant}", Code(str(st.path)),
+                        ")"] + trust.flag(st))
+    for k, idx in enumerate(groups):
+        n = len(studies) + k + 1
+        listing.append([Link(f"{n}. Plants compared: {studies[idx[0]].title}", f"plants{n}"),
+                        f" ({', '.join(plant_of(studies[i]) for i in idx)}, side by side)"])
     intro.append(Para([f"Generated {now} by escooter {__version__} from {len(studies)} output "
                        f"director{'y' if len(studies) == 1 else 'ies'}. Balance of riderless electric scooters "
                        "under PD and feedback-linearised PD control, with the theoretical bounds of Lin, Jafari and "

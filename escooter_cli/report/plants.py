@@ -1,0 +1,129 @@
+"""Plants side by side: outputs of one scenario run on different plants (the model-form gap).
+
+Outputs are comparable when their scenarios agree in every key but ``plant``, ``title`` and
+``description`` (path, speeds, controllers, estimates, initial state, analysis): then the
+planned path and handlebar schedule are the same and any difference is the plant's. For
+each such group of two or more outputs with a table of peaks (``summary.csv``), the report
+adds a section: the measured peaks and torques side by side with their change from the
+one-body (``paper``) plant, and every |θ| bound's verdict on each plant.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+from ..modelform import plant_comparison
+from .deterministic import _verdict
+from .document import Builder, Code, P, Table, cell
+from .formatting import DASH, _float, fnum
+from .loading import Study
+
+_IGNORED = ("plant", "title", "description")
+FAMILIES = (("paper", "paper (Theorem 1)"), ("l1", "L1"), ("tight", "tight"))
+
+
+def plant_of(st: Study) -> str:
+    """The plant an output was computed with: the manifest's record, else its scenario's
+    ``plant.type`` (``paper`` when the scenario has none: the default)."""
+    p = st.manifest.get("plant")
+    if isinstance(p, str) and p:
+        return p
+    sc = st.scenario or {}
+    plant = sc.get("plant")
+    if isinstance(plant, dict) and plant.get("type"):
+        return str(plant["type"])
+    return "paper"
+
+
+def _key(st: Study) -> str | None:
+    if st.scenario is None or st.table("summary.csv") is None or st.kind not in ("deterministic", "montecarlo"):
+        return None
+    rest = {k: v for k, v in st.scenario.items() if k not in _IGNORED and k != "uncertainty"}
+    return json.dumps(rest, sort_keys=True, default=str)
+
+
+def comparable_groups(studies: list[Study]) -> list[list[int]]:
+    """Indices of the outputs that differ in their plant only, in groups of two or more
+    whose plant sections are not all the same."""
+    groups: dict[str, list[int]] = {}
+    for i, st in enumerate(studies):
+        k = _key(st)
+        if k is not None:
+            groups.setdefault(k, []).append(i)
+    out = []
+    for idx in groups.values():
+        plants = {json.dumps((studies[i].scenario or {}).get("plant"), sort_keys=True, default=str) for i in idx}
+        if len(idx) >= 2 and len(plants) >= 2:
+            out.append(idx)
+    return out
+
+
+def _labels(studies: list[Study], idx: list[int]) -> list[str]:
+    types = [plant_of(studies[i]) for i in idx]
+    return [t if types.count(t) == 1 else f"{t} ({studies[i].path.name})" for t, i in zip(types, idx)]
+
+
+def _fmt(v) -> str:
+    x = _float(v)
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return DASH
+    return fnum(x)
+
+
+def comparison_section(studies: list[Study], idx: list[int], number: int, b: Builder) -> None:
+    """The side-by-side section of one group of outputs (indices into ``studies``, 1-based
+    section numbers of the outputs in the report are ``i + 1``)."""
+    labels = _labels(studies, idx)
+    order = sorted(range(len(idx)), key=lambda k: (plant_of(studies[idx[k]]) != "paper", k))
+    idx, labels = [idx[k] for k in order], [labels[k] for k in order]
+    ref = labels[0]
+    a = f"plants{number}"
+    b.heading(2, f"{number}. Plants compared: {studies[idx[0]].title}", a)
+    b.add(P("These outputs share every scenario key but the plant (path, speed profile, controllers and their "
+            "estimates, initial state, analysis settings): the planned path and the handlebar schedule are held "
+            "equal, so every difference below is the plant's. Outputs: "
+            + "; ".join(f"{lab}: section {i + 1} ({studies[i].path.name})" for lab, i in zip(labels, idx))
+            + f". Changes are relative to {ref}."))
+    summaries = {lab: studies[i].tables["summary.csv"] for lab, i in zip(labels, idx)}
+    t = plant_comparison(summaries, ref)
+    if not t.empty:
+        heads = ["controller", "quantity"] + labels + [f"{lab} vs {ref}" for lab in labels[1:]]
+        rows = []
+        for _, r in t.iterrows():
+            row = [cell(str(r["controller"])), cell(str(r["quantity"]))]
+            row += [cell(_fmt(r[lab])) for lab in labels]
+            for lab in labels[1:]:
+                x = _float(r.get(f"{lab} vs {ref} [%]"))
+                row.append(cell(DASH if x is None or math.isnan(x) else f"{x:+.1f} %"))
+            rows.append(row)
+        b.add(Table(heads, rows, f"Measured peaks after the settle time and torques, per plant (summary.csv of each "
+                                 f"output)."))
+    bounds_rows = []
+    for fam, fam_words in FAMILIES:
+        for ctrl in dict.fromkeys(studies[idx[0]].tables["summary.csv"]["controller"]):
+            row = [cell(str(ctrl)), cell(fam_words)]
+            found = False
+            for i in idx:
+                bt = studies[i].table("bounds.csv")
+                sel = None if bt is None else bt[(bt["controller"].astype(str) == str(ctrl))
+                                                 & (bt["quantity"].astype(str) == "theta")
+                                                 & (bt["family"].astype(str) == fam)
+                                                 & (bt["supremum"].astype(str) == "a_posteriori")]
+                if sel is None or sel.empty:
+                    row.append(cell(DASH, "na", True))
+                    continue
+                found = True
+                r = sel.iloc[0]
+                words, cls = _verdict(r)
+                row.append(cell(f"{words}: {_fmt(r['measured'])} of {_fmt(r['bound'])} rad", cls))
+            if found:
+                bounds_rows.append(row)
+    if bounds_rows:
+        b.add(Table(["controller", "|θ| bound"] + labels, bounds_rows,
+                    "The one-body model's |θ| bounds (a posteriori supremum) checked on each plant: the measured "
+                    "peak of |θ| after the settle time against the bound, with the verdict of each output's "
+                    "bounds.csv. On a multibody plant the bounds were derived for another plant, so bounds.csv "
+                    "says whether their assumptions are met."))
+    b.add(P("Each output's own section has its figures and every bound; ", Code("escooter report"),
+            " makes this comparison whenever it is given outputs that differ in the plant only."))
