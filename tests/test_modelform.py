@@ -389,3 +389,24 @@ def test_report_compares_only_outputs_that_differ_in_the_plant_alone(two_plants,
     (third / "scenario.resolved.yaml").write_text(yaml.safe_dump(sc, sort_keys=False))
     build_report([two_plants[0], third], tmp_path / "r.html")
     assert "Plants compared" not in (tmp_path / "r.md").read_text()
+
+
+def test_momentum_wheel_member_is_the_one_body_study_on_the_multibody_plant():
+    a = study_dict("momentum_wheel")
+    b = study_dict("model_form_momentum_wheel")
+    assert b["plant"] == study_dict("model_form")["plant"]
+    assert set(a["uncertainty"]["parameters"]) == {"scooter.mass", "scooter.com_height", "initial.roll_deg"}
+    assert set(b["uncertainty"]["parameters"]) == {"plant.rear_frame.mass", "plant.rear_frame.com_z",
+                                                   "initial.roll_deg"}
+    for d in (a, b):
+        for key in ("plant", "title", "description"):
+            d.pop(key, None)
+        for key in list(d["uncertainty"]["parameters"]):
+            if key != "initial.roll_deg":
+                d["uncertainty"]["parameters"].pop(key)
+    assert a == b
+    sc = load_scenario(STUDIES / "model_form_momentum_wheel.yaml")
+    from escooter_cli.uncertainty import make_design, sampled_plants
+
+    masses = [one_body(p).mass for p in sampled_plants(sc, make_design(sc))]
+    assert 14.0 <= min(masses) < 14.5 and 23.5 < max(masses) <= 24.0      # the one-body study's 14-24 kg
