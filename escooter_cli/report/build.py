@@ -24,6 +24,7 @@ from .scenario_text import parameter_table, scenario_sentences, uncertainty_bloc
 from .recover import recover_glance, recover_section
 from .stability import stability_glance, stability_scenario, stability_section
 from .sweep import _glance_sweep, _sweep_axis, sweep_section
+from .tune import _glance_tune, tune_section
 from .writing import _check_out, _check_out_of_studies, _commit
 
 
@@ -45,7 +46,8 @@ def other_tables(st: Study, limit: int = 40) -> list[Table]:
 
 
 KIND_WORDS = {"deterministic": "deterministic simulation", "montecarlo": "Monte Carlo study", "sweep": "sweep",
-              "stability": "free-steer stability", "recover": "recoverable lean"}
+              "tune": "tuning under a chance constraint", "stability": "free-steer stability",
+              "recover": "recoverable lean"}
 
 
 def study_section(st: Study, idx: int, b: Builder) -> None:
@@ -62,6 +64,7 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
         b.add(Bullets(alert, cls="alert"))
     glance = (_glance_det(st) if st.kind == "deterministic" else
               _glance_mc(st) + _glance_det(st, True)[1:] if st.kind == "montecarlo" else
+              _glance_tune(st) if st.kind == "tune" else
               stability_glance(st) if st.kind == "stability" else
               recover_glance(st) if st.kind == "recover" else _glance_sweep(st))
     b.add(Bullets(glance, cls="glance"))
@@ -71,10 +74,15 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
     elif st.scenario is not None:
         b.add(*scenario_sentences(st.scenario))
         b.add(parameter_table(st.scenario))
-        if st.kind == "montecarlo":
+        if st.kind in ("montecarlo", "tune"):
             b.add(*uncertainty_blocks(st.scenario, st.manifest))
         if st.kind == "sweep":
             b.add(P("The sweep changes the swept values of this scenario; all else is as listed."))
+        if st.kind == "tune":
+            b.add(P("The tuning changes the gains of the tuned controllers and fixes the analysis window for every "
+                    "design (below); its design sample draws the distributions above as stated, its verification "
+                    "sample draws them again with another seed and independent random sampling; all else is as "
+                    "listed."))
         if st.kind == "recover":
             b.add(P("As run: straight running (no steering), each run from its own initial state; all else is as "
                     "listed."))
@@ -83,6 +91,8 @@ def study_section(st: Study, idx: int, b: Builder) -> None:
     elif st.kind == "montecarlo":
         montecarlo_section(st, idx, b)
         deterministic_section(st, idx, b, nominal=True)
+    elif st.kind == "tune":
+        tune_section(st, idx, b)
     elif st.kind == "stability":
         stability_section(st, idx, b)
     elif st.kind == "recover":

@@ -14,7 +14,8 @@ KNOWN_MANIFEST = {"tool", "format_version", "kind", "mode", "tool_version", "com
                   "versions", "platform", "scenario_file", "scenario_sha256", "runs", "seed", "plan", "workers",
                   "simulation_wall_time_s", "reservoir_runs", "sweep_kind", "key", "axes", "controllers", "files",
                   "sobol_base_runs", "rare_event_runs", "plant", "speeds", "weave_speed_m_s", "capsize_speed_m_s",
-                  "directions", "resolution_deg", "tolerance_deg", "rounds"}
+                  "directions", "resolution_deg", "tolerance_deg", "rounds",
+                  "certificate", "bounds", "grids", "designs"}  # the tuning's: shown in its section
 
 
 PLANS = {"random": "random", "latin_hypercube": "Latin hypercube", "sobol": "scrambled Sobol sequence",
