@@ -926,7 +926,16 @@ def stability(
             fail(f"--speeds {speeds!r}: speeds must be >= 0 m/s, got {v.min():g}")
         target = out if out is not None else Path("out") / f"{scenario.stem}_stability"
         outputs.check_output_dir(target, force)
-        st = stab.analyse(parameter_vector(sc.plant, sc.gravity), v)
+        p = parameter_vector(sc.plant, sc.gravity)
+        from .plants.whipple import linear_matrices
+
+        mass_matrix = linear_matrices(p)[0]
+        cond = np.linalg.cond(mass_matrix)
+        if not cond < 1e12:  # a steer without inertia has no free-steer dynamics to analyse
+            fail(f"{scenario}: plant: the roll-steer mass matrix is singular (condition number {cond:.3g}): the "
+                 f"steered parts (front assembly, front wheel) have no inertia about the steer axis, so the steer "
+                 f"cannot be free; give them mass and inertia")
+        st = stab.analyse(p, v)
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
         with outputs.output_dir(target, force) as od:
             from .stability_plots import stability_figures
@@ -1267,12 +1276,13 @@ def studies_list():
     """List the shipped studies with their titles."""
     import yaml
 
+    width = max([22] + [len(p.name) - 5 for p in _study_files()])
     for p in _study_files():
         try:
             title = (yaml.safe_load(p.read_text(encoding="utf-8")) or {}).get("title", "")
         except yaml.YAMLError:
             title = ""
-        out_console.print(f"{p.name[:-5]:<22} {title}", markup=False)
+        out_console.print(f"{p.name[:-5]:<{width}} {title}", markup=False)
 
 
 @studies_app.command("copy")

@@ -410,3 +410,20 @@ def test_momentum_wheel_member_is_the_one_body_study_on_the_multibody_plant():
 
     masses = [one_body(p).mass for p in sampled_plants(sc, make_design(sc))]
     assert 14.0 <= min(masses) < 14.5 and 23.5 < max(masses) <= 24.0      # the one-body study's 14-24 kg
+
+
+def test_stability_refuses_a_steer_without_inertia(cli, tmp_path):
+    """With the front assembly and wheels merged into the rear frame nothing is steered: the
+    free-steer mass matrix is singular, which is one line and exit code 2, not a traceback."""
+    out = tmp_path / "st"
+    res = cli("stability", STUDIES / "model_form_all_omitted.yaml", "--out", out)
+    assert res.exit_code == 2 and "roll-steer mass matrix is singular" in res.stderr, res.output
+    assert "Traceback" not in res.output and not out.exists()
+    res = cli("stability", STUDIES / "model_form_only_front_assembly.yaml", "--out", out)
+    assert res.exit_code == 0 and (out / "eigenvalues.csv").exists()
+
+
+def test_studies_list_aligns_long_names(cli):
+    lines = [ln for ln in cli("studies", "list").stdout.splitlines() if ln.strip()]
+    title_columns = {len(ln) - len(ln[len(ln.split()[0]):].lstrip()) for ln in lines}
+    assert len(lines) > 20 and len(title_columns) == 1       # every title starts in the same column
