@@ -127,6 +127,7 @@ def estimate(scenario: Scenario, runs: int | None = None, points: int = 1, contr
     chunk_size : runs per chunk (default: automatic, as the study chooses it)
     sweep : the study is a sweep (every point's runs held at once)
     """
+    from .engine import NOISE_BUDGET
     from .montecarlo import default_chunk_size
 
     unc = scenario.uncertainty
@@ -152,9 +153,11 @@ def estimate(scenario: Scenario, runs: int | None = None, points: int = 1, contr
         est.parts["reservoir series"] = RECORD_BYTES_PER_ROW * min(unc.reservoir, n_runs) * n_all * (steps // rev + 1)
     total_runs = points * n_runs
     noise_per_run = NOISE_BYTES_PER_UPDATE * sum(updates)
-    chunk = int(chunk_size or default_chunk_size(total_runs, max(1, workers), noise_per_run))
+    chunk = int(chunk_size or default_chunk_size(total_runs, max(1, workers)))
     chunk = max(1, min(chunk, total_runs))
-    per_chunk = chunk * (WORKER_RUN_BYTES * n_ctrl + noise_per_run)
+    # the engine holds a block of noise at a time (NOISE_BUDGET bytes, at least one update of every run)
+    noise_block = min(chunk * noise_per_run, max(NOISE_BUDGET, chunk * NOISE_BYTES_PER_UPDATE)) if noise_per_run else 0
+    per_chunk = chunk * WORKER_RUN_BYTES * n_ctrl + noise_block
     busy = min(workers, -(-total_runs // chunk))  # a pool starts no more workers than it has chunks
     if busy <= 1:
         est.parts["chunk in progress"] = per_chunk

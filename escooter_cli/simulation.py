@@ -12,9 +12,9 @@ import numpy as np
 import pandas as pd
 
 from . import bounds as bnd
-from . import engine, model
+from . import engine, model, plants
 from . import margins, stepcheck
-from .engine import P, S
+from .engine import P, S, noise_updates
 from .control import ACTUATORS, LAWS
 from .errors import ScenarioError
 from .inputs import DEG, Planner
@@ -125,7 +125,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     cols = {
         "mass": truth["mass"], "com_height": truth["com_height"], "com_distance": truth["com_distance"],
         "roll_inertia": truth["roll_inertia"], "wheelbase": truth["wheelbase"], "gravity": g,
-        "sign": model.model_sign(scenario.model),
+        "sign": model.model_sign(scenario.model), "plant": plants.code(plants.engine_plant(scenario.plant.type)),
         "theta0": get("initial.roll_deg", scenario.initial.roll_deg) * DEG,
         "theta_dot0": get("initial.roll_rate_deg_s", scenario.initial.roll_rate_deg_s) * DEG,
         "law": getattr(engine, LAWS[ctrl.law].engine_code), "kp": kp, "kd": kd,
@@ -767,11 +767,6 @@ def _identical_notes(prep: Prepared, batch: engine.BatchResult) -> list[str]:
                 why = "their differences did not change the run"
             notes.append(f"{a.name} and {b.name} have identical trajectories: {why}")
     return notes
-
-
-def noise_updates(n_steps: int, update_steps: int) -> int:
-    """Number of noise samples a run draws: one per control update (per step if continuous)."""
-    return n_steps + 1 if update_steps == 0 else n_steps // update_steps + 1
 
 
 def nominal_noise(prep: Prepared) -> np.ndarray | None:
