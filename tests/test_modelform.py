@@ -179,13 +179,32 @@ def test_all_omitted_is_the_papers_linearised_roll_equation(escooter, table_one,
     assert abs(Mf[0, 1]) > 0.05
 
 
+_OMISSION_HEAD = (
+    "# The model-form gap, one omission at a time: {words}\n"
+    "# Generated from studies/model_form.yaml by escooter_cli.modelform.omission_scenarios (the same\n"
+    "# scooter to the one-body model; path, speeds and controllers unchanged). Regenerate all of\n"
+    "# them with `python -m tests.test_modelform` after changing model_form.yaml.\n"
+    "#   escooter simulate studies/model_form_{name}.yaml --out out/mf_{name}\n"
+    "# Units: SI; angles in degrees; plant axes x forward, z down. Reference: `escooter schema`.\n")
+
+
+def omission_study_files() -> dict[str, str]:
+    """The text of each one-at-a-time study, from studies/model_form.yaml."""
+    out = {}
+    for name, d in omission_scenarios(study_dict("model_form")):
+        words = d["description"].split(": ", 1)[1].split(". ")[0] + "."
+        out[f"model_form_{name}.yaml"] = (_OMISSION_HEAD.format(name=name, words=words)
+                                          + yaml.safe_dump(d, sort_keys=False, allow_unicode=True, width=100))
+    return out
+
+
 def test_shipped_omission_studies_are_the_generated_ones():
-    data = study_dict("model_form")
-    generated = omission_scenarios(data)
-    assert [n for n, _ in generated] == ["all_omitted"] + [f"only_{o}" for o in OMISSIONS]
-    for name, d in generated:
-        shipped = load_scenario(STUDIES / f"model_form_{name}.yaml")
-        assert shipped.model_dump() == scenario_from_dict(d).model_dump(), name
+    generated = omission_study_files()
+    assert list(generated) == [f"model_form_{n}.yaml" for n in ["all_omitted"] + [f"only_{o}" for o in OMISSIONS]]
+    for name, text in generated.items():
+        assert (STUDIES / name).read_text(encoding="utf-8") == text, name
+        d = yaml.safe_load(text)
+        assert load_scenario(STUDIES / name).model_dump() == scenario_from_dict(d).model_dump()
 
 
 def test_plant_comparison_side_by_side():
@@ -427,3 +446,9 @@ def test_studies_list_aligns_long_names(cli):
     lines = [ln for ln in cli("studies", "list").stdout.splitlines() if ln.strip()]
     title_columns = {len(ln) - len(ln[len(ln.split()[0]):].lstrip()) for ln in lines}
     assert len(lines) > 20 and len(title_columns) == 1       # every title starts in the same column
+
+
+if __name__ == "__main__":      # python -m tests.test_modelform: write the one-at-a-time studies
+    for file_name, file_text in omission_study_files().items():
+        (STUDIES / file_name).write_text(file_text, encoding="utf-8")
+        print(f"wrote {STUDIES / file_name}")

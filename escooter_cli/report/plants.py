@@ -84,7 +84,9 @@ def comparison_section(studies: list[Study], idx: list[int], number: int, b: Bui
             "estimates, initial state, analysis settings): the planned path and the handlebar schedule are held "
             "equal, so every difference below is the plant's. Outputs: "
             + "; ".join(f"{lab}: section {i + 1} ({studies[i].path.name})" for lab, i in zip(labels, idx))
-            + f". Changes are relative to {ref}."))
+            + f". Changes are relative to {ref}."
+            + (" A Monte Carlo output enters with its nominal run (the scenario's own values)."
+               if any(studies[i].kind == "montecarlo" for i in idx) else "")))
     summaries = {lab: studies[i].tables["summary.csv"] for lab, i in zip(labels, idx)}
     t = plant_comparison(summaries, ref)
     if not t.empty:

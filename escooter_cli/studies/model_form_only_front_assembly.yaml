@@ -1,5 +1,7 @@
-# The model-form gap, one omission at a time (generated from studies/model_form.yaml by
-# escooter_cli.modelform.omission_scenarios; the test suite checks that it is). front-assembly mass and inertia (a body of its own, steered) alone.
+# The model-form gap, one omission at a time: front-assembly mass and inertia (a body of its own, steered) alone.
+# Generated from studies/model_form.yaml by escooter_cli.modelform.omission_scenarios (the same
+# scooter to the one-body model; path, speeds and controllers unchanged). Regenerate all of
+# them with `python -m tests.test_modelform` after changing model_form.yaml.
 #   escooter simulate studies/model_form_only_front_assembly.yaml --out out/mf_only_front_assembly
 # Units: SI; angles in degrees; plant axes x forward, z down. Reference: `escooter schema`.
 title: 'Model-form gap, multibody e-scooter (Whipple): only front assembly'

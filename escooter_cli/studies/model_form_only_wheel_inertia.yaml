@@ -1,5 +1,7 @@
-# The model-form gap, one omission at a time (generated from studies/model_form.yaml by
-# escooter_cli.modelform.omission_scenarios; the test suite checks that it is). wheel inertia (spin and diameter moments: gyroscopic terms) alone.
+# The model-form gap, one omission at a time: wheel inertia (spin and diameter moments: gyroscopic terms) alone.
+# Generated from studies/model_form.yaml by escooter_cli.modelform.omission_scenarios (the same
+# scooter to the one-body model; path, speeds and controllers unchanged). Regenerate all of
+# them with `python -m tests.test_modelform` after changing model_form.yaml.
 #   escooter simulate studies/model_form_only_wheel_inertia.yaml --out out/mf_only_wheel_inertia
 # Units: SI; angles in degrees; plant axes x forward, z down. Reference: `escooter schema`.
 title: 'Model-form gap, multibody e-scooter (Whipple): only wheel inertia'
