@@ -139,7 +139,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "lean": 1.0 if ctrl.reference == "lean" else 0.0,
         "reference_omega": 2.0 * np.pi * get("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
-    cols.update(engine_columns(scenario.plant, g))
+    # the plant section's columns, sampled per run where the uncertainty section names them (plant.pitch_inertia)
+    cols.update({k: get(f"plant.{k}", v) for k, v in engine_columns(scenario.plant, g).items()})
     act = ctrl.actuator
     code = getattr(engine, ACTUATORS[act.type].engine_code)
     cols.update({

@@ -388,4 +388,21 @@ def check_sampled_ranges(scenario: Scenario, design: Design, final: dict[str, di
     if problems:
         raise ScenarioError(problems)
     if plant:
-        sampled_plants(scenario, design)
+        plants = sampled_plants(scenario, design)
+        if scenario.plant.type == "karnopp":
+            _check_karnopp_triangle(scenario, plants, final)
+
+
+def _check_karnopp_triangle(scenario: Scenario, plants: list, final: dict) -> None:
+    """Each run's I_yy and I_zz with its roll inertia I_theta must satisfy the triangle inequality."""
+    from .plants.params import check_principal_moments
+
+    roll = next((v["scooter.roll_inertia"] for v in final.values() if "scooter.roll_inertia" in v), None)
+    for i, pl in enumerate(plants):
+        r = float(roll[i]) if roll is not None else scenario.scooter.roll_inertia
+        try:
+            check_principal_moments((r, pl.pitch_inertia, pl.yaw_inertia), "the roll, pitch and yaw inertias")
+        except ValueError as exc:
+            raise ScenarioError([("uncertainty.parameters (plant.pitch_inertia, plant.yaw_inertia)",
+                                  f"run {i} samples I_theta = {r:.6g}, I_yy = {pl.pitch_inertia:.6g}, "
+                                  f"I_zz = {pl.yaw_inertia:.6g} kg m^2: {exc}; narrow the distributions")]) from None

@@ -448,6 +448,30 @@ def test_studies_list_aligns_long_names(cli):
     assert len(lines) > 20 and len(title_columns) == 1       # every title starts in the same column
 
 
+
+def test_sampled_karnopp_inertias_reach_the_runs():
+    """The karnopp plant's I_yy sampled per run: each run integrates its own value (the roll
+    peaks differ from run to run), and runs.csv shows the value."""
+    from escooter_cli.montecarlo import run_montecarlo
+
+    d = _with_uncertainty("model_form_karnopp", {"plant.pitch_inertia": {"distribution": "uniform", "low": 0.9,
+                                                                         "high": 1.4}}, 6)
+    d["duration"] = 8.0
+    d["controllers"] = d["controllers"][:1]
+    mc = run_montecarlo(scenario_from_dict(d))
+    assert mc.runs["plant.pitch_inertia_kgm2"].between(0.9, 1.4).all()
+    assert mc.runs["plant.pitch_inertia_kgm2"].nunique() == 6
+    assert mc.runs["theta_max_rad"].nunique() == 6       # (the torque peaks at t = 0, K_p theta(0))
+
+
+def test_sampled_karnopp_inertias_keep_the_triangle_inequality(cli, tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(_with_uncertainty("model_form_karnopp", {
+        "plant.pitch_inertia": {"distribution": "uniform", "low": 1.5, "high": 2.0}})))
+    res = cli("validate", path)
+    assert res.exit_code == 2 and "plant.pitch_inertia" in res.stderr and "triangle" in res.stderr, res.output
+    assert "Traceback" not in res.output
+
 if __name__ == "__main__":      # python -m tests.test_modelform: write the one-at-a-time studies
     for file_name, file_text in omission_study_files().items():
         (STUDIES / file_name).write_text(file_text, encoding="utf-8")
