@@ -97,7 +97,8 @@ def comparison_section(studies: list[Study], idx: list[int], number: int, b: Bui
             row += [cell(_fmt(r[lab])) for lab in labels]
             for lab in labels[1:]:
                 x = _float(r.get(f"{lab} vs {ref} [%]"))
-                row.append(cell(DASH if x is None or math.isnan(x) else f"{x:+.1f} %"))
+                row.append(cell(DASH if x is None or math.isnan(x) else
+                                "0.0 %" if abs(x) < 0.05 else f"{x:+.1f} %"))      # no "-0.0 %"
             rows.append(row)
         b.add(Table(heads, rows, f"Measured peaks after the settle time and torques, per plant (summary.csv of each "
                                  f"output)."))
