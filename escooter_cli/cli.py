@@ -373,6 +373,7 @@ def simulate(
                 with od.writing():
                     outputs.write_simulation(od, result, formats)
                 od.commit(outputs.base_manifest("simulate", scenario, started, mode="deterministic",
+                                                plant=result.scenario.plant.type,
                                                 controllers=[c.name for c in result.scenario.controllers]))
             print_summary(result)
             print_written(target, [*outputs.TABLES["simulation"], *(f"*.{f}" for f in formats), outputs.RESOLVED,
@@ -415,7 +416,7 @@ def simulate(
                 plan=mc.design.plan, workers=mc.workers, simulation_wall_time_s=round(mc.wall_time_s, 3),
                 runs_format="csv" if runs_written == "runs.csv" else "parquet", engine_cpu_s=mc.engine_cpu_s,
                 reservoir_runs=int(mc.reservoir.size), executor_events=list(getattr(executor, "events", [])),
-                controllers=[c.name for c in mc.scenario.controllers], **extra))
+                controllers=[c.name for c in mc.scenario.controllers], plant=mc.scenario.plant.type, **extra))
         print_summary(mc.nominal)
         print_montecarlo(mc)
         print_sobol(mc)
@@ -503,6 +504,7 @@ def _sweep_common(opts: SweepOptions, make_grid) -> None:
             outputs.write_sweep(od, result, sizing, formats)
         od.commit(outputs.base_manifest(
             "sweep", opts.scenario, started, mode=f"sweep {opts.kind}", sweep_kind=opts.kind, key=result.key,
+            plant=sc.plant.type,
             axes={k: [float(x) for x in v] for k, v in result.axes.items()}, runs=result.runs,
             seed=sc.uncertainty.seed if sc.uncertainty is not None and opts.seed is None else opts.seed,
             workers=result.workers, simulation_wall_time_s=round(result.wall_time_s, 3),
@@ -651,7 +653,16 @@ def stability(
             fail(f"--speeds {speeds!r}: speeds must be >= 0 m/s, got {v.min():g}")
         target = out if out is not None else Path("out") / f"{scenario.stem}_stability"
         outputs.check_output_dir(target, force)
-        st = stab.analyse(parameter_vector(sc.plant, sc.gravity), v)
+        p = parameter_vector(sc.plant, sc.gravity)
+        from .plants.whipple import linear_matrices
+
+        mass_matrix = linear_matrices(p)[0]
+        cond = np.linalg.cond(mass_matrix)
+        if not cond < 1e12:  # a steer without inertia has no free-steer dynamics to analyse
+            fail(f"{scenario}: plant: the roll-steer mass matrix is singular (condition number {cond:.3g}): the "
+                 f"steered parts (front assembly, front wheel) have no inertia about the steer axis, so the steer "
+                 f"cannot be free; give them mass and inertia")
+        st = stab.analyse(p, v)
         formats = ["png"] + [f.value for f in fmt if f.value != "png"]
         with outputs.output_dir(target, force) as od:
             outputs.write_stability(od, st, sc, formats)
@@ -706,6 +717,7 @@ def recover(
                 outputs.write_recover(od, result, formats)
             od.commit(outputs.base_manifest(
                 "recover", scenario, started, mode="recover", controllers=list(result.summary["controller"]),
+                plant=sc.plant.type,
                 directions=directions, resolution_deg=resolution_deg, tolerance_deg=tolerance_deg,
                 rounds=result.rounds, runs=result.runs, workers=result.workers,
                 simulation_wall_time_s=round(result.wall_time_s, 3)))
@@ -904,12 +916,13 @@ def studies_list():
     """List the shipped studies with their titles."""
     import yaml
 
+    width = max([22] + [len(p.name) - 5 for p in _study_files()])
     for p in _study_files():
         try:
             title = (yaml.safe_load(p.read_text(encoding="utf-8")) or {}).get("title", "")
         except yaml.YAMLError:
             title = ""
-        out_console.print(f"{p.name[:-5]:<22} {title}", markup=False)
+        out_console.print(f"{p.name[:-5]:<{width}} {title}", markup=False)
 
 
 @studies_app.command("copy")

@@ -27,8 +27,8 @@ from .simulation import (STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, acc
                          bound_inputs, check_rows, prepare, run_status, simulate, tau_rms, timeseries_frame)
 from .chunks import (NOISE_COLUMNS, Plan, Task, batch_plan, default_chunk_size, make_tasks,  # noqa: F401
                      noisy_controllers, run_chunk)
-from .uncertainty import (Design, check_runs_option, check_sampled_ranges, reservoir_runs, study_design,
-                          with_runs_and_seed)
+from .uncertainty import (Design, check_runs_option, check_sampled_ranges, plant_values, reservoir_runs,
+                          study_design, with_runs_and_seed)
 from .units import RPM
 
 # ----------------------------------------------------------------------------- the result
@@ -192,7 +192,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         trusted = (status != STATUS_NOT_COMPUTED) & step_ok
         rms = tau_rms(s)
         cols = {"run": np.arange(design.runs) + first_run, "controller": ctrl.name, "replicate": design.replicate}
-        finals = final_values(sc, p)
+        finals = {**final_values(sc, p), **plant_values(sc, design)}   # plant keys: the value, not a factor
         for d in design.dims:
             if d.controller is None or d.applies_to(ctrl.name):
                 cols[d.column] = finals[d.rel_key] if d.rel_key in finals else design.values[:, design.dims.index(d)]
