@@ -28,7 +28,8 @@ def test_layouts_are_pinned():
     """The engine's tables, column by column: a change here must be deliberate (and the
     post-processing that reads them by name checked)."""
     assert engine.PARAMS.names == (
-        "mass", "com_height", "com_distance", "roll_inertia", "wheelbase", "gravity", "sign", "theta0",
+        "mass", "com_height", "com_distance", "roll_inertia", "wheelbase", "gravity", "pitch_inertia", "yaw_inertia",
+        "sign", "theta0",
         "theta_dot0", "law", "kp", "kd", "est_mass", "est_com_height", "est_com_distance", "est_roll_inertia",
         "est_wheelbase", "alpha", "speed_scale", "speed_bias", "steering_bias", "roll_bias", "roll_rate_bias",
         "settle_time", "fall_angle", "steering_rate_bias", "noise_roll", "noise_roll_rate", "noise_speed",
