@@ -202,7 +202,8 @@ class InputGrid:
     """Input series on the half-step grid t_k = k h / 2, k = 0 .. 2 n_steps.
 
     v [m/s], v_dot [m/s^2]; x and y the planner's steering series: the plant steers
-    tan(delta) = alpha x, d(tan delta)/dt = alpha y (see inputs.py).
+    tan(delta) = alpha x, d(tan delta)/dt = alpha y (see inputs.py); w = dy/dt, for a
+    plant whose equations contain the steering acceleration (None otherwise).
     """
 
     h: float
@@ -211,18 +212,44 @@ class InputGrid:
     v_dot: np.ndarray
     x: np.ndarray
     y: np.ndarray
+    w: np.ndarray | None = None
 
     @classmethod
-    def from_planner(cls, planner, duration: float, h: float) -> "InputGrid":
+    def from_planner(cls, planner, duration: float, h: float, steer_acceleration: bool = False) -> "InputGrid":
+        """The grid of a planner; with steer_acceleration, w = dy/dt too (:func:`series_rate`)."""
         n_steps = int(round(duration / h))
         t = np.arange(2 * n_steps + 1) * (0.5 * h)
         sig = planner.signals(t)
         as_c = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-        return cls(h, n_steps, as_c(sig.v), as_c(sig.v_dot), as_c(sig.x), as_c(sig.y))
+        w = as_c(series_rate(lambda tt: planner.signals(tt).y, t)) if steer_acceleration else None
+        return cls(h, n_steps, as_c(sig.v), as_c(sig.v_dot), as_c(sig.x), as_c(sig.y), w)
 
-    def series(self) -> tuple[np.ndarray, ...]:
-        """(v, v_dot, x, y), the kernel's inputs."""
+    def series(self, steer_acceleration: bool = False) -> tuple[np.ndarray, ...]:
+        """(v, v_dot, x, y), the kernel's inputs, and w with steer_acceleration."""
+        if steer_acceleration:
+            if self.w is None:
+                raise ValueError("this plant needs the steering series' rate w: build the grid with "
+                                 "steer_acceleration=True")
+            return (self.v, self.v_dot, self.x, self.y, self.w)
         return (self.v, self.v_dot, self.x, self.y)
+
+
+#: Half-width [s] of the difference stencil of :func:`series_rate`.
+RATE_STEP = 1e-4
+
+
+def series_rate(f, t: np.ndarray) -> np.ndarray:
+    """df/dt at times t [s] by the fourth-order central difference
+    (f(t - 2e) - 8 f(t - e) + 8 f(t + e) - f(t + 2e)) / (12 e), e = RATE_STEP.
+
+    For the planner's steering series y (whose rate is the steering acceleration): its
+    truncation error is e^4 / 30 |f^(5)| (1e-18 of f^(5) in seconds), its rounding error
+    about 1e-12 of |f|; a function whose third derivative jumps (a cubic-spline table, a
+    smooth step's ends) is off by at most about e |jump of f''| at the jump. Inputs are
+    evaluated up to 2e outside [0, duration] (every profile and path extends smoothly).
+    """
+    e = RATE_STEP
+    return (f(t - 2 * e) - 8.0 * f(t - e) + 8.0 * f(t + e) - f(t + 2 * e)) / (12.0 * e)
 
 
 @dataclass
@@ -333,7 +360,7 @@ def _run_rate(grid: InputGrid, params: np.ndarray, slots: np.ndarray, every: int
     Z = tuple(plant_states)
     sm = SUMMARY.table(n_pad)
     acc = SUMMARY.views(sm)
-    series = grid.series()
+    series = grid.series(bool(getattr(entry.module, "STEER_ACCELERATION", False)))
     # delay ring buffers: the last delay_steps + 1 step points' theta and theta_dot
     delay = int(rows[:, P["delay_steps"]].max()) if n else 0
     ring = (np.zeros((delay + 1, n_pad)), np.zeros((delay + 1, n_pad)))
@@ -402,7 +429,8 @@ def _finish(grid: InputGrid, rows: np.ndarray, K: np.ndarray, X, sm: np.ndarray)
 def reference_rhs(row: np.ndarray):
     """f(u, theta, theta_dot) -> (theta'', tau, C, C^) of one parameter row under continuous
     control without noise, from the kernel's own functions (for solve_ivp references);
-    u = (v, v_dot, x, y) at the time."""
+    u = (v, v_dot, x, y) at the time (and w for a plant with STEER_ACCELERATION). A plant
+    with further states gets them at their initial values."""
     params = np.atleast_2d(np.asarray(row, dtype=np.float64))
     K = run_constants(params, 1.0)
     Pt = plant_constants(params)
@@ -411,7 +439,7 @@ def reference_rhs(row: np.ndarray):
     X = STATE.views(STATE.table(1))
     PC = tuple(np.zeros((len(entry.module.COEFFICIENTS), 1)))
     Z = tuple(np.zeros((len(entry.module.STATES), 1)))
-    zero = tuple(np.zeros(1) for _ in range(4))
+    zero = tuple(np.zeros(1) for _ in range(5 if getattr(entry.module, "STEER_ACCELERATION", False) else 4))
     ring = (np.zeros((1, 1)), np.zeros((1, 1)))
     kern.start(zero, K, Pt, X, PC, Z, SUMMARY.views(SUMMARY.table(1)), ring)
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
+import sys
 import types
 from pathlib import Path
 
@@ -98,11 +99,13 @@ SUMMARY = Layout("SUMMARY", (
     "wheel_speed_max", "torque_limit_time", "wheel_limit_time", "impulse", "wheel_momentum_change",
     # the lean reference's largest |theta_ref| and its value at t = 0
     "lean_max", "theta_ref0",
+    # the steer servo's torque of a plant with one (STEER_TORQUE; 0 otherwise): peak |.| and integral of its square
+    "steer_torque_peak", "steer_torque_sq_integral",
 ), __name__)
 
 #: Signals recorded for runs with a recording slot.
 RECORD = Layout("RECORD", ("theta", "theta_dot", "tau", "c_true", "c_tilde", "u_eff", "wheel_speed",
-                           "theta_ref"), __name__)
+                           "theta_ref", "steer_torque"), __name__)
 
 #: Order of the standard-normal noise samples of one update (the noise array's last axis).
 NOISE_SAMPLES = Layout("NOISE_SAMPLES", ("roll", "roll_rate", "speed", "steering", "steering_rate"), __name__)
@@ -247,11 +250,12 @@ MODEL_FUNCTIONS = (
 _compiled_plain = set()
 
 
-def compile_in_kernels(fn):
+def compile_in_kernels(fn, inline: bool = True):
     """Let compiled code call the plain function ``fn``: numba compiles it inline into its
-    callers. Returns fn unchanged (Python callers are not affected)."""
+    callers (or, with inline False, once as a function of its own that they call). Returns
+    fn unchanged (Python callers are not affected)."""
     if fn not in _compiled_plain:
-        register_jitable(inline="always")(fn)
+        register_jitable(inline="always" if inline else "never")(fn)
         _compiled_plain.add(fn)
     return fn
 
@@ -261,9 +265,15 @@ for _fn in MODEL_FUNCTIONS:
 
 
 def compile_plant(plant_module) -> None:
-    """Let compiled code call a plant module's interface functions (see escooter_cli.plants)."""
+    """Let compiled code call a plant module's interface functions (see escooter_cli.plants)
+    and the plain functions it declares in HELPERS. Those it names in CALLED are compiled as
+    functions of their own (a large body inlined at each of the kernel's call sites takes
+    minutes to compile)."""
+    called = getattr(plant_module, "CALLED", ())
     for name in _plants.COMPILED:
-        compile_in_kernels(getattr(plant_module, name))
+        compile_in_kernels(getattr(plant_module, name), inline=name not in called)
+    for fn in getattr(plant_module, "HELPERS", ()):
+        compile_in_kernels(fn)
 
 
 for _entry in _plants.PLANTS:
@@ -363,6 +373,9 @@ ACTUATOR = False                  # some run's actuator is not ideal (torque lim
 LAG = False                       # some run's actuator is a first-order lag
 WHEEL = False                     # some run's actuator is a momentum wheel
 LEAN = False                      # some run leans into turns (the lean reference)
+# of the plant module (its declarations, see escooter_cli.plants):
+STEER_ACCELERATION = False        # the inputs carry the steering series' second derivative w
+STEER_TORQUE = False              # the plant returns the steer servo's torque
 
 _PI_4 = 0.25 * np.pi
 
@@ -384,7 +397,10 @@ def controller_coefficients(u, K, i, X):
     d(tan delta^)/dt = alpha y (1 + tan^2 b) / D^2 + steer_rate_offset (1 + tan^2 delta^).
     Without steering offsets (OFFSETS False) the division is skipped: same numbers.
     """
-    v, v_dot, x, y = u
+    v = u[0]
+    v_dot = u[1]
+    x = u[2]
+    y = u[3]
     alpha = K[C.alpha, i]
     tan_delta = alpha * x
     if OFFSETS:
@@ -512,7 +528,7 @@ def derivatives(i, K, P, X, c, e, x, sn, cs, held, td):
     sampled-data control; td the lean target theta_d.
 
     Returns ((theta'', lag torque rate, wheel acceleration, theta_f'', plant state rates),
-    (tau, C, C^, at the torque limit, at the speed limit)).
+    (tau, C, C^, at the torque limit, at the speed limit, steer torque)).
     """
     th, om, ta, ww, tf, tfd, z = x
     tfdd = 0.0
@@ -523,11 +539,17 @@ def derivatives(i, K, P, X, c, e, x, sn, cs, held, td):
     else:
         tau_cmd, c_hat = command(th, om, sn, cs, e, (tf, tfd, tfdd), K, i, X)
     tau, ta_dot, motor, limited, at_speed = actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i)
-    a, c_true, z_dot = PLANT.acceleration(P, i, c, sn, cs, om, z, tau)
+    out = PLANT.acceleration(P, i, c, sn, cs, om, z, tau)
+    a = out[0]
+    c_true = out[1]
+    z_dot = out[2]
+    steer = 0.0
+    if STEER_TORQUE:
+        steer = out[3]
     ww_dot = 0.0
     if WHEEL:
         ww_dot = select(K[C.actuator, i] == ACT_WHEEL, motor / K[C.wheel_inertia, i] - a, 0.0)
-    return (a, ta_dot, ww_dot, tfdd, z_dot), (tau, c_true, c_hat, limited, at_speed)
+    return (a, ta_dot, ww_dot, tfdd, z_dot), (tau, c_true, c_hat, limited, at_speed, steer)
 
 
 def step_point(i, K, P, X, PC, Z):
@@ -616,7 +638,7 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
         x, sn, cs, ca, ea, held, td1, rates1, out1 = step_point(i, K, P, X, PC, Z)
         th, om, ta, ww, tf, tfd, z = x
         a1, tad1, wd1, tfdd1, zd1 = rates1
-        tau1, c_true, c_hat, lim1, wl1 = out1
+        tau1, c_true, c_hat, lim1, wl1, steer1 = out1
         # ---- coefficients at the half step and the end; the lean targets there
         cb = PLANT.coefficients(P, i, u1)
         eb = ea
@@ -670,6 +692,10 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
         raise_max(acc.tau_peak, i, live, abs(tau1))
         counted = live & do_step
         acc.tau_sq_integral[i] = acc.tau_sq_integral[i] + select(counted, tau1 * tau1 * h, 0.0)
+        if STEER_TORQUE:
+            raise_max(acc.steer_torque_peak, i, live, abs(steer1))
+            acc.steer_torque_sq_integral[i] = acc.steer_torque_sq_integral[i] + select(counted, steer1 * steer1 * h,
+                                                                                       0.0)
         settle = K[C.settle_step, i]
         window = live & (step >= settle)
         first = step == settle
@@ -718,7 +744,10 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
 
 
 def inputs_at(grid, k):
-    """The inputs (v, v_dot, x, y) at grid point k."""
+    """The inputs (v, v_dot, x, y) at grid point k, and w = y' for a plant that declares
+    STEER_ACCELERATION."""
+    if STEER_ACCELERATION:
+        return grid[0][k], grid[1][k], grid[2][k], grid[3][k], grid[4][k]
     return grid[0][k], grid[1][k], grid[2][k], grid[3][k]
 
 
@@ -789,7 +818,7 @@ def record(step, rec, K, P, X, PC, Z, acc):
         if s < 0:
             continue
         x, sn, cs, c, r, held, td, rates, outputs = step_point(i, K, P, X, PC, Z)
-        tau, c_true, c_hat, limited, at_speed = outputs
+        tau, c_true, c_hat, limited, at_speed, steer = outputs
         if is_bad(x, rates[0]) or abs(x[0]) > K[C.fall_angle, i] or not np.isnan(acc.fall_time[i]):
             continue
         g_hat = K[C.g_hat, i]
@@ -804,6 +833,7 @@ def record(step, rec, K, P, X, PC, Z, acc):
         row[5] = model.effective_disturbance(c_til * c_til, K[C.gravity_torque, i] - g_hat, beta)
         row[6] = x[3]
         row[7] = x[4]
+        row[8] = steer
         rec[3][s] = n + 1
 
 
@@ -955,7 +985,12 @@ def _source_digest(plant_module) -> str:
     """A digest of the sources compiled into a specialisation: numba's cache checks only the
     file that defines a function, so a change to the model or a plant must change the name
     under which the compiled code is cached."""
-    return hashlib.sha256(_SOURCES + _read_source(plant_module)).hexdigest()[:12]
+    files = [plant_module.__file__]
+    for fn in getattr(plant_module, "HELPERS", ()):
+        path = sys.modules[fn.__module__].__file__
+        if path not in files:
+            files.append(path)
+    return hashlib.sha256(_SOURCES + b"".join(Path(f).read_bytes() for f in files)).hexdigest()[:12]
 
 
 def specialise(plant_module, flags: dict[str, bool]) -> types.SimpleNamespace:
@@ -974,6 +1009,8 @@ def specialise(plant_module, flags: dict[str, bool]) -> types.SimpleNamespace:
     env = dict(globals())
     env["PLANT"] = plant_module
     env.update({f: bool(flags.get(f, False)) for f in FLAGS})
+    for name in ("STEER_ACCELERATION", "STEER_TORQUE"):
+        env[name] = bool(getattr(plant_module, name, False))
     plant_tag = plant_module.__name__.rsplit(".", 1)[-1]
     tag = plant_tag + "".join(f"_{f.lower()}" for f in FLAGS if env[f]) + "_" + _source_digest(plant_module)
     out = {}

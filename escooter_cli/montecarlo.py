@@ -23,8 +23,8 @@ from .executor import SerialExecutor
 from .scenario import Scenario
 from . import stepcheck
 from .simulation import (RPM, STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems,
-                         bound_inputs, build_params, check_rows, final_values, prepare, run_status, simulate, tau_rms,
-                         timeseries_frame)
+                         bound_inputs, build_params, check_rows, final_values, prepare, run_status, simulate,
+                         steer_columns, tau_rms, timeseries_frame)
 from .chunks import (NOISE_COLUMNS, Plan, Task, batch_plan, default_chunk_size, make_tasks,  # noqa: F401
                      noisy_controllers, run_chunk)
 from .uncertainty import (Design, check_runs_option, check_sampled_ranges, reservoir_runs, study_design,
@@ -181,6 +181,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         for name, key, _ in METRICS:
             cols[name] = s[:, S[key]]
         cols["tau_rms_Nm"] = rms
+        cols.update(steer_columns(sc, s))
         cols["settle_time_s"] = p[:, P["settle_time"]]
         M, G, g_hat = engine.loop_constants(p)
         cols["k_eff_Nm_rad"] = model.upright_stiffness(p[:, P["kp"]], G, g_hat)
@@ -215,7 +216,7 @@ def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFr
     """Per controller and metric: statistics with Monte Carlo standard errors and intervals."""
     rows = []
     rep_for_se = design.replicate if design.plan != "random" else None
-    cont = [m[0] for m in METRICS] + ["tau_rms_Nm", "e_max_rad", "wheel_speed_max_rpm", "torque_limit_time_s"] + \
+    cont = [m[0] for m in METRICS] + ["tau_rms_Nm", "steer_torque_peak_Nm", "steer_torque_rms_Nm", "e_max_rad", "wheel_speed_max_rpm", "torque_limit_time_s"] + \
         [bound_columns(q, f, "a_posteriori")[i] for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)]
     for ctrl in sc.controllers:
         g_all = runs[runs["controller"] == ctrl.name]

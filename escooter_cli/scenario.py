@@ -665,6 +665,10 @@ class Scenario(StrictModel):
             if self.plant.type == "whipple" and why:
                 problems.append(f"inputs.{label}: {why}, and the whipple plant's roll equation contains the steer "
                                 f"acceleration; use {instead}")
+        if self.plant.type == "whipple":
+            problems += [f"controllers.{c.name}.actuator: momentum_wheel is not supported on the whipple plant (the "
+                         f"wheel's model reacts on the one-body roll equation); use ideal, saturated or lag"
+                         for c in self.controllers if c.actuator.type == "momentum_wheel"]
         if self.plant.type == "karnopp":
             from .plants.params import check_principal_moments
 

@@ -40,6 +40,9 @@ def loop_info(scenario: Scenario, ctrl: Controller) -> LoopInfo:
     sc, est = scenario.scooter, scenario.estimates(ctrl)
     M = model.total_roll_inertia(sc.roll_inertia, sc.mass, sc.com_height)
     G = model.gravity_torque(sc.mass, sc.com_height, scenario.gravity)
+    if scenario.plant.type == "whipple":
+        # the plant's own linearised upright loop (the scooter section is the controllers' nominal model)
+        M, G = plant_linear_terms(scenario)
     g_hat = model.gravity_torque(est.mass, est.com_height, scenario.gravity) if ctrl.law == "pd_fl" else 0.0
     k_eff = model.upright_stiffness(ctrl.kp, G, g_hat)
     stable = bool(k_eff > 0)
@@ -49,6 +52,14 @@ def loop_info(scenario: Scenario, ctrl: Controller) -> LoopInfo:
     else:
         settle = float(scenario.analysis.settle_time)
     return LoopInfo(M, G, g_hat, k_eff, poles, model.damping_ratio(M, ctrl.kd, k_eff), stable, settle)
+
+
+def plant_linear_terms(scenario: Scenario) -> tuple[float, float]:
+    """M [kg m^2] and G [N m] of the linearised upright loop of a scenario's whipple plant."""
+    cols = engine_columns(scenario.plant, scenario.gravity)
+    cols["gravity"] = scenario.gravity
+    M, G = plants.PLANTS["whipple"].module.linear_terms(lambda name: np.array([cols[name]]))
+    return float(M[0]), float(G[0])
 
 
 SCOOTER_KEYS = ("mass", "com_height", "com_distance", "roll_inertia", "wheelbase")
@@ -114,6 +125,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     g = scenario.gravity
     M = model.total_roll_inertia(truth["roll_inertia"], truth["mass"], truth["com_height"])
     G = model.gravity_torque(truth["mass"], truth["com_height"], g)
+    if scenario.plant.type == "whipple":
+        M, G = (np.full(n, x) for x in plant_linear_terms(scenario))
     fl = ctrl.law == "pd_fl"
     g_hat = model.gravity_torque(est["mass"], est["com_height"], g) if fl else np.zeros(n)
     k_eff = model.upright_stiffness(kp, G, g_hat)
@@ -367,7 +380,8 @@ def prepare(scenario: Scenario) -> Prepared:
     step = stepcheck.check_step(params, scenario.time_step)
     discrete = stepcheck.discrete_loops(params, scenario.time_step)
     loops = [replace(info, stable=loop_stable(info, row, dl)) for info, row, dl in zip(loops, params, discrete)]
-    grid = engine.InputGrid.from_planner(planner, scenario.duration, scenario.time_step)
+    grid = engine.InputGrid.from_planner(planner, scenario.duration, scenario.time_step,
+                                         getattr(plants.PLANTS[scenario.plant.type].module, "STEER_ACCELERATION", False))
     return Prepared(scenario, planner, grid, params, loops, step, discrete)
 
 
@@ -441,6 +455,7 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "fallen": fallen, "fall_time_s": s[S["fall_time"]] if fallen else np.nan,
             "nonfinite": bool(s[S["nonfinite"]]),
             **hardware_columns(c, s),
+            **steer_columns(sc, s),
             "status": status[j],
             "nonfinite_time_s": s[S["fall_time"]] if status[j] == STATUS_NOT_COMPUTED else np.nan,
             "step_lambda_h": ck.lambda_h[j], "step_amplification": ck.amplification[j],
@@ -461,6 +476,23 @@ def trust_reason(status: str, step_check: str, fail_time: float = np.nan) -> str
     if step_check != "ok":
         return "not judged: the step check flags the integration as inaccurate (|lambda h| >= 1; see summary.csv)"
     return ""
+
+
+def steer_torque_rms(summary: np.ndarray) -> np.ndarray:
+    """RMS steer servo torque [N m] over each run's time, from summary rows (..., N_SUMMARY)."""
+    s = np.asarray(summary)
+    t_run = s[..., S["end_time"]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(t_run > 0, np.sqrt(s[..., S["steer_torque_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
+                        np.abs(s[..., S["steer_torque_peak"]]))
+
+
+def steer_columns(scenario: Scenario, s: np.ndarray) -> dict:
+    """The steer servo's peak and RMS torque [N m] of summary rows s, for a plant with a
+    steer servo (whipple; none otherwise)."""
+    if not getattr(plants.PLANTS[scenario.plant.type].module, "STEER_TORQUE", False):
+        return {}
+    return {"steer_torque_peak_Nm": s[..., S["steer_torque_peak"]], "steer_torque_rms_Nm": steer_torque_rms(s)}
 
 
 def hardware_columns(c: Controller, s: np.ndarray) -> dict:
@@ -487,6 +519,8 @@ def assumption_problems(scenario: Scenario, ctrl: Controller, stable: bool = Tru
     time [s] the torque and wheel-speed limits were active.
     """
     common: list[str] = []
+    if scenario.plant.type == "whipple":
+        common.append("plant: whipple, not the one-body roll equation the bounds are built on")
     if noisy if noisy is not None else ctrl.measurement.has_noise():
         common.append("unbounded (Gaussian) sensor noise")
     if ctrl.control_rate_hz is not None:
@@ -600,8 +634,11 @@ def timeseries_frame(sc: Scenario, grid: engine.InputGrid, row: np.ndarray, name
     wb = row[P["wheelbase"]]
     psid, psidd = model.yaw_rates(v, vd, model.kinematic_curvature(tan_d, wb),
                                   model.kinematic_curvature(alpha * grid.y[k], wb))
-    G = model.gravity_torque(row[P["mass"]], row[P["com_height"]], row[P["gravity"]])
+    G = float(engine.loop_constants(row[None, :])[1][0])   # the plant's G (m g h for the one-body plants)
     c_true = rec[:, engine.R["c_true"]]
+    steer = {}
+    if getattr(plants.PLANTS[sc.plant.type].module, "STEER_TORQUE", False):
+        steer = {"steer_torque_Nm": rec[:, engine.R["steer_torque"]]}
     return pd.DataFrame({
         "time_s": t, "controller": name,
         "theta_rad": rec[:, engine.R["theta"]], "theta_dot_rad_s": rec[:, engine.R["theta_dot"]],
@@ -612,6 +649,7 @@ def timeseries_frame(sc: Scenario, grid: engine.InputGrid, row: np.ndarray, name
         "C_tilde_Nm": rec[:, engine.R["c_tilde"]], "U_tilde_Nm": rec[:, engine.R["u_eff"]],
         "theta_ref_rad": rec[:, engine.R["theta_ref"]],
         "wheel_speed_rpm": rec[:, engine.R["wheel_speed"]] / RPM,
+        **steer,
     })
 
 

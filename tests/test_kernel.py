@@ -29,6 +29,9 @@ def test_layouts_are_pinned():
     post-processing that reads them by name checked)."""
     assert engine.PARAMS.names == (
         "mass", "com_height", "com_distance", "roll_inertia", "wheelbase", "gravity", "pitch_inertia", "yaw_inertia",
+        *(f"whipple_{n}" for n in ("w", "c", "slam", "clam", "rR", "rF", "mR", "IRxx", "kR", "mB", "xB", "zB", "IBxx",
+                                   "IByy", "IBzz", "IBxz", "mH", "xH", "zH", "IHxx", "IHyy", "IHzz", "IHxz", "mF",
+                                   "IFxx", "kF")),
         "sign", "theta0",
         "theta_dot0", "law", "kp", "kd", "est_mass", "est_com_height", "est_com_distance", "est_roll_inertia",
         "est_wheelbase", "alpha", "speed_scale", "speed_bias", "steering_bias", "roll_bias", "roll_rate_bias",
@@ -40,9 +43,9 @@ def test_layouts_are_pinned():
         "theta_dot_max_time", "theta_max_all", "tau_peak", "tau_sq_integral", "c_tilde_sq_sup", "c_hat_sq_sup",
         "c_tilde_prior_sup", "c_hat_prior_sup", "u_sup", "w_sup", "u_prior", "w_prior", "e_max", "e_max_time",
         "e_dot_max", "e_dot_max_time", "e_dist_sup", "wheel_speed_max", "torque_limit_time", "wheel_limit_time",
-        "impulse", "wheel_momentum_change", "lean_max", "theta_ref0")
+        "impulse", "wheel_momentum_change", "lean_max", "theta_ref0", "steer_torque_peak", "steer_torque_sq_integral")
     assert engine.RECORD.names == ("theta", "theta_dot", "tau", "c_true", "c_tilde", "u_eff", "wheel_speed",
-                                   "theta_ref")
+                                   "theta_ref", "steer_torque")
     assert engine.NOISE.names == ("roll", "roll_rate", "speed", "steering", "steering_rate")
     assert kernel.STATE.names == (
         "theta", "theta_dot", "lag_torque", "wheel_speed", "ref_angle", "ref_rate", "lean_target", "torque_held",

@@ -255,6 +255,9 @@ class LaneChange(Path):
 class LaneChangePath(StrictModel):
     """Straight lead-in, a minimum-jerk lateral shift y = offset (10 q^3 - 15 q^4 + 6 q^5), then straight."""
 
+    RATE_JUMPS: ClassVar[str] = ("a lane change is not twice differentiable in time (its curvature rate jumps "
+                                 "where the shift begins and ends)")
+
     type: Literal["lane_change"] = Field(description="selects this kind: lane_change")
     offset: float = F(3.0, "m", "lateral shift, positive to the left")
     length: float = F(20.0, "m", "longitudinal length of the shift", gt=0)

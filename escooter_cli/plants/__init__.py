@@ -5,11 +5,10 @@ The scenario's ``plant.type`` chooses the plant (the simulated truth); ``model``
 speed term of the one-body equation, carried per run in the parameter column ``sign``.
 The package holds numerics only (no yaml or matplotlib, so that the engine's workers can
 import it cheaply), besides :mod:`~escooter_cli.plants.params`, the scenario's plant
-models. Registered: ``paper`` (:mod:`~escooter_cli.plants.one_body`) and ``karnopp``
-(:mod:`~escooter_cli.plants.karnopp`). The multibody modules
-(:mod:`~escooter_cli.plants.whipple`, its generated equations,
-:mod:`~escooter_cli.plants.stability`) are not registered as an engine plant yet: the
-command line refuses ``plant.type: whipple`` for the commands that run the engine.
+models. Registered: ``paper`` (:mod:`~escooter_cli.plants.one_body`), ``karnopp``
+(:mod:`~escooter_cli.plants.karnopp`) and ``whipple``
+(:mod:`~escooter_cli.plants.whipple_plant`, on the equations of
+:mod:`~escooter_cli.plants.whipple`).
 
 The engine integrates every plant with the same kernel; it reaches a plant only through
 the functions below. A plant is a module of plain functions plus one entry in
@@ -58,11 +57,22 @@ and, compiled by the engine (run ``i``, its constants in column ``i`` of ``P``):
     the roll torque on the frame besides the actuator's [N m] (a momentum wheel at its
     speed limit may only slow down, which depends on it).
 
-What a multibody plant needs beyond this (not built yet; nothing here stands in its way):
-its roll equation contains the steer acceleration, so the input grid carries one more
-series (the planner's steering series differentiated once more, beside x and y) and
-``coefficients`` receives it in ``u``; the steer torque the servo must supply is one
-more value returned by ``acceleration``, recorded and summarised like C.
+Optional declarations, for a multibody plant:
+
+``STEER_ACCELERATION = True``
+    its equations contain the steer acceleration: the input grid carries one more series,
+    w = dy/dt (:func:`escooter_cli.engine.series_rate`), and ``coefficients`` receives
+    u = (v, v_dot, x, y, w); the paper's plants do not declare it and pay nothing;
+``STEER_TORQUE = True``
+    ``acceleration`` returns a fourth value, the torque the steer servo supplies [N m],
+    which the engine records (``steer_torque``) and summarises (peak and integral of the
+    square);
+``HELPERS``
+    further plain functions its compiled functions call (compiled with them; their source
+    files join the cache digest);
+``CALLED``
+    names of interface functions compiled once and called rather than inlined (a body of
+    thousands of operations inlined at each of the kernel's call sites takes minutes to compile).
 """
 
 from __future__ import annotations
@@ -71,25 +81,24 @@ import numpy as np
 
 from .. import model
 from ..registry import Entry, Registry
-from . import karnopp, one_body
+from . import karnopp, one_body, whipple_plant
 
 PLANTS = Registry("plant")
 PLANTS.add("paper", "the paper's one-body roll equation M theta'' = tau + C cos theta + G sin theta; the "
            "scenario's model (corrected or paper-as-printed) sets the sign of the speed term", module=one_body)
 PLANTS.add("karnopp", "the one-body equation with Karnopp's yaw-pitch inertia term (I_yy - I_zz) psi'^2 sin theta "
            "cos theta, carried in C", module=karnopp)
+PLANTS.add("whipple", "the multibody Whipple-Carvallo model with the handlebar angle and the rear wheel's speed "
+           "prescribed; roll free", module=whipple_plant)
 
 #: The compiled plant interface (the engine compiles these functions of each plant module).
 COMPILED = ("initial_states", "coefficients", "acceleration", "disturbance_coefficients", "external_torque")
 
 
 def engine_plant(plant_type: str) -> str:
-    """The registry entry the engine integrates for the scenario's ``plant.type``.
-
-    A type the engine does not run yet (karnopp, whipple) is given the paper's plant, so
-    that the derived quantities and the step check of a scenario can still be computed
-    (``escooter validate``); simulate and sweep refuse such a scenario before any run.
-    """
+    """The registry entry the engine integrates for the scenario's ``plant.type`` (the
+    paper's plant for a type the engine does not run; every type of the scenario's
+    ``plant`` section is registered today)."""
     return plant_type if plant_type in PLANTS else "paper"
 
 

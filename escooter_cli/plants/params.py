@@ -183,7 +183,12 @@ def parameter_vector(plant: WhipplePlant, gravity: float) -> np.ndarray:
 def engine_columns(plant, gravity: float) -> dict[str, float]:
     """The engine's parameter columns of a plant section beyond the scooter's (by name;
     see the PARAMETERS of the plant modules): none for the paper plant, the central
-    moments for karnopp."""
+    moments for karnopp, the parameter vector for whipple (gravity is the engine's own column)."""
     if isinstance(plant, KarnoppPlant):
         return {"pitch_inertia": plant.pitch_inertia, "yaw_inertia": plant.yaw_inertia}
+    if isinstance(plant, WhipplePlant):
+        from .whipple import PARAMETERS
+
+        p = parameter_vector(plant, gravity)
+        return {f"whipple_{name}": float(x) for name, x in zip(PARAMETERS, p) if name != "g"}
     return {}

@@ -5,8 +5,10 @@
 # 6.024262 m/s). Axes of positions and inertias as in the paper: x forward, y right, z down
 # (so a centre of mass above the ground has a negative com_z); SI units, the steer-axis
 # tilt in degrees (pi/10 rad).
-# `escooter simulate` does not run whipple plants yet; the inputs and the controller below
-# are what it will ride: straight ahead at 5 m/s, inside the self-stable range.
+# `escooter simulate` rides it straight ahead at 5 m/s with the handlebar held straight (the
+# steer prescribed, as for a steer-by-wire scooter): the self-stability of the free-steer
+# bicycle at this speed needs the steer free, so the roll torque balances it, and K_p must
+# exceed its G = -g K0_11 = 794 N m/rad.
 title: Benchmark bicycle (Meijaard et al. 2007)
 description: >
   The Whipple-Carvallo bicycle with the benchmark parameters, a rigid rider in the rear
@@ -54,5 +56,5 @@ inputs:
 controllers:
   - name: PD
     law: pd
-    kp: 300.0
-    kd: 80.0
+    kp: 2000.0
+    kd: 300.0
