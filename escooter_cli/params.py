@@ -76,6 +76,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     g = scenario.gravity
     M = model.total_roll_inertia(truth["roll_inertia"], truth["mass"], truth["com_height"])
     G = model.gravity_torque(truth["mass"], truth["com_height"], g)
+    if scenario.plant.type == "whipple":
+        M, G = (np.full(n, x) for x in plant_linear_terms(scenario))
     fl = ctrl.law == "pd_fl"
     g_hat = model.gravity_torque(est["mass"], est["com_height"], g) if fl else np.zeros(n)
     k_eff = model.upright_stiffness(kp, G, g_hat)
@@ -179,3 +181,11 @@ def settle_on_lattice(scenario: Scenario, settle):
         return settle
     with np.errstate(all="ignore"):
         return np.ceil(np.asarray(settle, float) / lattice - 1e-9) * lattice
+
+
+def plant_linear_terms(scenario: Scenario) -> tuple[float, float]:
+    """M [kg m^2] and G [N m] of the linearised upright loop of a scenario's whipple plant."""
+    cols = engine_columns(scenario.plant, scenario.gravity)
+    cols["gravity"] = scenario.gravity
+    M, G = plants.PLANTS["whipple"].module.linear_terms(lambda name: np.array([cols[name]]))
+    return float(M[0]), float(G[0])
