@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from . import bounds as bnd
-from . import engine, model
+from . import engine, model, plants
 from . import margins, stepcheck
 from .engine import P, S, noise_updates
 from .errors import ScenarioError
