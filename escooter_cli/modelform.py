@@ -212,17 +212,20 @@ def plant_comparison(summaries: dict[str, "object"], reference: str | None = Non
     ref = reference or labels[0]
     tables = {k: v.set_index("controller") for k, v in summaries.items()}
     controllers = [c for c in tables[ref].index if all(c in t.index for t in tables.values())]
-    steer = [(c, f"{c.removesuffix('_Nm').replace('_', ' ')} [N m] (steer servo)") for c in tables[ref].columns
-             if c.startswith(STEER_TORQUE_PREFIX) and c.endswith("_Nm")]
+    # a steer servo's torque exists on a multibody plant only: shown where any output has it,
+    # blank (nan) for the one-body plants, which have no steer to hold
+    steer_cols = dict.fromkeys(c for t in tables.values() for c in t.columns
+                               if c.startswith(STEER_TORQUE_PREFIX) and c.endswith("_Nm"))
+    steer = [(c, f"{c.removesuffix('_Nm').replace('_', ' ')} [N m] (steer servo)") for c in steer_cols]
     rows = []
     for c in controllers:
         for col, label in COMPARED + tuple(steer):
-            if not all(col in t.columns for t in tables.values()):
+            if col not in steer_cols and not all(col in t.columns for t in tables.values()):
                 continue
             row = {"controller": c, "quantity": label}
-            base = float(tables[ref].loc[c, col])
+            base = float(tables[ref].loc[c, col]) if col in tables[ref].columns else math.nan
             for k in labels:
-                val = float(tables[k].loc[c, col])
+                val = float(tables[k].loc[c, col]) if col in tables[k].columns else math.nan
                 row[k] = val
                 if k != ref:
                     row[f"{k} vs {ref} [%]"] = (100.0 * (val - base) / abs(base)

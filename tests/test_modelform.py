@@ -223,6 +223,17 @@ def test_plant_comparison_side_by_side():
     assert set(t.quantity) == {"max |θ| after t_s [deg]", "peak |τ| [N m]", "steer torque peak [N m] (steer servo)"}
 
 
+def test_the_steer_servo_torque_is_shown_when_only_the_multibody_output_has_it():
+    # the one-body plants have no steer to hold: their summary.csv has no steer torque, the
+    # whipple output's has; the comparison shows it, blank for the one-body plant, no per cent
+    a = pd.DataFrame({"controller": ["PD"], "theta_max_deg": [2.0], "tau_peak_Nm": [50.0]})
+    b = pd.DataFrame({"controller": ["PD"], "theta_max_deg": [3.0], "tau_peak_Nm": [55.0],
+                      "steer_torque_peak_Nm": [2.66]})
+    t = plant_comparison({"paper": a, "whipple": b})
+    row = t[t.quantity.str.contains("steer servo")].iloc[0]
+    assert row["whipple"] == 2.66 and np.isnan(row["paper"]) and np.isnan(row["whipple vs paper [%]"])
+
+
 def test_shipped_yaml_labels_every_estimate():
     """Each number of the plant section carries a comment: estimated (with its reasoning
     above it), from Table I, or Table I itself."""
