@@ -428,6 +428,10 @@ def test_momentum_wheel_member_is_the_one_body_study_on_the_multibody_plant():
     assert set(a["uncertainty"]["parameters"]) == {"scooter.mass", "scooter.com_height", "initial.roll_deg"}
     assert set(b["uncertainty"]["parameters"]) == {"plant.rear_frame.mass", "plant.rear_frame.com_z",
                                                    "initial.roll_deg"}
+    # the whipple plant has no momentum wheel yet: its member keeps the wheel's torque limit
+    for ca, cb in zip(a["controllers"], b["controllers"]):
+        assert cb["actuator"] == {"type": "saturated", "torque_max": ca["actuator"]["torque_max"]}
+        ca.pop("actuator"), cb.pop("actuator")
     for d in (a, b):
         for key in ("plant", "title", "description"):
             d.pop(key, None)
