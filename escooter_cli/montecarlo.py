@@ -231,6 +231,20 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
     return pd.concat(frames, ignore_index=True)
 
 
+def summary_table(rows: list[dict]) -> pd.DataFrame:
+    """mc_summary.csv from its rows (one dict per controller and metric), its columns in
+    order and its counts as integers; shared by the in-memory and the streamed study."""
+    cols = ["controller", "metric", "kind", "n", "count", "mean", "std", "q05", "q50", "q95", "q99", "mean_se",
+            "ci_low", "ci_high", "interval", "note", "not_computed"]
+    df = pd.DataFrame(rows)
+    for c in cols:
+        if c not in df:
+            df[c] = np.nan
+    df["count"] = df["count"].astype("Int64")
+    df["not_computed"] = df["not_computed"].astype("Int64")
+    return df[cols]
+
+
 def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFrame:
     """Per controller and metric: statistics with Monte Carlo standard errors and intervals."""
     rows = []
@@ -284,15 +298,7 @@ def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFr
             r["not_computed"] = n_failed
             if n_failed:
                 r["note"] = (r.get("note") or "") + excluded
-    cols = ["controller", "metric", "kind", "n", "count", "mean", "std", "q05", "q50", "q95", "q99", "mean_se",
-            "ci_low", "ci_high", "interval", "note", "not_computed"]
-    df = pd.DataFrame(rows)
-    for c in cols:
-        if c not in df:
-            df[c] = np.nan
-    df["count"] = df["count"].astype("Int64")
-    df["not_computed"] = df["not_computed"].astype("Int64")
-    return df[cols]
+    return summary_table(rows)
 
 
 def sensitivity_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFrame:

@@ -631,9 +631,8 @@ def _computed_mask(table: RunTable, name: str) -> np.ndarray:
 def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataFrame:
     """mc_summary.csv of a streamed study: counts and moments from the merged statistics,
     quantiles by a pass over the dataset, one column at a time."""
-    import pandas as pd
-
     from . import stats as st
+    from .montecarlo import summary_table
 
     cont, binaries = summary_columns(table.columns)
     replicated = design.plan != "random"
@@ -680,15 +679,7 @@ def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataF
             r["not_computed"] = n_failed
             if n_failed:
                 r["note"] = (r.get("note") or "") + excluded
-    cols = ["controller", "metric", "kind", "n", "count", "mean", "std", "q05", "q50", "q95", "q99", "mean_se",
-            "ci_low", "ci_high", "interval", "note", "not_computed"]
-    df = pd.DataFrame(rows)
-    for c in cols:
-        if c not in df:
-            df[c] = np.nan
-    df["count"] = df["count"].astype("Int64")
-    df["not_computed"] = df["not_computed"].astype("Int64")
-    return df[cols]
+    return summary_table(rows)
 
 
 def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = None) -> np.ndarray:
