@@ -724,15 +724,44 @@ def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = 
         idx = live + [y]
         d = np.sqrt(np.diag(gram)[idx])
         corr = gram[np.ix_(idx, idx)] / np.outer(d, d)
-        prec = np.linalg.inv(corr)
+        partial = _partial_correlations(corr)
         for a, j in enumerate(live):
-            denom = prec[a, a] * prec[-1, -1]
-            if not denom > 0:
+            rho = partial[a]
+            if not np.isfinite(rho):
                 continue
-            rho = float(np.clip(-prec[a, -1] / np.sqrt(denom), -1.0, 1.0))
             se = 1.0 / np.sqrt(max(n - 3 - (len(live) - 1), 1))
             zr = np.arctanh(np.clip(rho, -0.999999, 0.999999))
             out[o, j, 3:6] = rho, np.tanh(zr - z * se), np.tanh(zr + z * se)
+    return out
+
+
+def _partial_correlations(corr: np.ndarray) -> np.ndarray:
+    """Partial correlation of each of the first columns of the correlation matrix ``corr``
+    with its last, the others held fixed (nan where a residual has no variance).
+
+    From the precision matrix when ``corr`` is well conditioned; otherwise (ranks that are
+    collinear, as a perfect rank correlation of a few runs) from the Schur complements with
+    a pseudo-inverse, which is what least squares on the residuals gives
+    (:func:`escooter_cli.stats.prcc_with_ci`)."""
+    m = corr.shape[0] - 1
+    out = np.full(m, np.nan)
+    if np.linalg.cond(corr) < 1e10:
+        prec = np.linalg.inv(corr)
+        for a in range(m):
+            denom = prec[a, a] * prec[-1, -1]
+            if denom > 0:
+                out[a] = float(np.clip(-prec[a, -1] / np.sqrt(denom), -1.0, 1.0))
+        return out
+    for a in range(m):
+        keep = [a, m]
+        others = [i for i in range(m) if i != a]
+        s = corr[np.ix_(keep, keep)]
+        if others:
+            c = corr[np.ix_(keep, others)]
+            s = s - c @ np.linalg.pinv(corr[np.ix_(others, others)]) @ c.T
+        tol = 1e-12 * max(1.0, float(np.abs(corr).max()))
+        if s[0, 0] > tol and s[1, 1] > tol:
+            out[a] = float(np.clip(s[0, 1] / np.sqrt(s[0, 0] * s[1, 1]), -1.0, 1.0))
     return out
 
 

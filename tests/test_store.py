@@ -342,6 +342,32 @@ def test_rank_correlations_equal_the_least_squares_ones(seed, n, k, constant):
         np.testing.assert_allclose(got[j], want, rtol=1e-9, atol=1e-12, equal_nan=True)
 
 
+def test_rank_correlations_of_collinear_ranks_are_results_not_errors():
+    """Five runs whose output ranks follow the input's exactly (a singular 2 x 2 correlation
+    matrix; hypothesis found it: seed 6, n 5, k 1) give rho = PRCC = 1, as least squares
+    does; two identical inputs have no partial correlation with the output (nan), the third
+    input keeps the least-squares value."""
+    from scipy.stats import rankdata
+
+    from escooter_cli import stats as st
+
+    x = np.array([0.3, -1.2, 2.0, 0.7, -0.1])
+    ranks = np.column_stack([rankdata(x), rankdata(2 * x + 1)])
+    got = store.rank_correlations(ranks, 1, 1)[0][0]
+    assert got[0] == pytest.approx(1.0) and got[3] == pytest.approx(1.0)
+    assert st.prcc_with_ci(x[:, None], 2 * x + 1)[0][0] == pytest.approx(1.0)
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=50), rng.normal(size=50)
+    X = np.column_stack([a, a, b])
+    y = a + b
+    ranks = np.column_stack([rankdata(X[:, j]) for j in range(3)] + [rankdata(y)])
+    got = store.rank_correlations(ranks, 3, 3)[0]
+    assert np.isnan(got[0, 3]) and np.isnan(got[1, 3])
+    # the third input: the residual regression on the one independent other column
+    want = st.prcc_with_ci(X[:, 1:], y)[1][0]
+    assert got[2, 3] == pytest.approx(want, rel=1e-9)
+
+
 def test_partial_rank_correlation_of_a_closed_form_case():
     """y = x1 + x2 with x1, x2 independent and uniform: ranks are the values' order, and
     x1's partial rank correlation is near 1 (x2 held fixed), its Spearman rho near 1/sqrt(2)
