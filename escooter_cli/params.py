@@ -16,8 +16,8 @@ from ._fields import field_unit
 from .engine import P
 from .control import ACTUATORS, LAWS
 from .inputs import Planner
-from .plants.params import engine_columns
-from .scenario import Controller, Scenario, key_field
+from .plants.params import engine_columns, run_columns, with_values
+from .scenario import Controller, Scenario, key_field, plant_value
 from .units import DEG, RPM, internal  # noqa: F401 - RPM re-exported
 
 
@@ -76,8 +76,20 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
     g = scenario.gravity
     M = model.total_roll_inertia(truth["roll_inertia"], truth["mass"], truth["com_height"])
     G = model.gravity_torque(truth["mass"], truth["com_height"], g)
+    # the plant section's columns, per run where the uncertainty section samples its keys
+    # (plant.trail): each run's plant model, validated, then its engine columns
+    sampled = [k for k in dict.fromkeys((*values, *factors)) if k.startswith("plant.")]
+    if sampled:
+        plant_cols = run_columns(with_values(scenario.plant, {k: get(k, plant_value(scenario.plant, k))
+                                                              for k in sampled}, n, validate=False), g)
+    else:
+        plant_cols = engine_columns(scenario.plant, g)
     if scenario.plant.type == "whipple":
-        M, G = (np.full(n, x) for x in plant_linear_terms(scenario))
+        if sampled:
+            M, G = plants.PLANTS["whipple"].module.linear_terms(
+                lambda name: np.full(n, g) if name == "gravity" else plant_cols[name])
+        else:
+            M, G = (np.full(n, x) for x in plant_linear_terms(scenario))
     fl = ctrl.law == "pd_fl"
     g_hat = model.gravity_torque(est["mass"], est["com_height"], g) if fl else np.zeros(n)
     k_eff = model.upright_stiffness(kp, G, g_hat)
@@ -104,8 +116,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "lean": 1.0 if ctrl.reference == "lean" else 0.0,
         "reference_omega": si("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
-    # the plant section's columns, sampled per run where the uncertainty section names them (plant.pitch_inertia)
-    cols.update({k: get(f"plant.{k}", v) for k, v in engine_columns(scenario.plant, g).items()})
+    cols.update(plant_cols)
     act = ctrl.actuator
     code = getattr(engine, ACTUATORS[act.type].engine_code)
     cols.update({

@@ -306,53 +306,19 @@ def sampled_plants(scenario: Scenario, design: Design) -> list:
 
     Raises ScenarioError naming the keys and the first run whose plant is not physical.
     """
+    from .plants.params import PlantNotPhysical, with_values
+
     values = plant_values(scenario, design)
-    if not values:
-        return [scenario.plant] * design.runs
-    base = scenario.plant.model_dump()
-    plants, cache = [], {}
-    for i in range(design.runs):
-        row = tuple(float(v[i]) for v in values.values())
-        if row not in cache:
-            data = _copy_nested(base)
-            for key, x in zip(values, row):
-                node = data
-                parts = key.split(".")[1:]
-                for name in parts[:-1]:
-                    node = node[name]
-                node[parts[-1]] = x
-            try:
-                cache[row] = type(scenario.plant).model_validate(data)
-            except ValidationError as exc:
-                err = exc.errors()[0]
-                where = ".".join(str(x) for x in err["loc"])
-                sampled = ", ".join(f"{k} = {x:.6g}" for k, x in zip(values, row))
-                msg = err["msg"].removeprefix("Value error, ")
-                raise ScenarioError([(f"uncertainty.parameters ({', '.join(values)})",
-                                      f"run {i} samples a plant that is not physical ({sampled}): "
-                                      f"plant{'.' + where if where else ''}: {msg}; narrow the distributions")])
-        plants.append(cache[row])
-    return plants
-
-
-def plant_parameter_rows(scenario: Scenario, design: Design) -> np.ndarray:
-    """(runs, N_PARAMS) parameter vectors of a whipple plant for every run
-    (:func:`escooter_cli.plants.params.parameter_vector` of :func:`sampled_plants`)."""
-    from .plants.params import parameter_vector
-
-    plants = sampled_plants(scenario, design)
-    cache = {}
-    rows = []
-    for pl in plants:
-        key = id(pl)
-        if key not in cache:
-            cache[key] = parameter_vector(pl, scenario.gravity)
-        rows.append(cache[key])
-    return np.array(rows)
-
-
-def _copy_nested(d):
-    return {k: _copy_nested(v) if isinstance(v, dict) else v for k, v in d.items()}
+    try:
+        return with_values(scenario.plant, values, design.runs)
+    except PlantNotPhysical as bad:
+        err = bad.error.errors()[0]
+        where = ".".join(str(x) for x in err["loc"])
+        sampled = ", ".join(f"{k} = {x:.6g}" for k, x in bad.values.items())
+        msg = err["msg"].removeprefix("Value error, ")
+        raise ScenarioError([(f"uncertainty.parameters ({', '.join(values)})",
+                              f"run {bad.run} samples a plant that is not physical ({sampled}): "
+                              f"plant{'.' + where if where else ''}: {msg}; narrow the distributions")]) from None
 
 
 def check_sampled_ranges(scenario: Scenario, design: Design, final: dict[str, dict[str, np.ndarray]]) -> None:

@@ -258,7 +258,12 @@ def _with_uncertainty(name, parameters, runs=16):
 
 
 def test_geometry_keys_are_sampleable_and_reach_each_runs_plant():
-    from escooter_cli.uncertainty import make_design, plant_parameter_rows, sampled_plants
+    """Each run's sampled geometry reaches its plant model and the engine's parameter columns
+    (the whipple columns of its row are the parameter vector of its plant, and M, G its own)."""
+    from escooter_cli.engine import P, loop_constants
+    from escooter_cli.params import build_params
+    from escooter_cli.plants.whipple_plant import COLUMNS
+    from escooter_cli.uncertainty import make_design, sampled_plants
 
     d = _with_uncertainty("model_form", {
         "plant.trail": {"distribution": "uniform", "low": 0.01, "high": 0.05},
@@ -267,7 +272,10 @@ def test_geometry_keys_are_sampleable_and_reach_each_runs_plant():
     sc = scenario_from_dict(d)
     design = make_design(sc)
     plants = sampled_plants(sc, design)
-    rows = plant_parameter_rows(sc, design)
+    ctrl = sc.controllers[0]
+    rows = build_params(sc, ctrl, True, design.runs, *design.per_controller(ctrl.name))
+    whipple_rows = rows[:, [P[c] for c in COLUMNS]]
+    M_engine = loop_constants(rows)[0]
     j_trail = [dim.key for dim in design.dims].index("plant.trail")
     j_yy = [dim.key for dim in design.dims].index("plant.rear_frame.inertia.zz")
     for i, pl in enumerate(plants):
@@ -275,7 +283,9 @@ def test_geometry_keys_are_sampleable_and_reach_each_runs_plant():
         assert pl.rear_frame.inertia.zz == pytest.approx(design.values[i, j_yy] * 0.246, rel=1e-15)
         assert pl.steer_axis_tilt_deg == 12.0
         assert pl.front_assembly == sc.plant.front_assembly       # the rest as in the file
-        np.testing.assert_array_equal(rows[i], parameter_vector(pl, sc.gravity))
+        p = parameter_vector(pl, sc.gravity)
+        np.testing.assert_array_equal(whipple_rows[i], np.delete(p, whipple.P["g"]))
+        assert M_engine[i] == pytest.approx(whipple.linear_matrices(p)[0][0, 0], rel=1e-14)
     assert len({pl.trail for pl in plants}) == design.runs
 
 
@@ -327,28 +337,19 @@ def test_shipped_geometry_study_samples_physical_plants():
     assert base == ref        # the multibody member, with its geometry uncertain
 
 
-def _runs_the_multibody_plant() -> bool:
-    """True once the engine integrates whipple plants (its numbers differ from the paper plant's)."""
-    from escooter_cli import simulate
-
-    a = simulate(load_scenario(STUDIES / "model_form_all_omitted.yaml").model_copy(update={"duration": 3.0}))
-    b = simulate(load_scenario(STUDIES / "model_form.yaml").model_copy(update={"duration": 3.0}))
-    return not a.summary["tau_peak_Nm"].equals(b.summary["tau_peak_Nm"])
-
-
 @pytest.mark.slow
-def test_sampled_geometry_changes_the_runs_once_the_engine_runs_whipple():
+def test_sampled_geometry_changes_the_runs():
     """Guards the engine's use of the sampled plants: runs of different trails must differ."""
     from escooter_cli.montecarlo import run_montecarlo
 
-    if not _runs_the_multibody_plant():
-        pytest.skip("the engine does not integrate whipple plants yet")
     d = _with_uncertainty("model_form", {"plant.trail": {"distribution": "uniform", "low": 0.0, "high": 0.06}}, 8)
     d["duration"] = 5.0
     mc = run_montecarlo(scenario_from_dict(d))
     runs = mc.runs[mc.runs.controller == "PD"]
     assert runs["plant.trail_m"].nunique() == 8
-    assert runs["tau_peak_Nm"].nunique() == 8
+    # the peak torque is the initial roll's (K_p theta_0 at t = 0, whatever the geometry)
+    for col in ("theta_max_rad", "tau_rms_Nm", "steer_torque_rms_Nm"):
+        assert runs[col].nunique() == 8, col
 
 
 # ----------------------------------------------------------------------------- the report

@@ -19,7 +19,7 @@ import math
 from typing import Annotated, Literal, Union
 
 import numpy as np
-from pydantic import Field, model_validator
+from pydantic import Field, ValidationError, model_validator
 
 from .._fields import F, StrictModel
 from ..units import DEG
@@ -179,6 +179,63 @@ def parameter_vector(plant: WhipplePlant, gravity: float) -> np.ndarray:
     for name, i in P.items():
         p[i] = values[name]
     return p
+
+
+class PlantNotPhysical(ValueError):
+    """Run ``run``'s values of the plant keys (``values``) make a plant that fails validation
+    (``error``, pydantic's)."""
+
+    def __init__(self, run: int, values: dict[str, float], error: ValidationError):
+        super().__init__(f"run {run}: {error}")
+        self.run, self.values, self.error = run, values, error
+
+
+def with_values(plant, values: dict[str, np.ndarray], n: int, validate: bool = True) -> list:
+    """The plant model of each of ``n`` runs: ``plant`` with the run's values of the
+    ``plant.*`` keys in ``values`` (per-run arrays, the key's unit); equal rows share one model.
+
+    validate: each model validated as a scenario's plant is (inertia tensors, the front
+    contact's existence), raising :class:`PlantNotPhysical` for the first run whose plant is
+    not; False only copies the values in (for the engine's rows, which the study's range
+    checks have validated or will refuse before any run).
+    """
+    if not values:
+        return [plant] * n
+    columns = [np.broadcast_to(np.asarray(v, float), (n,)) for v in values.values()]
+    paths = [key.split(".")[1:] for key in values]
+    out, cache = [], {}
+    for i in range(n):
+        row = tuple(float(c[i]) for c in columns)
+        if row not in cache:
+            model = plant
+            for parts, x in zip(paths, row):
+                model = _replaced(model, parts, x)
+            if validate:
+                try:
+                    model = type(plant).model_validate(model.model_dump())
+                except ValidationError as exc:
+                    raise PlantNotPhysical(i, dict(zip(values, row)), exc) from None
+            cache[row] = model
+        out.append(cache[row])
+    return out
+
+
+def _replaced(model, parts: list[str], x: float):
+    """A copy of a (nested) model with the field at ``parts`` set to x (not validated)."""
+    if len(parts) == 1:
+        return model.model_copy(update={parts[0]: x})
+    return model.model_copy(update={parts[0]: _replaced(getattr(model, parts[0]), parts[1:], x)})
+
+
+def run_columns(models: list, gravity: float) -> dict[str, np.ndarray]:
+    """:func:`engine_columns` of each run's plant model, as per-run arrays (one row per run)."""
+    cache = {}
+    rows = []
+    for pl in models:
+        if id(pl) not in cache:
+            cache[id(pl)] = engine_columns(pl, gravity)
+        rows.append(cache[id(pl)])
+    return {name: np.array([r[name] for r in rows]) for name in (rows[0] if rows else {})}
 
 
 def engine_columns(plant, gravity: float) -> dict[str, float]:
