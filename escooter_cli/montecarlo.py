@@ -343,16 +343,17 @@ def _assemble(sc, design, params, summary, results, reservoir, nominal, every) -
                          lambda i: f"run {i}") for j, ctrl in enumerate(sc.controllers)]
     limits = [{"torque": float(summary[:, j, S["torque_limit_time"]].max()),
                "wheel": float(summary[:, j, S["wheel_limit_time"]].max())} for j in range(len(sc.controllers))]
-    notes = study_notes(sc, design, nominal, per_failed, len(runs), acc, noisy_controllers(params), limits)
+    notes = study_notes(sc, design, nominal, per_failed, len(runs), acc, noisy_controllers(params), limits, sens)
     return MonteCarloResult(sc, nominal, runs, summ, sens, ts, design, reservoir, notes)
 
 
 def study_notes(sc, design, nominal, failed: dict, n_rows: int, accuracy: list, noisy: np.ndarray,
-                limits: list[dict]) -> list[str]:
+                limits: list[dict], sensitivity: pd.DataFrame | None = None) -> list[str]:
     """The statements of mc_notes.txt: the design, not-computed runs (``failed``: per
     controller, of ``n_rows`` rows), step-check notes (``accuracy``, one per controller or
-    None), and the bounds' unmet assumptions (``limits``: per controller, the longest time
-    at the torque and wheel-speed limits [s])."""
+    None), the bounds' unmet assumptions (``limits``: per controller, the longest time
+    at the torque and wheel-speed limits [s]), and the outputs of ``sensitivity`` that no
+    input ranks because they do not vary."""
     notes = [
         f"{design.runs} runs, plan {design.plan}"
         + (f" in {design.n_replicates} independent replicates" if design.plan != "random" else "")
@@ -371,4 +372,9 @@ def study_notes(sc, design, nominal, failed: dict, n_rows: int, accuracy: list, 
         unmet = assumption_problems(sc, ctrl, True, bool(noisy[j]), limits=limits[j])["l1"]
         if unmet:
             notes.append(f"{ctrl.name}: bounds are not guarantees here ({'; '.join(unmet)})")
+    if sensitivity is not None and len(sensitivity) and design.runs >= 4:   # fewer: no correlations at all
+        for (name, out), g in sensitivity.groupby(["controller", "output"], sort=False):
+            if g["spearman"].isna().all():
+                notes.append(f"{name}: {out} has one value in every computed run: no input ranks it "
+                             f"(blank in sensitivity.csv)")
     return notes

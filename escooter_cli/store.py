@@ -598,7 +598,7 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     failed = {c: k for c, k in total.failed.items() if k}
     acc = [_accuracy(sc, name, worst[j]) for j, name in enumerate(names)]
     notes = study_notes(sc, design, nominal, failed, design.runs * n_ctrl, acc, noisy,
-                        [total.limits[n] for n in names])
+                        [total.limits[n] for n in names], sens)
     mc = MonteCarloResult(sc, nominal, table, summary, sens, ts, design, reservoir, notes)
     mc.engine_cpu_s = cpu[0]
     return mc

@@ -363,3 +363,19 @@ def test_bad_runs_or_seed_is_one_line_and_exit_2(cli, tmp_path, args, message):
     assert res.exit_code == 2
     assert res.stderr.strip() == message
     assert not out.exists()
+
+
+def test_an_output_that_does_not_vary_is_named_in_the_notes():
+    """The peak torque of a PD controller is K_p theta_0 at t = 0 whatever the sampled mass:
+    its rank correlations are blank, and the notes say why (max |theta| does vary)."""
+    d = study_dict("paper")
+    d.update(duration=3.0, controllers=[c for c in d["controllers"] if c["name"] == "PD"])
+    d["uncertainty"] = {"runs": 8, "seed": 1, "plan": "random", "reservoir": 0,
+                        "parameters": {"scooter.mass": {"distribution": "uniform", "low": 0.9, "high": 1.1,
+                                                        "relative": True}}}
+    mc = run_montecarlo(scenario_from_dict(d))
+    assert mc.runs["tau_peak_Nm"].nunique() == 1 and mc.runs["theta_max_rad"].nunique() == 8
+    assert mc.sensitivity.loc[mc.sensitivity.output == "tau_peak_Nm", "spearman"].isna().all()
+    named = [n for n in mc.notes if "no input ranks it" in n]
+    assert named == ["PD: tau_peak_Nm has one value in every computed run: no input ranks it "
+                     "(blank in sensitivity.csv)"]
