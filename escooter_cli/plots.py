@@ -425,6 +425,10 @@ def mc_sensitivity_figure(mc):
                                          (labels.label("theta_max", plain=True, unit=False),
                                           labels.label("tau_peak", plain=True, unit=False))):
                 s = sens[(sens["controller"] == n) & (sens["output"] == out)].copy()
+                if len(s) and s["spearman"].isna().all():
+                    ax.text(0.5, 0.5, f"{label} has one value in every run:\nno input ranks it", ha="center",
+                            va="center", transform=ax.transAxes, fontsize=9, color="0.3",
+                            bbox={"facecolor": "white", "edgecolor": "0.8"})
                 s = s.assign(order=s["spearman"].abs().fillna(0)).sort_values("order")
                 y = np.arange(len(s))
                 rho = s["spearman"].fillna(0).to_numpy()
