@@ -130,7 +130,17 @@ _llvm.set_option("", "-vectorize-memory-check-threshold=4096")
 #: scalar and vectorised code, in any batch and on any core.
 FASTMATH = False
 
-_inline = numba.njit(nogil=True, inline="always", error_model="numpy", fastmath=FASTMATH)
+# The kernel's helpers (the law, the actuator, the plant's right-hand side, the RK4 stage)
+# are compiled as functions of their own, and LLVM inlines them into the loops over runs,
+# where the loop vectoriser needs them. Inlining them in numba's own IR instead
+# (inline="always") types and lowers every call site's copy again: the first compile of a
+# variant took two to three times longer (21 s of CPU against 11 s for the paper's, 35 s
+# against 12 s with the momentum wheel), for the same machine code. LLVM's default
+# threshold (225) leaves the larger helpers (the actuator with a momentum wheel) as calls,
+# which stops the vectorisation of their loop (a quarter of the speed); a threshold above
+# their size inlines them all.
+_llvm.set_option("", "-inline-threshold=5000")
+_inline = numba.njit(nogil=True, error_model="numpy", fastmath=FASTMATH)
 
 
 @intrinsic
@@ -250,10 +260,11 @@ MODEL_FUNCTIONS = (
 _compiled_plain = set()
 
 
-def compile_in_kernels(fn, inline: bool = True):
-    """Let compiled code call the plain function ``fn``: numba compiles it inline into its
-    callers (or, with inline False, once as a function of its own that they call). Returns
-    fn unchanged (Python callers are not affected)."""
+def compile_in_kernels(fn, inline: bool = False):
+    """Let compiled code call the plain function ``fn``: numba compiles it once as a
+    function of its own, which LLVM inlines into its callers where it is small enough (see
+    ``_inline``), or, with inline True, into numba's IR at each call site. Returns fn
+    unchanged (Python callers are not affected)."""
     if fn not in _compiled_plain:
         register_jitable(inline="always" if inline else "never")(fn)
         _compiled_plain.add(fn)
@@ -266,12 +277,9 @@ for _fn in MODEL_FUNCTIONS:
 
 def compile_plant(plant_module) -> None:
     """Let compiled code call a plant module's interface functions (see escooter_cli.plants)
-    and the plain functions it declares in HELPERS. Those it names in CALLED are compiled as
-    functions of their own (a large body inlined at each of the kernel's call sites takes
-    minutes to compile)."""
-    called = getattr(plant_module, "CALLED", ())
+    and the plain functions it declares in HELPERS."""
     for name in _plants.COMPILED:
-        compile_in_kernels(getattr(plant_module, name), inline=name not in called)
+        compile_in_kernels(getattr(plant_module, name))
     for fn in getattr(plant_module, "HELPERS", ()):
         compile_in_kernels(fn)
 
@@ -963,7 +971,7 @@ def fill_noise(generators, rows, block, count):
 TEMPLATES = ("controller_coefficients", "scaled", "command", "lean_equilibrium", "lean_target", "actuate", "derivatives", "step_point", "is_bad",
              "apriori_update", "raise_max", "raise_peak", "step_runs", "inputs_at", "draw_offsets",
              "hold", "record", "apriori_step", "all_down", "start", "advance", "closed_loop")
-#: Their loops over runs are compiled as functions of their own; the rest is inlined.
+#: Their loops over runs are compiled as functions of their own, as is the rest (which LLVM inlines).
 LOOPS = ("step_runs", "draw_offsets", "hold", "record", "apriori_step", "all_down")
 #: The functions the engine calls; compiled once per specialisation and cached on disk.
 ENTRY_POINTS = ("start", "advance", "closed_loop")

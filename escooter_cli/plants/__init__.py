@@ -69,10 +69,10 @@ Optional declarations, for a multibody plant:
     square);
 ``HELPERS``
     further plain functions its compiled functions call (compiled with them; their source
-    files join the cache digest);
-``CALLED``
-    names of interface functions compiled once and called rather than inlined (a body of
-    thousands of operations inlined at each of the kernel's call sites takes minutes to compile).
+    files join the cache digest).
+
+Every compiled function is compiled once, as a function of its own; LLVM inlines those
+small enough into the kernel's loops (see :func:`escooter_cli.kernel.compile_in_kernels`).
 """
 
 from __future__ import annotations

@@ -163,11 +163,8 @@ def acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau):
     return theta_ddot, c_true, (t_dot,), steer_torque
 
 
-#: The plain functions the compiled interface calls (compiled inline with it).
+#: The plain functions the compiled interface calls (compiled with it).
 HELPERS = (params_of, handlebar) + whipple.FUNCTIONS
-#: Interface functions the engine compiles once and calls (their body is some thousand
-#: operations: inlined at every call site of the kernel it took minutes to compile).
-CALLED = ("acceleration",)
 
 
 def disturbance_coefficients(P, i, c):
