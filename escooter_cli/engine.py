@@ -42,6 +42,11 @@ PARAMS = Layout("PARAMS", plants.parameter_names() + (
     "actuator", "torque_max", "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0",
     "lean", "reference_omega", "delay_steps",
     "plant",                                  # the plant's entry in plants.PLANTS (plants.code)
+    # disturbances of the route (docs/model.md, section 5.7): the cross-slope beta [rad], the
+    # curb's roll impulse J [N m s] at impulse_time over impulse_duration [s], the gust's peak
+    # lateral force [N] at gust_height [m] from gust_start over gust_duration [s]
+    "camber", "impulse", "impulse_time", "impulse_duration",
+    "gust_force", "gust_height", "gust_start", "gust_duration",
 ), __name__)
 P = PARAMS.index
 N_PARAMS = len(PARAMS)
@@ -94,8 +99,10 @@ def run_constants(params: np.ndarray, h: float) -> np.ndarray:
     """The kernel's (len(CONSTANTS), n_runs) table of per-run constants from parameter rows."""
     p, col = _columns(params)
     M, G, g_hat = loop_constants(p)
-    bias_angle, bias_const = model.measurement_bias_terms(col("kp"), col("kd"), col("roll_bias"),
-                                                          col("roll_rate_bias"))
+    # the plant sees theta - beta where the controller sees theta + b (roll bias b, cross-slope
+    # beta): their sines differ by at most 2 |sin((b + beta) / 2)|
+    bias_angle, _ = model.measurement_bias_terms(col("kp"), col("kd"), col("roll_bias") + col("camber"), 0.0)
+    _, bias_const = model.measurement_bias_terms(col("kp"), col("kd"), col("roll_bias"), col("roll_rate_bias"))
     rows = {
         "total_inertia": M, "gravity_torque": G, "g_hat": g_hat, "kp": col("kp"), "kd": col("kd"),
         "fl": (col("law") == LAW_FL).astype(np.float64),
@@ -119,6 +126,11 @@ def run_constants(params: np.ndarray, h: float) -> np.ndarray:
         **{name: col(name) for name in ("actuator", "torque_max", "lag_time_constant", "wheel_inertia",
                                         "wheel_speed_max", "wheel_speed0", "delay_steps", "lean",
                                         "reference_omega")},
+        "camber_sin": np.sin(col("camber")), "camber_cos": np.cos(col("camber")),
+        "pulse_start": col("impulse_time"), "pulse_duration": col("impulse_duration"),
+        "pulse_peak": model.half_sine_peak(col("impulse"), col("impulse_duration")),
+        "gust_start": col("gust_start"), "gust_duration": col("gust_duration"),
+        "gust_moment": col("gust_force") * col("gust_height"),
     }
     return CONSTANTS.stack(rows)
 
@@ -132,12 +144,36 @@ def plant_constants(params: np.ndarray) -> np.ndarray:
 #: Parameter columns of the measurement offsets the kernel's OFFSETS feature handles.
 OFFSET_PARAMS = ("roll_bias", "noise_roll", "steering_bias", "noise_steering", "steering_rate_bias",
                  "noise_steering_rate")
+#: Parameter columns of the route's disturbances (the kernel's DISTURB feature). A cross-slope
+#: also turns on OFFSETS' tracking of C^ (the plant and the controller see different angles).
+
+
+def has_disturbances(params: np.ndarray) -> np.ndarray:
+    """(n,) bool: the run meets a cross-slope, a curb impulse or a gust."""
+    _, col = _columns(params)
+    return (col("camber") != 0) | (col("impulse") != 0) | ((col("gust_force") != 0) & (col("gust_height") != 0))
+
+
+def disturbance_sup(params: np.ndarray) -> np.ndarray:
+    """sup_t |d_route(t)| [N m], the route's roll torque's supremum over the run (closed form).
+
+    The curb's half-sine pulse peaks at pi |J| / (2 T); the gust's moment at |F| h (times
+    |cos(theta - beta)| <= 1). Where their intervals overlap the two add, else the larger
+    counts (docs/model.md, section 5.7).
+    """
+    p, col = _columns(params)
+    pulse = np.abs(model.half_sine_peak(col("impulse"), col("impulse_duration")))
+    gust = np.abs(col("gust_force") * col("gust_height"))
+    t0, t1 = col("impulse_time"), col("impulse_time") + col("impulse_duration")
+    g0, g1 = col("gust_start"), col("gust_start") + col("gust_duration")
+    overlap = (t0 <= g1) & (g0 <= t1)
+    return np.where(overlap, pulse + gust, np.maximum(pulse, gust))
 
 
 def has_offsets(params: np.ndarray) -> np.ndarray:
     """(n,) bool: the run's roll, steering or steering-rate measurement has a bias or noise."""
     p, _ = _columns(params)
-    return np.any(p[:, [P[name] for name in OFFSET_PARAMS]] != 0, axis=1)
+    return np.any(p[:, [P[name] for name in OFFSET_PARAMS]] != 0, axis=1) | (p[:, P["camber"]] != 0)
 
 
 def features(params: np.ndarray, noisy: bool) -> dict[str, bool]:
@@ -157,6 +193,7 @@ def features(params: np.ndarray, noisy: bool) -> dict[str, bool]:
         "LAG": bool(np.any(act == ACT_LAG)),
         "WHEEL": bool(np.any(act == ACT_WHEEL)),
         "LEAN": bool(np.any(col("lean") > 0)),
+        "DISTURB": bool(np.any(has_disturbances(p))),
     }
 
 
@@ -164,7 +201,8 @@ def features(params: np.ndarray, noisy: bool) -> dict[str, bool]:
 #: with the whole group. Fewer specialisations to compile (each takes 10-20 s of CPU the
 #: first time) for a little unused arithmetic; the paper's case uses none of them, and a
 #: feature compiled in but unused never changes a run's numbers (see escooter_cli.kernel).
-FEATURE_GROUPS = (("SAMPLED",), ("DELAY",), ("OFFSETS", "NOISY"), ("ACTUATOR", "LAG", "WHEEL", "LEAN"))
+FEATURE_GROUPS = (("SAMPLED",), ("DELAY",), ("OFFSETS", "NOISY"), ("ACTUATOR", "LAG", "WHEEL", "LEAN"),
+                  ("DISTURB",))
 
 
 def kernel_flags(used: dict[str, bool]) -> dict[str, bool]:
@@ -418,6 +456,14 @@ def _finish(grid: InputGrid, rows: np.ndarray, K: np.ndarray, X, sm: np.ndarray)
     beta = model.bias_margin(ehat**2, g_hat, bias_angle, bias_const)
     sm[row["u_prior"]] = model.effective_disturbance(cmax**2, g_tilde, beta)
     sm[row["w_prior"]] = cmax + beta
+    # the route's disturbances add their supremum to every bound's disturbance; a cross-slope
+    # also leaves G~ (sin(theta - beta) - sin theta) when the tight bound moves G~ theta into
+    # the loop (docs/model.md, section 5.7)
+    route = disturbance_sup(rows)
+    camber = rows[:, P["camber"]]
+    tilt = np.where(camber != 0, np.abs(g_tilde) * 2.0 * np.abs(np.sin(0.5 * camber)), 0.0)
+    for name, extra in (("u_sup", route), ("u_prior", route), ("w_sup", route + tilt), ("w_prior", route + tilt)):
+        sm[row[name]] = sm[row[name]] + extra
     wheel = rows[:, P["actuator"]] == ACT_WHEEL
     w_i = rows[:, P["wheel_inertia"]]
     momentum = w_i * (X.theta_dot + X.wheel_speed) - w_i * (rows[:, P["theta_dot0"]] + rows[:, P["wheel_speed0"]])

@@ -61,6 +61,11 @@ CONSTANTS = Layout("CONSTANTS", (
     # actuator, sensing delay, reference
     "actuator", "torque_max", "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0",
     "delay_steps", "lean", "reference_omega",
+    # disturbances of the route (DISTURB): the road's cross-slope beta (sin, cos), the curb's
+    # half-sine torque pulse (start [s], duration [s], peak [N m]) and the gust's (1 - cos)
+    # force times its height (start [s], duration [s], peak moment F h [N m])
+    "camber_sin", "camber_cos", "pulse_start", "pulse_duration", "pulse_peak",
+    "gust_start", "gust_duration", "gust_moment",
 ), __name__)
 C = CONSTANTS.rows
 
@@ -373,6 +378,7 @@ ACTUATOR = False                  # some run's actuator is not ideal (torque lim
 LAG = False                       # some run's actuator is a first-order lag
 WHEEL = False                     # some run's actuator is a momentum wheel
 LEAN = False                      # some run leans into turns (the lean reference)
+DISTURB = False                   # some run meets a disturbance of the route (camber, curb, gust)
 # of the plant module (its declarations, see escooter_cli.plants):
 STEER_ACCELERATION = False        # the inputs carry the steering series' second derivative w
 STEER_TORQUE = False              # the plant returns the steer servo's torque
@@ -483,14 +489,15 @@ def lean_target(r, guess, K, i):
 # ----------------------------------------------------------------------------- actuator and stage
 
 
-def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i):
+def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i, d_ext):
     """The torque on the frame [N m] from the command, and the actuator's state rates.
 
     Saturated: the command limited to +-torque_max. Lag: the torque is the state ta, which
     follows the limited command with time constant lag_time_constant. Momentum wheel: the
     motor's torque on the wheel is minus the limited command; at its speed limit the motor
     may only slow the wheel (:func:`escooter_cli.model.wheel_torque_at_speed_limit`).
-    Ideal (torque_max = inf): the command itself.
+    Ideal (torque_max = inf): the command itself. d_ext [N m] is the route's disturbance
+    torque (DISTURB; 0 otherwise), part of the frame's torque besides the actuator's.
 
     Returns (tau, ta_dot, motor torque, at the torque limit, at the speed limit).
     """
@@ -510,8 +517,10 @@ def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i):
     if WHEEL:
         is_wheel = K[C.actuator, i] == ACT_WHEEL
         w_max = K[C.wheel_speed_max, i]
-        at_limit = model.wheel_torque_at_speed_limit(PLANT.external_torque(P, i, c, sn, cs), K[C.total_inertia, i],
-                                                     K[C.wheel_inertia, i])
+        d_frame = PLANT.external_torque(P, i, c, sn, cs)
+        if DISTURB:
+            d_frame = d_frame + d_ext
+        at_limit = model.wheel_torque_at_speed_limit(d_frame, K[C.total_inertia, i], K[C.wheel_inertia, i])
         motor = -tau_lim
         at_speed = is_wheel & (((ww >= w_max) & (motor > at_limit)) | ((ww <= -w_max) & (motor < at_limit)))
         motor = select(at_speed, at_limit, motor)
@@ -519,13 +528,40 @@ def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i):
     return tau, ta_dot, motor, limited, at_speed
 
 
-def derivatives(i, K, P, X, c, e, x, sn, cs, held, td):
+def disturbance_torque(t, cs_p, K, i):
+    """The route's roll torque [N m] on run i at time t [s] (DISTURB), cs_p the cosine of the
+    roll from the vertical (theta - beta on a cross-slope beta).
+
+    A curb or pothole: a half-sine pulse of peak pulse_peak = pi J / (2 T) over
+    [pulse_start, pulse_start + T], of impulse J. A gust: a lateral force F (1 - cos(2 pi s)) / 2,
+    s = (t - gust_start) / gust_duration in [0, 1], at height h: the moment F h times
+    cos(theta - beta) (its lever arm above the contact line). Both are 0 outside their
+    intervals; branch-free, so the loop over runs vectorises.
+    """
+    sp = (t - K[C.pulse_start, i]) / K[C.pulse_duration, i]
+    in_pulse = (sp >= 0.0) & (sp <= 1.0)
+    pulse_sin, _ = sincos(np.pi * vmin(vmax(sp, 0.0), 1.0))
+    sg = (t - K[C.gust_start, i]) / K[C.gust_duration, i]
+    in_gust = (sg >= 0.0) & (sg <= 1.0)
+    _, gust_cos = sincos(2.0 * np.pi * vmin(vmax(sg, 0.0), 1.0))
+    pulse = select(in_pulse, K[C.pulse_peak, i] * pulse_sin, 0.0)
+    gust = select(in_gust, 0.5 * K[C.gust_moment, i] * (1.0 - gust_cos), 0.0)
+    return fma(gust, cs_p, pulse)
+
+
+def derivatives(i, K, P, X, c, e, x, sn, cs, held, td, t):
     """The state rates of run i at an RK4 stage, and what the step point records.
 
     x = (theta, theta_dot, lag torque, wheel speed, theta_f, theta_f', plant states) at
     the stage, (sn, cs) the sine and cosine of its theta; c the plant's and e the law's
     coefficients (:func:`scaled`) at the stage time; held the command and C^ held by
-    sampled-data control; td the lean target theta_d.
+    sampled-data control; td the lean target theta_d; t the stage time [s] (read only by
+    DISTURB).
+
+    On a cross-slope beta (DISTURB) theta is the roll from the road's normal, which the
+    controller measures and the fall angle refers to, and the plant's gravity, centrifugal
+    and wheel terms see the roll from the vertical, theta - beta (their sine and cosine by
+    the angle-difference identities; beta = 0 gives sn, cs exactly).
 
     Returns ((theta'', lag torque rate, wheel acceleration, theta_f'', plant state rates),
     (tau, C, C^, at the torque limit, at the speed limit, steer torque)).
@@ -538,8 +574,20 @@ def derivatives(i, K, P, X, c, e, x, sn, cs, held, td):
         tau_cmd, c_hat = held
     else:
         tau_cmd, c_hat = command(th, om, sn, cs, e, (tf, tfd, tfdd), K, i, X)
-    tau, ta_dot, motor, limited, at_speed = actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i)
-    out = PLANT.acceleration(P, i, c, sn, cs, om, z, tau)
+    sn_p = sn
+    cs_p = cs
+    d_ext = 0.0
+    if DISTURB:
+        sb = K[C.camber_sin, i]
+        cb = K[C.camber_cos, i]
+        sn_p = fma(sn, cb, -(cs * sb))
+        cs_p = fma(cs, cb, sn * sb)
+        d_ext = disturbance_torque(t, cs_p, K, i)
+    tau, ta_dot, motor, limited, at_speed = actuate(tau_cmd, ta, ww, sn_p, cs_p, c, K, P, i, d_ext)
+    tau_frame = tau
+    if DISTURB:
+        tau_frame = tau + d_ext
+    out = PLANT.acceleration(P, i, c, sn_p, cs_p, om, z, tau_frame)
     a = out[0]
     c_true = out[1]
     z_dot = out[2]
@@ -552,8 +600,8 @@ def derivatives(i, K, P, X, c, e, x, sn, cs, held, td):
     return (a, ta_dot, ww_dot, tfdd, z_dot), (tau, c_true, c_hat, limited, at_speed, steer)
 
 
-def step_point(i, K, P, X, PC, Z):
-    """Run i's state at the step point and its first RK4 stage.
+def step_point(i, K, P, X, PC, Z, t):
+    """Run i's state at the step point (time t [s]) and its first RK4 stage.
 
     Returns (x, sn, cs, c, e, held, td, rates, outputs) with x, rates and outputs as in
     :func:`derivatives`, c and e the coefficients carried from the end of the last step.
@@ -571,7 +619,7 @@ def step_point(i, K, P, X, PC, Z):
     e = (X.e1[i], X.e2[i])
     held = (X.torque_held[i], X.c_hat_held[i]) if SAMPLED else (0.0, 0.0)
     sn, cs = sincos(th)
-    rates, outputs = derivatives(i, K, P, X, c, e, x, sn, cs, held, td)
+    rates, outputs = derivatives(i, K, P, X, c, e, x, sn, cs, held, td, t)
     return x, sn, cs, c, e, held, td, rates, outputs
 
 
@@ -635,7 +683,7 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
     h6 = h / 6.0
     slot = (step + 1) % ring[0].shape[0]
     for i in runs(X):
-        x, sn, cs, ca, ea, held, td1, rates1, out1 = step_point(i, K, P, X, PC, Z)
+        x, sn, cs, ca, ea, held, td1, rates1, out1 = step_point(i, K, P, X, PC, Z, t)
         th, om, ta, ww, tf, tfd, z = x
         a1, tad1, wd1, tfdd1, zd1 = rates1
         tau1, c_true, c_hat, lim1, wl1, steer1 = out1
@@ -653,13 +701,13 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
         s2, k2 = angle_sum(sn, cs, d2)
         x2 = (th + d2, fma(hh2, a1, om), fma(hh2, tad1, ta), fma(hh2, wd1, ww), fma(hh2, tfd, tf),
               fma(hh2, tfdd1, tfd), axpy(hh2, zd1, z))
-        rates2, out2 = derivatives(i, K, P, X, cb, eb, x2, s2, k2, held, td2)
+        rates2, out2 = derivatives(i, K, P, X, cb, eb, x2, s2, k2, held, td2, t + hh2)
         a2, tad2, wd2, tfdd2, zd2 = rates2
         d3 = hh2 * x2[1]
         s3, k3 = angle_sum(sn, cs, d3)
         x3 = (th + d3, fma(hh2, a2, om), fma(hh2, tad2, ta), fma(hh2, wd2, ww), fma(hh2, x2[5], tf),
               fma(hh2, tfdd2, tfd), axpy(hh2, zd2, z))
-        rates3, out3 = derivatives(i, K, P, X, cb, eb, x3, s3, k3, held, td2)
+        rates3, out3 = derivatives(i, K, P, X, cb, eb, x3, s3, k3, held, td2, t + hh2)
         a3, tad3, wd3, tfdd3, zd3 = rates3
         cc = PLANT.coefficients(P, i, u2)
         rc = controller_coefficients(u2, K, i, X)
@@ -671,7 +719,7 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
         s4, k4 = angle_sum(sn, cs, d4)
         x4 = (th + d4, fma(h, a3, om), fma(h, tad3, ta), fma(h, wd3, ww), fma(h, x3[5], tf), fma(h, tfdd3, tfd),
               axpy(h, zd3, z))
-        rates4, out4 = derivatives(i, K, P, X, cc, ec, x4, s4, k4, held, td4)
+        rates4, out4 = derivatives(i, K, P, X, cc, ec, x4, s4, k4, held, td4, t + h)
         a4, tad4, wd4, tfdd4, zd4 = rates4
         # ---- the step point
         bad = is_bad(x, a1)
@@ -817,7 +865,8 @@ def record(step, rec, K, P, X, PC, Z, acc):
         s = slots[i]
         if s < 0:
             continue
-        x, sn, cs, c, r, held, td, rates, outputs = step_point(i, K, P, X, PC, Z)
+        # (the time enters only the acceleration, of which record checks only that it is finite)
+        x, sn, cs, c, r, held, td, rates, outputs = step_point(i, K, P, X, PC, Z, 0.0)
         tau, c_true, c_hat, limited, at_speed, steer = outputs
         if is_bad(x, rates[0]) or abs(x[0]) > K[C.fall_angle, i] or not np.isnan(acc.fall_time[i]):
             continue
@@ -939,7 +988,7 @@ def closed_loop(u, theta, theta_dot, K, P, X):
     e = scaled(controller_coefficients(u, K, 0, X), K, 0)
     sn, cs = sincos(theta)
     x = (theta, theta_dot, 0.0, 0.0, 0.0, 0.0, PLANT.initial_states(P, 0))
-    rates, outputs = derivatives(0, K, P, X, c, e, x, sn, cs, (0.0, 0.0), 0.0)
+    rates, outputs = derivatives(0, K, P, X, c, e, x, sn, cs, (0.0, 0.0), 0.0, 0.0)
     return rates[0], outputs[0], outputs[1], outputs[2]
 
 
@@ -961,6 +1010,7 @@ def fill_noise(generators, rows, block, count):
 
 #: Functions of this module compiled per specialisation (they read its compile-time constants).
 TEMPLATES = ("controller_coefficients", "scaled", "command", "lean_equilibrium", "lean_target", "actuate", "derivatives", "step_point", "is_bad",
+             "disturbance_torque",
              "apriori_update", "raise_max", "raise_peak", "step_runs", "inputs_at", "draw_offsets",
              "hold", "record", "apriori_step", "all_down", "start", "advance", "closed_loop")
 #: Their loops over runs are compiled as functions of their own; the rest is inlined.
@@ -968,7 +1018,7 @@ LOOPS = ("step_runs", "draw_offsets", "hold", "record", "apriori_step", "all_dow
 #: The functions the engine calls; compiled once per specialisation and cached on disk.
 ENTRY_POINTS = ("start", "advance", "closed_loop")
 
-FLAGS = ("SAMPLED", "DELAY", "NOISY", "OFFSETS", "ACTUATOR", "LAG", "WHEEL", "LEAN")
+FLAGS = ("SAMPLED", "DELAY", "NOISY", "OFFSETS", "ACTUATOR", "LAG", "WHEEL", "LEAN", "DISTURB")
 
 
 def _read_source(module) -> bytes:

@@ -152,6 +152,17 @@ def bias_margin(c_hat_sq, g_hat, bias_angle, bias_const):
     return np.sqrt(c_hat_sq + g_hat * g_hat) * bias_angle + bias_const
 
 
+def half_sine_peak(impulse, duration):
+    """The peak [N m] of a half-sine torque pulse of impulse J [N m s] over duration T [s].
+
+    tau(t) = A sin(pi t / T) on [0, T] integrates to 2 A T / pi, so A = pi J / (2 T); no
+    impulse (J = 0) gives A = 0 whatever T.
+    """
+    j, dur = np.broadcast_arrays(np.asarray(impulse, dtype=float), np.asarray(duration, dtype=float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(j == 0, 0.0, 0.5 * np.pi * j / dur)
+
+
 def effective_disturbance(c_tilde_sq, g_tilde, beta):
     """U~ = sqrt(C~^2 + G~^2) + beta [N m], the disturbance of the paper's and the L1 bounds.
 

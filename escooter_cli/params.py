@@ -17,7 +17,7 @@ from .engine import P
 from .control import ACTUATORS, LAWS
 from .inputs import Planner
 from .plants.params import engine_columns
-from .scenario import Controller, Scenario, key_field
+from .scenario import Controller, Disturbances, Scenario, key_field
 from .units import DEG, RPM, internal  # noqa: F401 - RPM re-exported
 
 
@@ -104,6 +104,8 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "lean": 1.0 if ctrl.reference == "lean" else 0.0,
         "reference_omega": si("reference_bandwidth_hz", ctrl.reference_bandwidth_hz),
     }
+    dist = scenario.disturbances or Disturbances()
+    cols.update({col: si(f"disturbances.{key}", getattr(dist, key)) for key, col in _DISTURBANCE_COLUMNS.items()})
     # the plant section's columns, sampled per run where the uncertainty section names them (plant.pitch_inertia)
     cols.update({k: get(f"plant.{k}", v) for k, v in engine_columns(scenario.plant, g).items()})
     act = ctrl.actuator
@@ -132,6 +134,13 @@ def _update_steps(scenario: Scenario, ctrl: Controller, delay: np.ndarray) -> np
     return np.full(np.shape(delay), float(round(1.0 / (ctrl.control_rate_hz * scenario.time_step))))
 
 
+#: Parameter columns of the route's disturbances: key of the disturbances section -> column.
+_DISTURBANCE_COLUMNS = {
+    "camber_deg": "camber", "impulse": "impulse", "impulse_time": "impulse_time",
+    "impulse_duration": "impulse_duration", "gust_force": "gust_force", "gust_height": "gust_height",
+    "gust_start": "gust_start", "gust_duration": "gust_duration",
+}
+
 #: Parameter columns of the per-controller scalar keys and sections: relative key ->
 #: column; what build_params writes and final_values reads back.
 _KEY_COLUMNS = {
@@ -144,13 +153,14 @@ _KEY_COLUMNS = {
     "actuator.torque_max": "torque_max", "actuator.time_constant": "lag_time_constant",
     "actuator.inertia": "wheel_inertia", "actuator.speed_max_rpm": "wheel_speed_max",
     "actuator.initial_speed_rpm": "wheel_speed0",
+    **{f"disturbances.{k}": c for k, c in _DISTURBANCE_COLUMNS.items()},
 }
 
 
 def key_unit(key: str) -> str:
     """The unit the scenario records for a relative key (``scooter.mass``: kg, ``kp``,
     ``actuator.speed_max_rpm``: rpm; see :func:`escooter_cli.scenario.key_field`)."""
-    full = key if key.split(".")[0] in ("scooter", "initial") else f"controllers.NAME.{key}"
+    full = key if key.split(".")[0] in ("scooter", "initial", "disturbances") else f"controllers.NAME.{key}"
     return field_unit(key_field(full)[0])
 
 

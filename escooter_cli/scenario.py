@@ -295,6 +295,42 @@ class Initial(StrictModel):
     roll_rate_deg_s: float = F(0.0, "deg/s", "initial roll rate")
 
 
+class Disturbances(StrictModel):
+    """Disturbances of the route (docs/model.md, section 5.7); each is off at its default.
+
+    A curb or pothole is a roll impulse delivered as a half-sine torque pulse, a crosswind
+    gust a lateral force at a height with the (1 - cos) profile, road camber a constant
+    cross-slope. Positive values push the scooter to the right of its heading (theta > 0).
+    The bounds include each through its supremum.
+    """
+
+    camber_deg: float = F(
+        0.0, "deg", "road camber: the road's cross-slope beta; theta is the roll from the road's normal, gravity "
+        "acts on theta - beta (beta > 0: the road falls to the left, so an upright-on-the-road scooter leans left)",
+        gt=-30, lt=30)
+    impulse: float = F(0.0, "N m s", "curb or pothole: the roll impulse J about the contact line (> 0 pushes "
+                                     "theta up), a half-sine torque pulse of peak pi J / (2 impulse_duration)")
+    impulse_time: float = F(1.0, "s", "start of the impulse's pulse", ge=0)
+    impulse_duration: float = F(0.02, "s", "length of the impulse's pulse (at least 4 time steps)", gt=0)
+    gust_force: float = F(0.0, "N", "crosswind gust: the peak lateral force F (> 0 pushes to the right of the "
+                                    "heading); roll torque F(t) gust_height cos(theta - beta)")
+    gust_height: float = F(1.0, "m", "height above the road of the gust force's line of action", ge=0)
+    gust_start: float = F(1.0, "s", "start of the gust", ge=0)
+    gust_duration: float = F(1.0, "s", "length of the gust: F(t) = F (1 - cos(2 pi (t - start) / duration)) / 2",
+                             gt=0)
+
+    def active(self) -> list[str]:
+        """The disturbances this section turns on (keys, in scenario order)."""
+        out = []
+        if self.camber_deg != 0:
+            out.append("camber_deg")
+        if self.impulse != 0:
+            out.append("impulse")
+        if self.gust_force != 0 and self.gust_height != 0:
+            out.append("gust_force")
+        return out
+
+
 class Analysis(StrictModel):
     settle_time: Literal["auto"] | Annotated[float, Field(ge=0)] = F(
         "auto",
@@ -598,6 +634,8 @@ class Scenario(StrictModel):
         description="the equations of the true scooter: paper (one body, the default), karnopp (one body with "
                     "its yaw-pitch inertia term) or whipple (multibody); `model` stays the controllers' model")
     initial: Initial = Field(default_factory=Initial, description="initial state")
+    disturbances: Disturbances | None = Field(
+        None, description="disturbances of the route: road camber, a curb's impulse, a crosswind gust (omitted: none)")
     inputs: Inputs = Field(description="the planner's commands")
     analysis: Analysis = Field(default_factory=Analysis, description="analysis settings")
     plausibility: Plausibility = Field(default_factory=Plausibility, description="warning limits")
@@ -686,7 +724,18 @@ class Scenario(StrictModel):
             if self.plant.type == "whipple" and why:
                 problems.append(f"inputs.{label}: {why}, and the whipple plant's roll equation contains the steer "
                                 f"acceleration; use {instead}")
+        dist = self.disturbances or Disturbances()
+        if dist.impulse != 0 and not auto and dist.impulse_duration < 4 * self.time_step * (1 - 1e-9):
+            problems.append(f"disturbances.impulse_duration {dist.impulse_duration} s must span at least 4 time steps "
+                            f"of {self.time_step} s (RK4 must resolve the pulse)")
         if self.plant.type == "whipple":
+            sampled = [k for k in (self.uncertainty.parameters if self.uncertainty else {})
+                       if k.startswith(("disturbances.camber", "disturbances.gust"))]
+            unsupported = [f"disturbances.{k}" for k in dist.active() if k != "impulse"] + sampled
+            if unsupported:
+                problems.append(f"{', '.join(unsupported)}: not supported on the whipple plant (its equations take "
+                                f"the actuator's roll torque only, not a lateral force or a tilted gravity); use the "
+                                f"paper or karnopp plant, or only disturbances.impulse")
             problems += [f"controllers.{c.name}.actuator: momentum_wheel is not supported on the whipple plant (the "
                          f"wheel's model reacts on the one-body roll equation); use ideal, saturated or lag"
                          for c in self.controllers if c.actuator.type == "momentum_wheel"]
@@ -744,7 +793,7 @@ class Scenario(StrictModel):
 
 # ----------------------------------------------------------------------------- scenario keys
 
-_SCALAR_SECTIONS = {"scooter": Scooter, "initial": Initial}
+_SCALAR_SECTIONS = {"scooter": Scooter, "initial": Initial, "disturbances": Disturbances}
 _CONTROLLER_SECTIONS = {"estimates": Estimates, "measurement": Measurement, "actuator": Actuator}
 _CONTROLLER_SCALARS = ("kp", "kd", "delay", "reference_bandwidth_hz")
 

@@ -61,7 +61,7 @@ def internal(unit: str) -> tuple[str, float]:
 SUFFIXES: dict[str, str] = {
     "1": "", "kg": "kg", "m": "m", "s": "s", "kg m^2": "kgm2", "m/s": "m_s", "N m": "Nm", "N m/rad": "Nm_rad",
     "N m s/rad": "Nms_rad", "rad": "rad", "rad/s": "rad_s", "deg": "deg", "deg/s": "deg_s", "Hz": "Hz",
-    "rpm": "rpm", "m/s^2": "m_s2", "rad/s^2": "rad_s2", "1/s": "1_s",
+    "rpm": "rpm", "m/s^2": "m_s2", "rad/s^2": "rad_s2", "1/s": "1_s", "N": "N", "N m s": "Nms",
 }
 
 # longest first, so that ``_Nm_rad`` is found before ``_rad`` and ``_deg_s`` before ``_s``

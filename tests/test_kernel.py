@@ -37,7 +37,9 @@ def test_layouts_are_pinned():
         "est_wheelbase", "alpha", "speed_scale", "speed_bias", "steering_bias", "roll_bias", "roll_rate_bias",
         "settle_time", "fall_angle", "steering_rate_bias", "noise_roll", "noise_roll_rate", "noise_speed",
         "noise_steering", "noise_steering_rate", "update_steps", "actuator", "torque_max", "lag_time_constant",
-        "wheel_inertia", "wheel_speed_max", "wheel_speed0", "lean", "reference_omega", "delay_steps", "plant")
+        "wheel_inertia", "wheel_speed_max", "wheel_speed0", "lean", "reference_omega", "delay_steps", "plant",
+        "camber", "impulse", "impulse_time", "impulse_duration", "gust_force", "gust_height", "gust_start",
+        "gust_duration")
     assert engine.SUMMARY.names == (
         "fallen", "fall_time", "nonfinite", "end_time", "theta_max", "theta_max_time", "theta_dot_max",
         "theta_dot_max_time", "theta_max_all", "tau_peak", "tau_sq_integral", "c_tilde_sq_sup", "c_hat_sq_sup",
@@ -58,7 +60,8 @@ def test_layouts_are_pinned():
         "noise_roll", "noise_roll_rate", "noise_speed", "noise_steering", "noise_steering_rate", "noisy",
         "bias_angle", "bias_const", "settle_step", "fall_angle", "theta0", "theta_dot0", "actuator", "torque_max",
         "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0", "delay_steps", "lean",
-        "reference_omega")
+        "reference_omega", "camber_sin", "camber_cos", "pulse_start", "pulse_duration", "pulse_peak", "gust_start",
+        "gust_duration", "gust_moment")
     assert plants.one_body.CONSTANTS.names == ("total_inertia", "gravity_torque", "mass", "com_height",
                                                "com_distance", "curvature_per_input", "sign")
     # the public index maps are the layouts'
