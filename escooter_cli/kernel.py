@@ -857,16 +857,15 @@ def hold(step, grid, K, X, ring):
         X.c_hat_held[i] = c_hat
 
 
-def record(step, rec, K, P, X, PC, Z, acc):
-    """Store the step-point values of the recorded runs that are still up."""
+def record(step, h, rec, K, P, X, PC, Z, acc):
+    """Store the step-point values of the recorded runs that are still up (step h [s])."""
     slots = rec[0]
     n = step // rec[1]
     for i in range(slots.size):
         s = slots[i]
         if s < 0:
             continue
-        # (the time enters only the acceleration, of which record checks only that it is finite)
-        x, sn, cs, c, r, held, td, rates, outputs = step_point(i, K, P, X, PC, Z, 0.0)
+        x, sn, cs, c, r, held, td, rates, outputs = step_point(i, K, P, X, PC, Z, step * h)
         tau, c_true, c_hat, limited, at_speed, steer = outputs
         if is_bad(x, rates[0]) or abs(x[0]) > K[C.fall_angle, i] or not np.isnan(acc.fall_time[i]):
             continue
@@ -970,7 +969,7 @@ def advance(first, stop, run, grid, K, P, X, PC, Z, acc, noise, ring, rec):
         if SAMPLED and update:
             hold(step, grid, K, X, ring)
         if recording and step % rec[1] == 0:
-            record(step, rec, K, P, X, PC, Z, acc)
+            record(step, h, rec, K, P, X, PC, Z, acc)
         k = 2 * step
         u1 = inputs_at(grid, min(k + 1, last))
         u2 = inputs_at(grid, min(k + 2, last))

@@ -145,6 +145,26 @@ def test_camber_bounds_hold_and_need_their_terms():
         assert out[("theta", family, "a_priori")]["violated"].all(), ctrl.name
 
 
+def test_wheel_at_its_speed_limit_feels_the_disturbances():
+    """A momentum wheel at its speed limit may only slow down: the frame then gets
+    tau = -D I_w / (M + I_w) with D every torque on it besides the actuator's, here
+    G sin(theta - beta) + F(t) h cos(theta - beta) on a cambered straight road in a gust
+    (docs/model.md, section 7). Checked on every recorded step at the limit, gust included."""
+    beta, Iw, F, hg = 3.0 * DEG, 0.04, 20.0, 0.8
+    ctrl = [{"name": "W", "law": "pd", "kp": 300.0, "kd": 80.0,
+             "actuator": {"type": "momentum_wheel", "inertia": Iw, "torque_max": 50.0, "speed_max_rpm": 300.0}}]
+    res = simulate(scenario_from_dict(straight({"camber_deg": 3.0, "gust_force": F, "gust_height": hg,
+                                                "gust_start": 1.0, "gust_duration": 1.0}, ctrl)))
+    ts = res.timeseries
+    t, th, tau = ts.time_s.to_numpy(), ts.theta_rad.to_numpy(), ts.tau_Nm.to_numpy()
+    s = np.clip(t - 1.0, 0.0, 1.0)
+    gust = np.where((t >= 1.0) & (t <= 2.0), 0.5 * F * hg * (1 - np.cos(2 * np.pi * s)), 0.0)
+    frame = G_TORQUE * np.sin(th - beta) + gust * np.cos(th - beta)
+    at_limit = np.abs(ts.wheel_speed_rpm.to_numpy()) >= 300.0 * (1 - 1e-12)
+    assert at_limit.sum() > 500 and (at_limit & (gust > 0)).sum() > 200
+    np.testing.assert_allclose(tau[at_limit], -frame[at_limit] * Iw / (M_TOT + Iw), rtol=0, atol=1e-12)
+
+
 def test_no_disturbance_changes_nothing_in_a_disturbed_batch():
     """A run without disturbances gets the same bits in a batch whose other run meets them
     (the DISTURB feature compiled in but unused by it)."""
