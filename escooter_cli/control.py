@@ -30,7 +30,8 @@ ACTUATORS.add("momentum_wheel",
               "a rotor spinning about an axis parallel to the roll axis; the motor applies tau_m to the wheel and "
               "-tau_m to the frame, |tau_m| <= torque_max, and at |wheel speed relative to the frame| = "
               "speed_max_rpm the motor can only slow the wheel",
-              engine_code="ACT_WHEEL", keys=("inertia", "torque_max", "speed_max_rpm", "initial_speed_rpm"),
+              engine_code="ACT_WHEEL", keys=("inertia", "torque_max", "speed_max_rpm", "initial_speed_rpm", "motor",
+                                            "efficiency"),
               required=("inertia",))
 
 

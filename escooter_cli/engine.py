@@ -42,6 +42,12 @@ PARAMS = Layout("PARAMS", plants.parameter_names() + (
     "actuator", "torque_max", "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0",
     "lean", "reference_omega", "delay_steps",
     "plant",                                  # the plant's entry in plants.PLANTS (plants.code)
+    # a momentum wheel's motor curve: 1 with one; its knots (speed [rad/s] from 0, increasing; torque [N m]),
+    # the last one repeated beyond the curve's end, and the factor on its torques
+    "motor", "motor_scale",
+    "efficiency",                             # a momentum wheel's drive (not integrated: applied to the energies)
+    *(f"motor_knot_speed_{k}" for k in range(model.MOTOR_KNOTS)),
+    *(f"motor_knot_torque_{k}" for k in range(model.MOTOR_KNOTS)),
 ), __name__)
 P = PARAMS.index
 N_PARAMS = len(PARAMS)
@@ -120,7 +126,29 @@ def run_constants(params: np.ndarray, h: float) -> np.ndarray:
                                         "wheel_speed_max", "wheel_speed0", "delay_steps", "lean",
                                         "reference_omega")},
     }
+    rows.update(motor_constants(p))
     return CONSTANTS.stack(rows)
+
+
+def motor_constants(params: np.ndarray) -> dict[str, np.ndarray]:
+    """The kernel's rows of the motor curve (see kernel.CONSTANTS) from parameter rows: the
+    scaled torque at speed 0 and, per knot interval, its start, 1 / its width and its torque
+    step (0 for a run without a motor curve, and for the intervals beyond the last knot)."""
+    p, col = _columns(params)
+    on = col("motor") > 0
+    scale = np.where(on, col("motor_scale"), 0.0)
+    speeds = np.stack([col(f"motor_knot_speed_{k}") for k in range(model.MOTOR_KNOTS)])
+    torques = np.stack([col(f"motor_knot_torque_{k}") for k in range(model.MOTOR_KNOTS)]) * scale
+    width = np.diff(speeds, axis=0)
+    with np.errstate(divide="ignore"):
+        inv = np.where(on & (width > 0), 1.0 / np.where(width > 0, width, 1.0), 0.0)
+    step = np.where(width > 0, np.diff(torques, axis=0), 0.0)
+    out = {"motor": on.astype(np.float64), "motor_torque_0": torques[0]}
+    for k in range(model.MOTOR_KNOTS - 1):
+        out[f"motor_speed_{k}"] = speeds[k]
+        out[f"motor_inv_width_{k}"] = inv[k]
+        out[f"motor_torque_step_{k}"] = step[k]
+    return out
 
 
 def plant_constants(params: np.ndarray) -> np.ndarray:
@@ -423,6 +451,9 @@ def _finish(grid: InputGrid, rows: np.ndarray, K: np.ndarray, X, sm: np.ndarray)
     momentum = w_i * (X.theta_dot + X.wheel_speed) - w_i * (rows[:, P["theta_dot0"]] + rows[:, P["wheel_speed0"]])
     sm[row["wheel_momentum_change"]] = np.where(wheel, momentum, 0.0)
     sm[row["impulse"]] = np.where(wheel, sm[row["impulse"]], 0.0)
+    for name in ("wheel_momentum_peak", "power_peak", "power_sq_integral", "energy", "energy_drive",
+                 *(f"duty_{k}" for k in range(5))):
+        sm[row[name]] = np.where(wheel, sm[row[name]], 0.0)
     return np.ascontiguousarray(sm.T)
 
 

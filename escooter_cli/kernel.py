@@ -61,6 +61,10 @@ CONSTANTS = Layout("CONSTANTS", (
     # actuator, sensing delay, reference
     "actuator", "torque_max", "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0",
     "delay_steps", "lean", "reference_omega",
+    # a momentum wheel's motor curve (motor > 0): the torque it can drive with at |wheel speed| w is
+    # motor_torque_0 + sum_k clip((w - motor_speed_k) motor_inv_width_k, 0, 1) motor_torque_step_k
+    "motor", "motor_torque_0",
+    *(f"motor_{name}_{k}" for k in range(model.MOTOR_KNOTS - 1) for name in ("speed", "inv_width", "torque_step")),
 ), __name__)
 C = CONSTANTS.rows
 
@@ -101,6 +105,12 @@ SUMMARY = Layout("SUMMARY", (
     "lean_max", "theta_ref0",
     # the steer servo's torque of a plant with one (STEER_TORQUE; 0 otherwise): peak |.| and integral of its square
     "steer_torque_peak", "steer_torque_sq_integral",
+    # a momentum wheel's power and energy (0 otherwise): peak |I_w (w + theta')| of the wheel's angular
+    # momentum; the motor's mechanical power p = t_m w (w relative to the frame): peak |p|, the integrals of
+    # p^2, p (the net energy, regeneration included) and max(p, 0) (the energy it drives with); and the time
+    # |tau| spends in each fifth of torque_max (duty_0: below 20 %, ..., duty_4: 80 % and above)
+    "wheel_momentum_peak", "power_peak", "power_sq_integral", "energy", "energy_drive",
+    *(f"duty_{k}" for k in range(5)),
 ), __name__)
 
 #: Signals recorded for runs with a recording slot.
@@ -483,13 +493,38 @@ def lean_target(r, guess, K, i):
 # ----------------------------------------------------------------------------- actuator and stage
 
 
+def motor_segment(aw, t, K, i, base):
+    """t plus the share of knot interval ``base`` (the row of its motor_speed_k) that the
+    speed aw [rad/s] has covered, times the interval's torque step."""
+    s = vmin(vmax((aw - K[base, i]) * K[base + 1, i], 0.0), 1.0)
+    return fma(s, K[base + 2, i], t)
+
+
+def motor_drive(ww, K, i):
+    """The torque [N m] run i's motor can drive the wheel with at its speed ww [rad/s]
+    relative to the frame: its piecewise linear curve (model.motor_drive_torque), one
+    clipped segment per knot interval, written out (no loop, no branch)."""
+    aw = abs(ww)
+    t = K[C.motor_torque_0, i]
+    t = motor_segment(aw, t, K, i, C.motor_speed_0)
+    t = motor_segment(aw, t, K, i, C.motor_speed_1)
+    t = motor_segment(aw, t, K, i, C.motor_speed_2)
+    t = motor_segment(aw, t, K, i, C.motor_speed_3)
+    t = motor_segment(aw, t, K, i, C.motor_speed_4)
+    t = motor_segment(aw, t, K, i, C.motor_speed_5)
+    t = motor_segment(aw, t, K, i, C.motor_speed_6)
+    return t
+
+
 def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i):
     """The torque on the frame [N m] from the command, and the actuator's state rates.
 
     Saturated: the command limited to +-torque_max. Lag: the torque is the state ta, which
     follows the limited command with time constant lag_time_constant. Momentum wheel: the
     motor's torque on the wheel is minus the limited command; at its speed limit the motor
-    may only slow the wheel (:func:`escooter_cli.model.wheel_torque_at_speed_limit`).
+    may only slow the wheel (:func:`escooter_cli.model.wheel_torque_at_speed_limit`); with a
+    motor curve the limit is the curve's torque at the wheel's speed where the motor drives
+    the wheel and torque_max (its peak) where it brakes (:func:`escooter_cli.model.motor_torque_limit`).
     Ideal (torque_max = inf): the command itself.
 
     Returns (tau, ta_dot, motor torque, at the torque limit, at the speed limit).
@@ -512,7 +547,11 @@ def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i):
         w_max = K[C.wheel_speed_max, i]
         at_limit = model.wheel_torque_at_speed_limit(PLANT.external_torque(P, i, c, sn, cs), K[C.total_inertia, i],
                                                      K[C.wheel_inertia, i])
-        motor = -tau_lim
+        # the motor drives where the frame's torque -t_m opposes the wheel's speed
+        lim_w = select((K[C.motor, i] > 0.0) & (tau_cmd * ww < 0.0), motor_drive(ww, K, i), tmax)
+        tau_w = vmin(vmax(tau_cmd, -lim_w), lim_w)   # tau_lim itself without a motor curve (lim_w = tmax)
+        limited = (is_wheel & (abs(tau_cmd) > lim_w)) | ((not is_wheel) & limited)
+        motor = -tau_w
         at_speed = is_wheel & (((ww >= w_max) & (motor > at_limit)) | ((ww <= -w_max) & (motor < at_limit)))
         motor = select(at_speed, at_limit, motor)
         tau = select(is_wheel, -motor, tau)
@@ -728,6 +767,27 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
             X.wheel_speed[i] = select(moving, fma(h6, fma(2.0, wd2 + wd3, wd1 + wd4), ww), keep(ww))
             tau_mean = h6 * (tau1 + 2.0 * (out2[0] + out3[0]) + out4[0])
             acc.impulse[i] = acc.impulse[i] + select(moving, tau_mean, 0.0)
+            # the motor's power t_m w = -tau w at the four stages, integrated with the step's own
+            # weights (as the impulse), so the energy is that of the integrated trajectory
+            p1 = -tau1 * ww
+            p2 = -out2[0] * x2[3]
+            p3 = -out3[0] * x3[3]
+            p4 = -out4[0] * x4[3]
+            e_net = h6 * (p1 + 2.0 * (p2 + p3) + p4)
+            e_drive = h6 * (vmax(p1, 0.0) + 2.0 * (vmax(p2, 0.0) + vmax(p3, 0.0)) + vmax(p4, 0.0))
+            e_sq = h6 * (p1 * p1 + 2.0 * (p2 * p2 + p3 * p3) + p4 * p4)
+            acc.energy[i] = acc.energy[i] + select(moving, e_net, 0.0)
+            acc.energy_drive[i] = acc.energy_drive[i] + select(moving, e_drive, 0.0)
+            acc.power_sq_integral[i] = acc.power_sq_integral[i] + select(moving, e_sq, 0.0)
+            raise_max(acc.power_peak, i, live, abs(p1))
+            raise_max(acc.wheel_momentum_peak, i, live, abs(K[C.wheel_inertia, i] * (ww + om)))
+            # duty: the step's time in its fifth of the torque limit (inf: every step in the first)
+            f = 5.0 * abs(tau1) / K[C.torque_max, i]
+            acc.duty_0[i] = acc.duty_0[i] + select(counted & (f < 1.0), h, 0.0)
+            acc.duty_1[i] = acc.duty_1[i] + select(counted & (f >= 1.0) & (f < 2.0), h, 0.0)
+            acc.duty_2[i] = acc.duty_2[i] + select(counted & (f >= 2.0) & (f < 3.0), h, 0.0)
+            acc.duty_3[i] = acc.duty_3[i] + select(counted & (f >= 3.0) & (f < 4.0), h, 0.0)
+            acc.duty_4[i] = acc.duty_4[i] + select(counted & (f >= 4.0), h, 0.0)
         if LEAN:
             X.ref_angle[i] = select(moving, fma(h6, fma(2.0, x2[5] + x3[5], tfd + x4[5]), tf), keep(tf))
             X.ref_rate[i] = select(moving, fma(h6, fma(2.0, tfdd2 + tfdd3, tfdd1 + tfdd4), tfd), keep(tfd))
@@ -960,7 +1020,7 @@ def fill_noise(generators, rows, block, count):
 # ----------------------------------------------------------------------------- specialisation
 
 #: Functions of this module compiled per specialisation (they read its compile-time constants).
-TEMPLATES = ("controller_coefficients", "scaled", "command", "lean_equilibrium", "lean_target", "actuate", "derivatives", "step_point", "is_bad",
+TEMPLATES = ("controller_coefficients", "scaled", "command", "lean_equilibrium", "lean_target", "motor_segment", "motor_drive", "actuate", "derivatives", "step_point", "is_bad",
              "apriori_update", "raise_max", "raise_peak", "step_runs", "inputs_at", "draw_offsets",
              "hold", "record", "apriori_step", "all_down", "start", "advance", "closed_loop")
 #: Their loops over runs are compiled as functions of their own; the rest is inlined.

@@ -224,6 +224,39 @@ def wheel_torque_at_speed_limit(external_torque, total_inertia, wheel_inertia):
     return external_torque * wheel_inertia / (total_inertia + wheel_inertia)
 
 
+#: Knots of a motor's torque-speed curve the engine holds per run (a table has at most this many rows).
+MOTOR_KNOTS = 8
+
+
+def motor_drive_torque(speed, knot_speeds, knot_torques):
+    """The torque [N m] a motor can deliver while it drives (accelerates) the wheel, at the
+    wheel's speed relative to the frame ``speed`` [rad/s].
+
+    The curve is piecewise linear through the knots (knot_speeds [rad/s] increasing from 0,
+    knot_torques [N m] >= 0) and holds its last value beyond the last knot. A DC or BLDC
+    motor at its voltage limit U has the line T_stall (1 - |w| / w_noload): the back EMF
+    k_e |w| leaves (U - k_e |w|) / R of current, which reaches zero at the no-load speed
+    w_noload = U / k_e; the knots (0, T_stall), (w_noload, 0) are that line. numpy's
+    ``interp`` is the reference of the engine's branch-free evaluation.
+    """
+    return np.interp(np.abs(speed), knot_speeds, knot_torques)
+
+
+def motor_torque_limit(motor_torque, speed, drive_torque, peak_torque):
+    """The limit [N m] on |motor torque| of a momentum wheel's motor in its quadrant.
+
+    Driving (the motor torque on the wheel has the sign of the wheel's speed relative to
+    the frame, so the motor's mechanical power t_m w is positive) the voltage limit binds:
+    ``drive_torque``, the curve at that speed (:func:`motor_drive_torque`). Braking (t_m w
+    < 0) or at rest the back EMF adds to the supply instead of opposing it, so the voltage
+    never limits the current: the current limit does, the one that gives the peak torque
+    of the curve (the stall torque of a linear motor). A real drive brakes (regenerates or
+    plugs) with up to that current at any speed, which is what this assumes; a drive that
+    cannot would need a table of its own for the braking quadrant.
+    """
+    return np.where(motor_torque * speed > 0.0, drive_torque, peak_torque)
+
+
 def damping_discriminant(total_inertia, kd, k_eff):
     """K_d^2 - 4 M K_eff: its sign says whether M s^2 + K_d s + K_eff is under- (< 0),
     critically (= 0) or overdamped (> 0)."""

@@ -23,7 +23,8 @@ from .executor import SerialExecutor
 from .scenario import Scenario
 from . import stepcheck
 from .params import build_params, final_values
-from .simulation import (STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems,
+from .inputs import Planner
+from .simulation import (STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems, duty_columns, power_columns,
                          bound_inputs, check_rows, prepare, run_status, simulate, steer_columns, tau_rms,
                          timeseries_frame)
 from .chunks import (NOISE_COLUMNS, Plan, Task, batch_plan, default_chunk_size, make_tasks,  # noqa: F401
@@ -171,6 +172,9 @@ METRICS = (
     ("theta_dot_max_rad_s", "theta_dot_max", 1.0), ("tau_peak_Nm", "tau_peak", 1.0),
 )
 SUP_LABEL = {"a_posteriori": "post", "a_priori": "prior"}
+#: A momentum wheel's power and energy columns of runs.csv that mc_summary.csv describes (simulation.power_columns).
+POWER_METRICS = ["wheel_momentum_peak_Nms", "power_peak_W", "power_rms_W", "energy_J", "energy_Wh", "energy_drawn_J",
+                 "energy_drawn_Wh", "energy_Wh_per_km", "energy_drawn_Wh_per_km", *duty_columns()]
 
 
 def bound_columns(q: str, fam: str, sup: str) -> tuple[str, str, str]:
@@ -215,6 +219,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         if ctrl.actuator.type == "momentum_wheel":
             cols["wheel_speed_max_rpm"] = s[:, S["wheel_speed_max"]] / RPM
             cols["wheel_limit_time_s"] = s[:, S["wheel_limit_time"]]
+            cols.update(power_columns(ctrl, s, Planner(sc.inputs).speed.distance(s[:, S["end_time"]])))
         res = bnd.evaluate(bound_inputs(p, s))
         for (q, fam, sup), r in res.items():
             b, ratio, viol = bound_columns(q, fam, sup)
@@ -250,7 +255,8 @@ def summary_frame(sc: Scenario, runs: pd.DataFrame, design: Design) -> pd.DataFr
     rows = []
     rep_for_se = design.replicate if design.plan != "random" else None
     cont = [m[0] for m in METRICS] + ["tau_rms_Nm", "steer_torque_peak_Nm", "steer_torque_rms_Nm", "e_max_rad", "wheel_speed_max_rpm", "torque_limit_time_s"] + \
-        [bound_columns(q, f, "a_posteriori")[i] for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)]
+        [bound_columns(q, f, "a_posteriori")[i] for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)] + \
+        POWER_METRICS
     for ctrl in sc.controllers:
         g_all = runs[runs["controller"] == ctrl.name]
         # runs that were not computed (non-finite states) are no results: excluded from every row

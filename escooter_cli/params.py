@@ -117,11 +117,31 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
                               act.speed_max_rpm if act.speed_max_rpm is not None else np.inf),
         "wheel_speed0": si("actuator.initial_speed_rpm", act.initial_speed_rpm),
     })
+    cols.update(motor_columns(act))
     for key, col in _MEASUREMENT_COLUMNS.items():
         cols[col] = si(f"measurement.{key}", getattr(meas, key))
     for k, v in cols.items():
         rows[:, P[k]] = v
     return rows
+
+
+def motor_columns(act) -> dict[str, float]:
+    """The parameter columns of a momentum wheel's motor curve (``motor`` 0 without one):
+    its knots in the engine's units (rad/s, N m), the last one repeated 1 rad/s apart
+    beyond the table's end, and its scale; torque_max is the curve's peak times the scale."""
+    cols = {"motor": 0.0, "motor_scale": 1.0, "efficiency": act.efficiency}
+    cols.update({f"motor_knot_{q}_{k}": 0.0 for q in ("speed", "torque") for k in range(model.MOTOR_KNOTS)})
+    if act.motor is None:
+        return cols
+    speeds, torques = act.motor.knots()
+    w = [x * RPM for x in speeds]
+    while len(w) < model.MOTOR_KNOTS:
+        w.append(w[-1] + 1.0)
+        torques.append(torques[-1])
+    cols.update({"motor": 1.0, "motor_scale": act.motor.scale, "torque_max": act.motor.peak_torque})
+    cols.update({f"motor_knot_speed_{k}": w[k] for k in range(model.MOTOR_KNOTS)})
+    cols.update({f"motor_knot_torque_{k}": torques[k] for k in range(model.MOTOR_KNOTS)})
+    return cols
 
 
 def _update_steps(scenario: Scenario, ctrl: Controller, delay: np.ndarray) -> np.ndarray:

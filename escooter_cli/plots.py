@@ -223,12 +223,71 @@ def wheel_figure(result):
     return fig
 
 
+def motor_envelope(actuator, speed_max_rpm: float):
+    """(speeds [rpm], driving limit [N m], braking limit [N m]) of a momentum wheel's
+    actuator up to speed_max_rpm: its motor's curve times its scale, or the flat
+    torque_max (None for an unlimited wheel)."""
+    if actuator.motor is not None:
+        sp, tq = actuator.motor.knots()
+        w = np.unique(np.concatenate([np.linspace(0.0, speed_max_rpm, 200), [x for x in sp if x <= speed_max_rpm]]))
+        drive = np.interp(w, sp, np.asarray(tq) * actuator.motor.scale)
+        return w, drive, np.full_like(w, actuator.motor.peak_torque)
+    if actuator.torque_max is None:
+        return None
+    w = np.array([0.0, speed_max_rpm])
+    return w, np.full(2, actuator.torque_max), np.full(2, actuator.torque_max)
+
+
+def torque_speed_figure(scenario, ts: pd.DataFrame, what: str = "the run"):
+    """|tau| against |wheel speed| of every recorded point of each momentum wheel, over its
+    envelope: the motor's curve where it drives the wheel (p = t_m w > 0), its peak torque
+    where it brakes, the speed limit."""
+    wheels = [c for c in scenario.controllers if c.actuator.type == "momentum_wheel"]
+    if not wheels or "wheel_speed_rpm" not in ts:
+        return None
+    rows, cols = _grid(len(wheels))
+    with plt.rc_context(STYLE):
+        fig, axes = plt.subplots(rows, cols, figsize=(6.2 * cols, 4.4 * rows), squeeze=False)
+        for ax, c in zip(axes.ravel(), wheels):
+            d = ts[ts["controller"] == c.name]
+            w, tau = d["wheel_speed_rpm"].to_numpy(), d["tau_Nm"].to_numpy()
+            if w.size > 200_000:   # a readable cloud: every k-th point
+                k = -(-w.size // 200_000)
+                w, tau = w[::k], tau[::k]
+            drive = -tau * w > 0    # the motor's power t_m w, t_m = -tau
+            ax.plot(np.abs(w[drive]), np.abs(tau[drive]), ".", ms=1.5, color="tab:red", alpha=0.4,
+                    label="driving (p > 0)", rasterized=True)
+            ax.plot(np.abs(w[~drive]), np.abs(tau[~drive]), ".", ms=1.5, color="tab:blue", alpha=0.4,
+                    label="braking (p <= 0)", rasterized=True)
+            top = max(float(np.abs(w).max(initial=0.0)), 1.0) * 1.1
+            lim = c.actuator.speed_max_rpm
+            env = motor_envelope(c.actuator, lim if lim is not None else top)
+            if env is not None:
+                ax.plot(env[0], env[1], "k-", lw=1.3, label="limit, driving")
+                ax.plot(env[0], env[2], "k--", lw=1.0, label="limit, braking")
+            if lim is not None:
+                ax.axvline(lim, color="k", ls=":", lw=1.0, label=f"speed limit {lim:g} rpm")
+            ax.set_xlim(0, max(top, lim * 1.05 if lim is not None else 0.0))
+            ax.set_ylim(bottom=0)
+            ax.set_xlabel("|wheel speed relative to the frame| [rpm]")
+            ax.set_ylabel("|motor torque| [N m]")
+            ax.set_title(f"{c.name}: operating points of {what}", fontsize=10)
+            ax.legend(loc="upper right", fontsize=8, markerscale=6)
+        for ax in axes.ravel()[len(wheels):]:
+            ax.set_visible(False)
+        fig.suptitle("Momentum wheel: torque against speed, on the motor's envelope")
+        fig.tight_layout()
+    return fig
+
+
 def simulation_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
     """All figures of a deterministic simulation; returns the file names written."""
     files = []
     wf = wheel_figure(result)
     if wf is not None:
         files += save(wf, stem_dir / "wheel_speed", formats, register)
+        files += save(torque_speed_figure(result.scenario, result.timeseries), stem_dir / "torque_speed", formats,
+                      register)
     files += save(inputs_figure(result), stem_dir / "inputs", formats, register)
     files += save(response_figure(result, "theta_rad", "roll angle theta [deg]", DEG,
                                   "Roll angle (dashed: paper's Theorem 1 bound, dotted: tight bound)", "theta"),
@@ -555,7 +614,9 @@ def montecarlo_figures(mc, stem_dir: Path, formats=("png",), register=None) -> l
     files = simulation_figures(mc.nominal, stem_dir, formats, register)
     for name, make in (("mc_envelope", mc_envelope_figure), ("mc_max_roll_ecdf", mc_ecdf_figure),
                        ("mc_measured_vs_bound", mc_scatter_figure), ("mc_convergence", mc_convergence_figure),
-                       ("mc_sensitivity", mc_sensitivity_figure), ("mc_sobol", mc_sobol_figure)):
+                       ("mc_sensitivity", mc_sensitivity_figure), ("mc_sobol", mc_sobol_figure),
+                       ("mc_torque_speed", lambda m: torque_speed_figure(
+                           m.scenario, m.timeseries, "the nominal and the kept sampled runs"))):
         fig = make(mc)
         if fig is not None:
             files += save(fig, stem_dir / name, formats, register)

@@ -195,6 +195,77 @@ def _actuator_key(default: Any, unit: str, meaning: str, key: str, **constraints
     return F(default, unit, f"{meaning} ({applies_to(key)})", **constraints)
 
 
+#: most rows of a motor's torque-speed table (the engine holds this many knots per run)
+MAX_MOTOR_ROWS = 8
+
+
+class Motor(StrictModel):
+    """A momentum wheel's motor: the torque it can deliver falls with the wheel's speed.
+
+    Either a DC or BLDC motor at its voltage limit, the line T_stall (1 - |w| / w_noload)
+    (`stall_torque`, `no_load_speed_rpm`), or a table of the torque it can drive with at
+    each speed (`speed_rpm`, `torque_Nm`: piecewise linear, held beyond its last row), w
+    the wheel's speed relative to the frame. The curve limits the torque where the motor
+    drives the wheel (its power t_m w > 0); braking, the back EMF helps the supply and the
+    current limit binds instead: the curve's largest torque (the stall torque) at any
+    speed. `scale` multiplies every torque: a motor of the same family, larger or smaller
+    (the size a sizing sweep varies). The limit of the actuator is the curve's largest
+    torque times `scale`: `torque_max` is not given with a motor.
+    """
+
+    stall_torque: float | None = F(None, "N m", "torque at standstill (with no_load_speed_rpm: the linear motor)",
+                                   gt=0)
+    no_load_speed_rpm: float | None = F(None, "rpm", "speed at which the driving torque reaches 0 (with "
+                                                     "stall_torque)", gt=0)
+    speed_rpm: list[float] | None = F(None, "rpm", "table: speeds, from 0, strictly increasing (with torque_Nm; "
+                                                   f"2 to {MAX_MOTOR_ROWS} rows)")
+    torque_Nm: list[float] | None = F(None, "N m", "table: the torque the motor can drive with at each speed, >= 0, "
+                                                   "the first > 0")
+    scale: float = F(1.0, "1", "factor on every torque of the curve (the motor's size)", gt=0)
+
+    @model_validator(mode="after")
+    def _one_curve(self) -> "Motor":
+        line = (self.stall_torque, self.no_load_speed_rpm)
+        table = (self.speed_rpm, self.torque_Nm)
+        if any(v is not None for v in line) and any(v is not None for v in table):
+            raise ValueError("give either stall_torque and no_load_speed_rpm (a linear motor) or the table "
+                             "speed_rpm, torque_Nm, not both")
+        if any(v is not None for v in table):
+            if self.speed_rpm is None or self.torque_Nm is None:
+                raise ValueError("a motor table needs both speed_rpm and torque_Nm")
+            sp, tq = self.speed_rpm, self.torque_Nm
+            if len(sp) != len(tq):
+                raise ValueError(f"speed_rpm has {len(sp)} rows, torque_Nm {len(tq)}: they must have as many")
+            if not 2 <= len(sp) <= MAX_MOTOR_ROWS:
+                raise ValueError(f"speed_rpm: {len(sp)} rows; a motor table has 2 to {MAX_MOTOR_ROWS}")
+            if sp[0] != 0:
+                raise ValueError(f"speed_rpm: the first speed is {sp[0]:g}; it must be 0 (the stall torque)")
+            bad = next((k for k in range(1, len(sp)) if not sp[k] > sp[k - 1]), None)
+            if bad is not None:
+                raise ValueError(f"speed_rpm: {sp[bad]:g} after {sp[bad - 1]:g}; speeds must be strictly increasing")
+            if min(tq) < 0:
+                raise ValueError(f"torque_Nm: {min(tq):g}; torques must be >= 0")
+            if not tq[0] > 0:
+                raise ValueError(f"torque_Nm: the torque at speed 0 is {tq[0]:g}; it must be > 0")
+            return self
+        missing = [k for k, v in zip(("stall_torque", "no_load_speed_rpm"), line) if v is None]
+        if missing:
+            raise ValueError(f"a linear motor needs stall_torque and no_load_speed_rpm (missing: "
+                             f"{', '.join(missing)}); or give the table speed_rpm, torque_Nm")
+        return self
+
+    def knots(self) -> tuple[list[float], list[float]]:
+        """The curve's knots, speeds [rpm] and torques [N m] before ``scale``."""
+        if self.speed_rpm is not None:
+            return list(self.speed_rpm), list(self.torque_Nm)
+        return [0.0, self.no_load_speed_rpm], [self.stall_torque, 0.0]
+
+    @property
+    def peak_torque(self) -> float:
+        """The largest torque [N m] of the curve times ``scale``: the actuator's torque limit."""
+        return max(self.knots()[1]) * self.scale
+
+
 class Actuator(StrictModel):
     """What turns the commanded torque into torque on the frame.
 
@@ -214,6 +285,11 @@ class Actuator(StrictModel):
                                                              "unlimited", "speed_max_rpm", gt=0)
     initial_speed_rpm: float = _actuator_key(0.0, "rpm", "wheel speed relative to the frame at t = 0",
                                              "initial_speed_rpm")
+    motor: Motor | None = Field(None, description="the wheel motor's torque-speed curve (" + applies_to("motor")
+                                + "; replaces torque_max: the limit falls with the wheel's speed)")
+    efficiency: float = _actuator_key(1.0, "1", "the drive's efficiency, motor and electronics: energy drawn = "
+                                                "mechanical / efficiency while driving, returned = mechanical x "
+                                                "efficiency while braking; in (0, 1]", "efficiency", gt=0, le=1)
 
     @model_validator(mode="after")
     def _fields_fit_the_type(self) -> "Actuator":
@@ -227,7 +303,16 @@ class Actuator(StrictModel):
             raise ValueError(f"an actuator of type {self.type} needs {', '.join(missing)}")
         if self.speed_max_rpm is not None and abs(self.initial_speed_rpm) > self.speed_max_rpm:
             raise ValueError(f"initial_speed_rpm {self.initial_speed_rpm} exceeds speed_max_rpm {self.speed_max_rpm}")
+        if self.motor is not None and self.torque_max is not None:
+            raise ValueError(f"torque_max {self.torque_max:g} and motor: give one; with a motor the torque limit is "
+                             f"its curve's largest torque times scale ({self.motor.peak_torque:g} N m)")
         return self
+
+    @property
+    def peak_torque(self) -> float | None:
+        """The largest torque [N m] the actuator can deliver: torque_max, or the motor's
+        peak; None when unlimited."""
+        return self.motor.peak_torque if self.motor is not None else self.torque_max
 
 
 class Controller(StrictModel):

@@ -317,6 +317,7 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "fallen": fallen, "fall_time_s": s[S["fall_time"]] if fallen else np.nan,
             "nonfinite": bool(s[S["nonfinite"]]),
             **hardware_columns(c, s),
+            **power_columns(c, s, prep.planner.speed.distance(s[S["end_time"]])),
             **steer_columns(sc, s),
             "status": status[j],
             "nonfinite_time_s": s[S["fall_time"]] if status[j] == STATUS_NOT_COMPUTED else np.nan,
@@ -367,6 +368,56 @@ def hardware_columns(c: Controller, s: np.ndarray) -> dict:
     if c.actuator.type == "momentum_wheel":
         out.update({"wheel_speed_max_rpm": s[S["wheel_speed_max"]] / RPM,
                     "wheel_limit_time_s": s[S["wheel_limit_time"]]})
+    return out
+
+
+#: Joules per watt-hour.
+J_PER_WH = 3600.0
+#: The duty bins of |tau|: fifths of the torque limit (kernel.SUMMARY duty_0 .. duty_4).
+DUTY_BINS = tuple((20 * k, 20 * (k + 1)) for k in range(5))
+
+
+def duty_columns() -> list[str]:
+    """The names of the duty columns: the share of a run's time |tau| spends in each fifth
+    of the torque limit (``duty_0_20pct_frac``: below 20 %, ..., ``duty_80_100pct_frac``)."""
+    return [f"duty_{lo}_{hi}pct_frac" for lo, hi in DUTY_BINS]
+
+
+def power_columns(c: Controller, s: np.ndarray, distance_m) -> dict:
+    """A momentum wheel's angular momentum, power, energy and duty columns of summary rows s
+    (one run or (n, N_SUMMARY)); {} for another actuator.
+
+    The motor's mechanical power is p = t_m w (motor torque on the wheel times the wheel's
+    speed relative to the frame). With the drive's efficiency eta, the energy drawn from
+    the battery is the driving energy / eta (``energy_drawn_*``, no regeneration) and the
+    net energy returns eta times the braking energy (``energy_*``, with regeneration);
+    per kilometre of the distance travelled ``distance_m`` (to the end of the run, or
+    its fall). The duty columns need a torque limit (absent for an unlimited wheel).
+    """
+    if c.actuator.type != "momentum_wheel":
+        return {}
+    eta = c.actuator.efficiency
+    t_run = s[..., S["end_time"]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p_rms = np.where(t_run > 0, np.sqrt(s[..., S["power_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),
+                         s[..., S["power_peak"]])
+        drive = s[..., S["energy_drive"]]
+        brake = s[..., S["energy"]] - drive            # <= 0: the energy the wheel gives back
+        drawn = drive / eta
+        net = drawn + eta * brake
+        km = np.asarray(distance_m, float) / 1000.0
+        out = {"wheel_momentum_peak_Nms": s[..., S["wheel_momentum_peak"]], "power_peak_W": s[..., S["power_peak"]],
+               "power_rms_W": p_rms, "energy_J": net, "energy_Wh": net / J_PER_WH,
+               "energy_drawn_J": drawn, "energy_drawn_Wh": drawn / J_PER_WH, "distance_m": distance_m,
+               "energy_Wh_per_km": np.where(km > 0, net / J_PER_WH / np.where(km > 0, km, 1.0), np.nan),
+               "energy_drawn_Wh_per_km": np.where(km > 0, drawn / J_PER_WH / np.where(km > 0, km, 1.0), np.nan)}
+        if c.actuator.peak_torque is not None:
+            time = np.stack([s[..., S[f"duty_{k}"]] for k in range(len(DUTY_BINS))])
+            total = time.sum(axis=0)
+            for k, name in enumerate(duty_columns()):
+                out[name] = np.where(total > 0, time[k] / np.where(total > 0, total, 1.0), np.nan)
+    if np.ndim(t_run) == 0:
+        out = {k: float(v) for k, v in out.items()}
     return out
 
 

@@ -123,10 +123,11 @@ def summary_columns(columns) -> tuple[list[str], list[tuple[str, str]]]:
     """The continuous columns and the (flag column, label) pairs mc_summary.csv describes,
     as :func:`escooter_cli.montecarlo.summary_frame` lists them."""
     from . import bounds as bnd
-    from .montecarlo import METRICS, bound_columns
+    from .montecarlo import METRICS, POWER_METRICS, bound_columns
 
     cont = [m[0] for m in METRICS] + ["tau_rms_Nm", "e_max_rad", "wheel_speed_max_rpm", "torque_limit_time_s"] + \
-        [bound_columns(q, f, "a_posteriori")[i] for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)]
+        [bound_columns(q, f, "a_posteriori")[i] for q in bnd.QUANTITIES for f in bnd.FAMILIES for i in (0, 1)] + \
+        POWER_METRICS
     binaries = [("fallen", "fell")]
     for q in bnd.QUANTITIES:
         for f in bnd.FAMILIES:

@@ -326,6 +326,11 @@ def _summary_stats(res, s, p, shape, failed, trusted, n_ok, n_runs, mean, q95, v
         out["wheel_speed_limit_rpm"] = w_lim
         with np.errstate(invalid="ignore", divide="ignore"):
             out["wheel_speed_use_q95"] = np.where(np.isfinite(w_lim), out["wheel_speed_max_q95_rpm"] / w_lim, 0.0)
+        # the wheel's momentum, the motor's power and the energy drawn from the battery (no regeneration)
+        drawn = s[:, S["energy_drive"]] / np.where(p[:, P["actuator"]] == engine.ACT_WHEEL, p[:, P["efficiency"]], 1.0)
+        out["wheel_momentum_peak_q95_Nms"] = q95(s[:, S["wheel_momentum_peak"]].reshape(shape))
+        out["power_peak_q95_W"] = q95(s[:, S["power_peak"]].reshape(shape))
+        out["energy_drawn_q95_Wh"] = q95(drawn.reshape(shape)) / 3600.0
     out["torque_limit_time_q95_s"] = q95(s[:, S["torque_limit_time"]].reshape(shape))
     none = n_ok == 0
     out.update({"fall_rate": np.where(none, np.nan, kf / np.maximum(n_ok, 1)),

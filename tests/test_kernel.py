@@ -37,13 +37,16 @@ def test_layouts_are_pinned():
         "est_wheelbase", "alpha", "speed_scale", "speed_bias", "steering_bias", "roll_bias", "roll_rate_bias",
         "settle_time", "fall_angle", "steering_rate_bias", "noise_roll", "noise_roll_rate", "noise_speed",
         "noise_steering", "noise_steering_rate", "update_steps", "actuator", "torque_max", "lag_time_constant",
-        "wheel_inertia", "wheel_speed_max", "wheel_speed0", "lean", "reference_omega", "delay_steps", "plant")
+        "wheel_inertia", "wheel_speed_max", "wheel_speed0", "lean", "reference_omega", "delay_steps", "plant",
+        "motor", "motor_scale", "efficiency", *(f"motor_knot_speed_{k}" for k in range(8)), *(f"motor_knot_torque_{k}" for k in range(8)))
     assert engine.SUMMARY.names == (
         "fallen", "fall_time", "nonfinite", "end_time", "theta_max", "theta_max_time", "theta_dot_max",
         "theta_dot_max_time", "theta_max_all", "tau_peak", "tau_sq_integral", "c_tilde_sq_sup", "c_hat_sq_sup",
         "c_tilde_prior_sup", "c_hat_prior_sup", "u_sup", "w_sup", "u_prior", "w_prior", "e_max", "e_max_time",
         "e_dot_max", "e_dot_max_time", "e_dist_sup", "wheel_speed_max", "torque_limit_time", "wheel_limit_time",
-        "impulse", "wheel_momentum_change", "lean_max", "theta_ref0", "steer_torque_peak", "steer_torque_sq_integral")
+        "impulse", "wheel_momentum_change", "lean_max", "theta_ref0", "steer_torque_peak", "steer_torque_sq_integral",
+        "wheel_momentum_peak", "power_peak", "power_sq_integral", "energy", "energy_drive",
+        "duty_0", "duty_1", "duty_2", "duty_3", "duty_4")
     assert engine.RECORD.names == ("theta", "theta_dot", "tau", "c_true", "c_tilde", "u_eff", "wheel_speed",
                                    "theta_ref", "steer_torque")
     assert engine.NOISE.names == ("roll", "roll_rate", "speed", "steering", "steering_rate")
@@ -58,7 +61,8 @@ def test_layouts_are_pinned():
         "noise_roll", "noise_roll_rate", "noise_speed", "noise_steering", "noise_steering_rate", "noisy",
         "bias_angle", "bias_const", "settle_step", "fall_angle", "theta0", "theta_dot0", "actuator", "torque_max",
         "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0", "delay_steps", "lean",
-        "reference_omega")
+        "reference_omega", "motor", "motor_torque_0",
+        *(f"motor_{q}_{k}" for k in range(7) for q in ("speed", "inv_width", "torque_step")))
     assert plants.one_body.CONSTANTS.names == ("total_inertia", "gravity_torque", "mass", "com_height",
                                                "com_distance", "curvature_per_input", "sign")
     # the public index maps are the layouts'
@@ -221,7 +225,9 @@ def test_summaries_of_features_a_run_does_not_use():
     assert (s.loc[upright, "e_dist_sup"] == 0).all() and (s.loc[["LEAN", "LEAN_WHEEL"], "e_dist_sup"] > 0).all()
     assert (s.loc[upright, "e_max"] == s.loc[upright, "theta_max"]).all()
     no_wheel = [n for n in s.index if "WHEEL" not in n]
-    assert (s.loc[no_wheel, ["impulse", "wheel_momentum_change", "wheel_speed_max"]] == 0).all().all()
+    assert (s.loc[no_wheel, ["impulse", "wheel_momentum_change", "wheel_speed_max", "wheel_momentum_peak", "power_peak",
+                             "power_sq_integral", "energy", "energy_drive", "duty_0", "duty_4"]] == 0).all().all()
+    assert (s.loc[["WHEEL", "LEAN_WHEEL"], ["energy_drive", "power_peak", "wheel_momentum_peak"]] > 0).all().all()
     assert (s.loc[["WHEEL", "LEAN_WHEEL"], "impulse"].abs() > 0).all()
     assert (s.loc[["PD_BIAS", "LEAN", "FL_STEER"], "torque_limit_time"] == 0).all()
 
