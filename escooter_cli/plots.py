@@ -255,10 +255,10 @@ def torque_speed_figure(scenario, ts: pd.DataFrame, what: str = "the run"):
                 k = -(-w.size // 200_000)
                 w, tau = w[::k], tau[::k]
             drive = -tau * w > 0    # the motor's power t_m w, t_m = -tau
-            ax.plot(np.abs(w[drive]), np.abs(tau[drive]), ".", ms=1.5, color="tab:red", alpha=0.4,
-                    label="driving (p > 0)", rasterized=True)
             ax.plot(np.abs(w[~drive]), np.abs(tau[~drive]), ".", ms=1.5, color="tab:blue", alpha=0.4,
                     label="braking (p <= 0)", rasterized=True)
+            ax.plot(np.abs(w[drive]), np.abs(tau[drive]), ".", ms=1.5, color="tab:red", alpha=0.4,
+                    label="driving (p > 0)", rasterized=True)
             top = max(float(np.abs(w).max(initial=0.0)), 1.0) * 1.1
             lim = c.actuator.speed_max_rpm
             env = motor_envelope(c.actuator, lim if lim is not None else top)
@@ -272,7 +272,7 @@ def torque_speed_figure(scenario, ts: pd.DataFrame, what: str = "the run"):
             ax.set_xlabel("|wheel speed relative to the frame| [rpm]")
             ax.set_ylabel("|motor torque| [N m]")
             ax.set_title(f"{c.name}: operating points of {what}", fontsize=10)
-            ax.legend(loc="upper right", fontsize=8, markerscale=6)
+            ax.legend(loc="center right", fontsize=8, markerscale=6)
         for ax in axes.ravel()[len(wheels):]:
             ax.set_visible(False)
         fig.suptitle("Momentum wheel: torque against speed, on the motor's envelope")

@@ -469,6 +469,10 @@ def response_figures(st: Study, idx: int, b: Builder, nominal: bool) -> None:
         ("wheel_speed.png", f"Momentum-wheel speed relative to the frame [rpm] of {of}every controller with a "
                             "momentum wheel, with its speed limit (dashed); the wheel stores the angular impulse "
                             "the frame receives.", "wheel speed"),
+        ("torque_speed.png", f"Operating points of {of}every momentum wheel: |motor torque| [N m] against |wheel "
+                             "speed relative to the frame| [rpm], driving (power > 0, red) and braking (blue), on "
+                             "the motor's envelope: its curve while driving (solid), its peak torque while braking "
+                             "(dashed), the speed limit (dotted).", "torque against speed"),
     ]
     if _lean_controllers(st):
         lean = ", ".join(_lean_controllers(st))
