@@ -293,7 +293,7 @@ def _summary_frame(sc, boundary, stable, res, rate, G, M, fall, max_rate) -> pd.
 
         pos, neg = along(0.0), along(180.0)
         up, down = along(90.0), along(270.0)
-        tmax = ctrl.actuator.torque_max
+        tmax = ctrl.actuator.peak_torque  # a motor: its peak, the most it gives at any speed
         row = {
             "controller": ctrl.name, "law": ctrl.law, "actuator": ctrl.actuator.type,
             "torque_max_Nm": tmax if tmax is not None else np.inf, "upright_stable": bool(stable[j]),

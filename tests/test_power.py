@@ -213,3 +213,40 @@ def test_bad_actuators_are_refused(cli, tmp_path, actuator, words):
     path.write_text(yaml.safe_dump(d))
     res = cli("validate", path)
     assert res.exit_code == 2 and words in res.stderr and "Traceback" not in res.stderr
+
+
+def test_sweeping_the_motor_size_scales_its_torque():
+    """sweep param on actuator.motor.scale: each point's torque limit is scale x the stall
+    torque (the command exceeds it at every point)."""
+    from escooter_cli.sweep import sweep_param
+
+    d = still_frame({"inertia": 0.04, "motor": {"stall_torque": 2.0, "no_load_speed_rpm": 1000.0}}, duration=0.5)
+    res = sweep_param(scenario_from_dict(d), "controllers.W.actuator.motor.scale", np.array([0.5, 1.0, 3.0]))
+    t = res.table
+    assert np.allclose(t["tau_peak_max_Nm"], [1.0, 2.0, 6.0], rtol=1e-12)
+    # the drawn energy grows with the motor: E of the spin-up (closed form) at each size
+    T = np.array([1.0, 2.0, 6.0])
+    wn = 1000.0 * RPM
+    x = 0.5 / (0.04 * wn / T)
+    energy = T * wn * (0.04 * wn / T) * ((1 - np.exp(-x)) - 0.5 * (1 - np.exp(-2 * x)))
+    assert np.allclose(t["energy_drawn_q95_Wh"] * 3600.0, energy, rtol=1e-7)
+
+
+def test_torque_speed_figure_draws_the_motor_envelope():
+    """The figure's envelope is the motor's curve times its scale (drive) and its peak (brake)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from escooter_cli import plots
+
+    d = still_frame({"inertia": 0.04, "speed_max_rpm": 1500.0,
+                     "motor": {"stall_torque": 2.0, "no_load_speed_rpm": 1000.0, "scale": 1.5}}, duration=0.2)
+    r, s, ts = run(d)
+    fig = plots.torque_speed_figure(r.scenario, ts)
+    lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    w, drive = lines["limit, driving"].get_data()
+    assert np.allclose(drive, 3.0 * np.clip(1 - np.asarray(w) / 1000.0, 0, None), atol=1e-12)
+    assert np.allclose(lines["limit, braking"].get_data()[1], 3.0)
+    assert w.max() == 1500.0
+    pts = lines["driving (p > 0)"].get_data()
+    assert len(pts[0]) == len(ts) - 1  # every point but the first (at rest: no power) drives
