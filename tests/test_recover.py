@@ -178,3 +178,15 @@ def test_recover_refuses_bad_options_in_one_line(tmp_path, runner, args, where):
     lines = [ln for ln in res.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and where in lines[0] and "Traceback" not in res.output
     assert not out.exists()
+
+
+def test_a_wheel_motor_reports_its_peak_torque_and_the_lean_no_controller_can_exceed():
+    """A momentum wheel with a motor: the limit is the motor's peak (stall torque x scale), so
+    torque_max_Nm and asin(tau_max / G) come from it rather than an unlimited actuator."""
+    wheel = {"type": "momentum_wheel", "inertia": 0.04,
+             "motor": {"stall_torque": 10.0, "no_load_speed_rpm": 3000.0, "scale": 2.0}}
+    r = recoverable_region(scenario([pd("W", actuator=wheel)], fall=30.0, duration=2.0), resolution_deg=2.0,
+                           directions=4, max_rate_deg_s=50.0)
+    s = r.summary.set_index("controller").loc["W"]
+    assert s["torque_max_Nm"] == 20.0
+    assert s["lean_limit_nonlinear_deg"] == pytest.approx(math.asin(20.0 / G) / DEG, rel=1e-12)
