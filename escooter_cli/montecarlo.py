@@ -219,7 +219,8 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         if ctrl.actuator.type == "momentum_wheel":
             cols["wheel_speed_max_rpm"] = s[:, S["wheel_speed_max"]] / RPM
             cols["wheel_limit_time_s"] = s[:, S["wheel_limit_time"]]
-            cols.update(power_columns(ctrl, s, Planner(sc.inputs).speed.distance(s[:, S["end_time"]])))
+            cols.update(power_columns(ctrl, s, Planner(sc.inputs).speed.distance(s[:, S["end_time"]]),
+                                      p[:, P["efficiency"]]))
         res = bnd.evaluate(bound_inputs(p, s))
         for (q, fam, sup), r in res.items():
             b, ratio, viol = bound_columns(q, fam, sup)

@@ -118,6 +118,7 @@ def build_params(scenario: Scenario, ctrl: Controller, path_mode: bool, n: int =
         "wheel_speed0": si("actuator.initial_speed_rpm", act.initial_speed_rpm),
     })
     cols.update(motor_columns(act))
+    cols["efficiency"] = get("actuator.efficiency", act.efficiency)
     for key, col in _MEASUREMENT_COLUMNS.items():
         cols[col] = si(f"measurement.{key}", getattr(meas, key))
     for k, v in cols.items():
@@ -163,7 +164,7 @@ _KEY_COLUMNS = {
     **{f"measurement.{k}": c for k, c in _MEASUREMENT_COLUMNS.items()},
     "actuator.torque_max": "torque_max", "actuator.time_constant": "lag_time_constant",
     "actuator.inertia": "wheel_inertia", "actuator.speed_max_rpm": "wheel_speed_max",
-    "actuator.initial_speed_rpm": "wheel_speed0",
+    "actuator.initial_speed_rpm": "wheel_speed0", "actuator.efficiency": "efficiency",
 }
 
 

@@ -317,7 +317,7 @@ def _summary_frame(prep: Prepared, batch: engine.BatchResult) -> pd.DataFrame:
             "fallen": fallen, "fall_time_s": s[S["fall_time"]] if fallen else np.nan,
             "nonfinite": bool(s[S["nonfinite"]]),
             **hardware_columns(c, s),
-            **power_columns(c, s, prep.planner.speed.distance(s[S["end_time"]])),
+            **power_columns(c, s, prep.planner.speed.distance(s[S["end_time"]]), prep.params[j][P["efficiency"]]),
             **steer_columns(sc, s),
             "status": status[j],
             "nonfinite_time_s": s[S["fall_time"]] if status[j] == STATUS_NOT_COMPUTED else np.nan,
@@ -383,12 +383,13 @@ def duty_columns() -> list[str]:
     return [f"duty_{lo}_{hi}pct_frac" for lo, hi in DUTY_BINS]
 
 
-def power_columns(c: Controller, s: np.ndarray, distance_m) -> dict:
+def power_columns(c: Controller, s: np.ndarray, distance_m, efficiency) -> dict:
     """A momentum wheel's angular momentum, power, energy and duty columns of summary rows s
     (one run or (n, N_SUMMARY)); {} for another actuator.
 
     The motor's mechanical power is p = t_m w (motor torque on the wheel times the wheel's
-    speed relative to the frame). With the drive's efficiency eta, the energy drawn from
+    speed relative to the frame). With the drive's efficiency eta (per run: the
+    ``efficiency`` parameter column, which a Monte Carlo study may sample), the energy drawn from
     the battery is the driving energy / eta (``energy_drawn_*``, no regeneration) and the
     net energy returns eta times the braking energy (``energy_*``, with regeneration);
     per kilometre of the distance travelled ``distance_m`` (to the end of the run, or
@@ -396,7 +397,7 @@ def power_columns(c: Controller, s: np.ndarray, distance_m) -> dict:
     """
     if c.actuator.type != "momentum_wheel":
         return {}
-    eta = c.actuator.efficiency
+    eta = np.asarray(efficiency, float)
     t_run = s[..., S["end_time"]]
     with np.errstate(invalid="ignore", divide="ignore"):
         p_rms = np.where(t_run > 0, np.sqrt(s[..., S["power_sq_integral"]] / np.where(t_run > 0, t_run, 1.0)),

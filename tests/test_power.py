@@ -250,3 +250,22 @@ def test_torque_speed_figure_draws_the_motor_envelope():
     assert w.max() == 1500.0
     pts = lines["driving (p > 0)"].get_data()
     assert len(pts[0]) == len(ts) - 1  # every point but the first (at rest: no power) drives
+
+
+def test_a_sampled_efficiency_applies_to_each_run():
+    """actuator.efficiency sampled in a Monte Carlo study: each run's drawn energy is the
+    closed-form mechanical energy over its own efficiency."""
+    from escooter_cli.montecarlo import run_montecarlo
+
+    T, inertia, t = 2.0, 0.04, 0.5
+    d = still_frame({"inertia": inertia, "torque_max": T}, duration=t)
+    d["uncertainty"] = {"runs": 6, "seed": 3, "parameters": {
+        "controllers.W.actuator.efficiency": {"distribution": "uniform", "low": 0.5, "high": 1.0}}}
+    res = run_montecarlo(scenario_from_dict(d))
+    runs = res.runs
+    col = next(c for c in runs.columns if "efficiency" in c)
+    eta = runs[col].to_numpy()
+    assert eta.min() >= 0.5 and eta.max() <= 1.0 and np.ptp(eta) > 0.05
+    mech = T**2 * t**2 / (2 * inertia)
+    assert np.allclose(runs["energy_drawn_J"], mech / eta, rtol=1e-8)
+    assert np.allclose(runs["energy_J"], mech / eta, rtol=1e-8)  # no braking: nothing comes back
