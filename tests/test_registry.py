@@ -198,10 +198,12 @@ def test_laws_and_actuators_map_to_engine_codes_and_words():
         for key in sc.Actuator.model_fields:
             if key == "type":
                 continue
-            value = 5.0
+            # a value each key allows: a mapping for the motor's curve, a fraction for the efficiency
+            value = {"motor": {"stall_torque": 1.0, "no_load_speed_rpm": 100.0}, "efficiency": 0.5}.get(key, 5.0)
             data = {"type": a.name, key: value, **{k: 1.0 for k in a.required if k != key}}
             if key in a.keys:
-                assert getattr(sc.Actuator.model_validate(data), key) == value
+                got = getattr(sc.Actuator.model_validate(data), key)
+                assert (got.model_dump(exclude_defaults=True) if key == "motor" else got) == value
             else:
                 with pytest.raises(ValueError, match=f"{key} do\\(es\\) not apply to an actuator of type {a.name}"):
                     sc.Actuator.model_validate(data)
