@@ -127,7 +127,8 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     nominal = simulate(scenario)
     prep = nominal.prepared
     sc = prep.scenario
-    design = study_design(sc)
+    # a streamed study keeps the sampled values alone, not the unit-cube points as well
+    design = study_design(sc, keep_points=store is None)
     if store is not None and design.saltelli is None:
         from .store import run_streamed
 

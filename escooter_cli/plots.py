@@ -381,23 +381,27 @@ def mc_convergence_figure(mc):
     with plt.rc_context(STYLE):
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.4))
         for n in names:
-            g = figure_runs(mc.runs, cols, n).sort_values("run")
+            g = figure_runs(mc.runs, cols, n)
+            if not g["run"].is_monotonic_increasing:  # a streamed study's rows come in run order
+                g = g.sort_values("run")
             x = g["theta_max_rad"].to_numpy() / DEG
-            k = np.arange(1, x.size + 1)
-            mean = np.cumsum(x) / k
-            var = np.maximum(np.cumsum(x * x) / k - mean**2, 0.0) * k / np.maximum(k - 1, 1)
-            half = Z95 * np.sqrt(var / k)
             t = _thin(x.size, log=True)  # a large study's curves at log-spaced run counts
-            a1.plot(k[t], mean[t], color=colors[n], lw=1.1, label=n)
-            a1.fill_between(k[t], (mean - half)[t], (mean + half)[t], color=colors[n], alpha=0.2, lw=0)
-            v = g["theta_paper_post_violated"].fillna(False).astype(float).to_numpy()
-            p = np.cumsum(v) / k
-            lo, hi = wilson_interval(np.cumsum(v), k)
-            a2.plot(k[t], p[t], color=colors[n], lw=1.1, label=f"{n}: paper bound on |theta| violated")
-            a2.fill_between(k[t], lo[t], hi[t], color=colors[n], alpha=0.15, lw=0)
+            # the running sums over every run, kept at the drawn counts only (a large study's
+            # curves cost the drawn points, not arrays of the runs)
+            k = np.arange(1, x.size + 1)[t]
+            mean = np.cumsum(x)[t] / k
+            var = np.maximum(np.cumsum(x * x)[t] / k - mean**2, 0.0) * k / np.maximum(k - 1, 1)
+            half = Z95 * np.sqrt(var / k)
+            a1.plot(k, mean, color=colors[n], lw=1.1, label=n)
+            a1.fill_between(k, mean - half, mean + half, color=colors[n], alpha=0.2, lw=0)
+            v = np.cumsum(g["theta_paper_post_violated"].fillna(False).astype(float).to_numpy())[t]
+            lo, hi = wilson_interval(v, k)
+            a2.plot(k, v / k, color=colors[n], lw=1.1, label=f"{n}: paper bound on |theta| violated")
+            a2.fill_between(k, lo, hi, color=colors[n], alpha=0.15, lw=0)
             f = g["fallen"].astype(float).to_numpy()
             if f.any():
-                a2.plot(k[t], (np.cumsum(f) / k)[t], color=colors[n], ls="--", lw=1.0, label=f"{n}: fell")
+                a2.plot(k, np.cumsum(f)[t] / k, color=colors[n], ls="--", lw=1.0, label=f"{n}: fell")
+            del g, x, f
         for ax in (a1, a2):
             ax.set_xscale("log")
             ax.set_xlabel("number of runs [-]")

@@ -213,6 +213,29 @@ def _arrow():
     return pa
 
 
+def _return_large_blocks() -> None:
+    """Let the C library's heap give large blocks back to the system when they are freed.
+
+    glibc serves a block of more than the mmap threshold from mmap, and returns it on free;
+    but the threshold rises to the size of every such block freed (up to 32 MiB), after which
+    the columns, ranks and masks of a large study (a few MiB each, read and dropped pass
+    after pass) come from the heap, whose freed pages stay resident: the process's memory
+    then grows with the run count although what it holds does not. Fixing the threshold at
+    1 MiB keeps every such array in pages of its own. Elsewhere (another C library) this
+    does nothing."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    M_MMAP_THRESHOLD = -3   # malloc.h
+    mallopt(ctypes.c_int(M_MMAP_THRESHOLD), ctypes.c_int(1 << 20))
+
+
 def _write_part(directory: Path, start: int, frame: pd.DataFrame) -> Path:
     """Write one part file whole: a temporary name, then a rename."""
     pa = _arrow()
@@ -305,7 +328,17 @@ class RunTable:
         if controller is not None:
             one = ds.field("controller") == controller
             where = one if where is None else where & one
-        frame = self._dataset().to_table(columns=cols, filter=where).to_pandas()
+        table = self._dataset().to_table(columns=cols, filter=where)
+        if controller is not None:
+            # one controller's rows: ordered by run in Arrow, so pandas makes one frame, not a
+            # frame and its sorted copies (a figure of a large study reads a million rows)
+            run = table.column("run").to_numpy()
+            if run.size > 1 and not np.all(run[1:] > run[:-1]):
+                table = table.take(np.argsort(run, kind="stable"))
+            del run
+            return table.to_pandas()
+        frame = table.to_pandas()
+        del table
         order = {c: i for i, c in enumerate(self.controllers)}
         frame = frame.assign(_c=frame["controller"].map(order)).sort_values(["_c", "run"], kind="stable")
         return frame.drop(columns="_c").reset_index(drop=True)
@@ -491,6 +524,7 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     # the unit-cube points are needed only to draw the values (and by a Saltelli design,
     # which is not streamed): 8 bytes per run and sampled quantity less to hold
     design = dataclasses.replace(design, u=None)
+    _return_large_blocks()
     directory = Path(directory)
     try:
         directory.mkdir(parents=False, exist_ok=True)
@@ -682,7 +716,8 @@ def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataF
     return summary_table(rows)
 
 
-def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = None) -> np.ndarray:
+def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = None,
+                      overwrite: bool = False) -> np.ndarray:
     """Spearman and partial rank correlations of ``k`` inputs with each output, from the
     ranks alone.
 
@@ -696,7 +731,8 @@ def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = 
     (n_out, k, 6): rho, its interval, prcc, its interval (Fisher z, as in
     :mod:`escooter_cli.stats`); nan where those are (constant columns, too few runs).
     ``n_dims``: the inputs the in-memory computation counts (live or not), for its
-    minimum number of runs.
+    minimum number of runs. ``overwrite``: centre ``ranks`` in place (no second array of
+    the ranks' size; the numbers are the same).
     """
     from . import stats as st
 
@@ -707,7 +743,12 @@ def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = 
     if n == 0:
         return out
     spread = np.ptp(ranks, axis=0) > 0
-    centred = ranks - ranks.mean(axis=0)
+    mean = ranks.mean(axis=0)
+    if overwrite:
+        centred = ranks
+        centred -= mean
+    else:
+        centred = ranks - mean
     gram = centred.T @ centred
     del centred
     live = [j for j in range(k) if spread[j]]
@@ -785,7 +826,7 @@ def streamed_sensitivity(sc, design, table: RunTable) -> pd.DataFrame:
         ranks = np.empty((n, len(dims) + len(outputs)))
         for c, col in enumerate(dims + list(outputs)):
             ranks[:, c] = sps.rankdata(table.column(col)[mask])
-        res = rank_correlations(ranks, len(dims), len(dims))
+        res = rank_correlations(ranks, len(dims), len(dims), overwrite=True)
         del ranks
         for o, out in enumerate(outputs):
             for j, col in enumerate(dims):

@@ -120,7 +120,7 @@ class Design:
     plan: str
     dims: list[Dimension]
     fixed: list[Dimension]
-    u: np.ndarray            # (runs, d) points of the unit cube
+    u: np.ndarray | None     # (runs, d) points of the unit cube (None: not kept, make_design)
     values: np.ndarray       # (runs, d) sampled values (factors where relative)
     replicate: np.ndarray    # (runs,) replicate index
     n_replicates: int
@@ -140,12 +140,17 @@ class Design:
         return values, factors
 
 
-def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = None) -> Design:
+def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = None,
+                keep_points: bool = True) -> Design:
     """Sample every uncertain quantity for every run.
 
     Latin hypercube and Sobol designs are drawn as ``replicates`` independent randomised
     designs of about runs / replicates points each, so that Monte Carlo standard errors can
     be estimated from the spread of the replicate means.
+
+    ``keep_points=False``: the unit-cube points are mapped to values one replicate at a
+    time and not kept (``u`` is None), so that a streamed study of many runs holds the
+    values alone, not the points as well (the values are the same).
     """
     unc = scenario.uncertainty
     runs = int(runs if runs is not None else unc.runs)
@@ -157,28 +162,39 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
     R = min(unc.replicates, runs) if unc.plan != "random" else 1
     sizes = replicate_sizes(runs, R)
     blocks = []
+    values = None if keep_points else np.empty((runs, d))
+    at = 0
     for r, (ss, n_r) in enumerate(zip(root.spawn(R), sizes)):
         rng = np.random.default_rng(ss)
         if d == 0:
-            blocks.append(np.zeros((n_r, 0)))
+            block = np.zeros((n_r, 0))
         elif unc.plan == "random":
-            blocks.append(rng.random((n_r, d)))
+            block = rng.random((n_r, d))
         elif unc.plan == "latin_hypercube":
-            blocks.append(qmc.LatinHypercube(d=d, rng=rng).random(n_r))
+            block = qmc.LatinHypercube(d=d, rng=rng).random(n_r)
         else:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # we issue our own, clearer warning
-                blocks.append(qmc.Sobol(d=d, scramble=True, rng=rng).random(n_r))
+                block = qmc.Sobol(d=d, scramble=True, rng=rng).random(n_r)
+        if keep_points:
+            blocks.append(block)
+        else:  # the values of this replicate's rows; its points are dropped
+            for j, dim in enumerate(dims):
+                values[at:at + n_r, j] = inverse_cdf(dim.dist, block[:, j])
+        at += n_r
+        del block
     if unc.plan == "sobol" and any(n & (n - 1) for n in sizes):
         notes.append(
             f"sobol: the {R} replicates have {', '.join(sorted({str(int(s)) for s in sizes}))} runs each, not a "
             f"power of two, so the Sobol points lose their balance; use runs = {R} x 2^k "
             f"(for example {R * 2 ** int(np.ceil(np.log2(max(1, runs / R))))})"
         )
-    u = np.concatenate(blocks, axis=0) if blocks else np.zeros((0, d))
-    values = np.empty_like(u)
-    for j, dim in enumerate(dims):
-        values[:, j] = inverse_cdf(dim.dist, u[:, j])
+    u = None
+    if keep_points:
+        u = np.concatenate(blocks, axis=0) if blocks else np.zeros((0, d))
+        values = np.empty_like(u)
+        for j, dim in enumerate(dims):
+            values[:, j] = inverse_cdf(dim.dist, u[:, j])
     replicate = np.repeat(np.arange(R), sizes)
     return Design(runs, seed, unc.plan, dims, fixed, u, values, replicate, R, notes)
 
@@ -228,11 +244,12 @@ def saltelli_design(scenario: Scenario, seed: int | None = None) -> Design:
                   noise_runs=noise_runs, saltelli=layout)
 
 
-def study_design(scenario: Scenario) -> Design:
-    """The design of a Monte Carlo study: a Saltelli design with ``sobol_indices``, else :func:`make_design`."""
+def study_design(scenario: Scenario, keep_points: bool = True) -> Design:
+    """The design of a Monte Carlo study: a Saltelli design with ``sobol_indices``, else
+    :func:`make_design` (``keep_points``: as there; a Saltelli design keeps its points)."""
     if scenario.uncertainty.sobol_indices is not None:
         return saltelli_design(scenario)
-    return make_design(scenario)
+    return make_design(scenario, keep_points=keep_points)
 
 
 def check_runs_option(scenario: Scenario, runs: int | None) -> None:

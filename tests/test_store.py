@@ -317,6 +317,91 @@ def _first_task(sc, mc):
     return Task(plan, 0, params, np.array([], dtype=np.int64))
 
 
+# ----------------------------------------------------------------------------- memory per run
+
+
+@pytest.mark.parametrize("plan", ["random", "latin_hypercube", "sobol"])
+def test_a_design_without_its_points_has_the_same_values_in_less_memory(plan):
+    """The values drawn a replicate at a time, the unit-cube points dropped, are the values
+    of the design that keeps its points; the peak is the values' and one replicate's, not
+    the points', their blocks' and the values' at once."""
+    import tracemalloc
+
+    from escooter_cli.uncertainty import make_design
+
+    d = scenario_dict(runs=50_000, plan=plan)
+    d["uncertainty"]["parameters"]["scooter.com_distance"] = {"distribution": "truncated_normal", "mean": 0.6,
+                                                              "std": 0.1, "low": 0.5, "high": 0.8}
+    d["uncertainty"]["parameters"]["scooter.roll_inertia"] = {"distribution": "lognormal", "median": 0.54,
+                                                              "sigma": 0.2}
+    sc = scenario_from_dict(d)
+    peaks = {}
+    for keep in (True, False):
+        tracemalloc.start()
+        try:
+            design = make_design(sc, keep_points=keep)
+            peaks[keep] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        if keep:
+            kept = design
+    lean = design
+    assert lean.u is None and kept.u is not None
+    np.testing.assert_array_equal(lean.values, kept.values)
+    np.testing.assert_array_equal(lean.replicate, kept.replicate)
+    assert lean.warnings == kept.warnings
+    if plan != "random":  # one replicate of a random plan: its points are all of them
+        assert lean.n_replicates == 10 and peaks[False] < 0.5 * peaks[True]
+
+
+def test_a_streamed_study_is_given_a_design_without_its_points(tmp_path, monkeypatch):
+    seen = []
+    orig = store.run_streamed
+
+    def spy(sc, design, *a):
+        seen.append(design.u)
+        return orig(sc, design, *a)
+
+    monkeypatch.setattr(store, "run_streamed", spy)
+    run_montecarlo(scenario(runs=20), store=tmp_path / "runs")
+    assert seen == [None]
+
+
+def test_rank_correlations_centred_in_place_are_the_same_in_half_the_memory():
+    import tracemalloc
+
+    from scipy.stats import rankdata
+
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(100_000, 5))
+    ranks = np.column_stack([rankdata(x[:, j]) for j in range(5)] + [rankdata(x @ np.arange(1.0, 6.0))])
+    want = store.rank_correlations(ranks.copy(), 5, 5)
+    tracemalloc.start()
+    try:
+        got = store.rank_correlations(ranks, 5, 5, overwrite=True)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    np.testing.assert_array_equal(got, want)
+    assert peak < 0.5 * ranks.nbytes
+
+
+def test_one_controllers_rows_read_in_run_order_are_the_rows_held_in_memory(in_memory, streamed):
+    from escooter_cli.simulation import STATUS_NOT_COMPUTED
+
+    cols = ["theta_max_rad", "theta_paper_post_violated", "fallen"]
+    for name in in_memory.runs["controller"].unique():
+        a = in_memory.runs
+        a = a[(a["controller"] == name) & (a["status"] != STATUS_NOT_COMPUTED)]
+        b = store.figure_runs(streamed.runs, cols, name)
+        assert list(b.columns) == ["run", "controller"] + cols + ["status"]
+        assert isinstance(b.index, pd.RangeIndex) and b.index.start == 0
+        np.testing.assert_array_equal(b["run"].to_numpy(), a["run"].to_numpy())
+        np.testing.assert_array_equal(b["theta_max_rad"].to_numpy(float), a["theta_max_rad"].to_numpy(float))
+        assert [str(v) for v in b["theta_paper_post_violated"]] == \
+            [str(v) for v in a["theta_paper_post_violated"].astype(object).where(a["theta_paper_post_violated"].notna(), None)]
+
+
 # ----------------------------------------------------------------------------- rank correlations
 
 
