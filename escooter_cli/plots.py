@@ -482,16 +482,18 @@ def mc_sensitivity_figure(mc):
         return None
     with plt.rc_context(STYLE):
         n_in = max(sens.groupby("controller")["input"].nunique())
-        fig, axes = plt.subplots(len(names), 2, figsize=(12, 0.45 * n_in * len(names) + 1.6), squeeze=False)
+        # each row: its bars, and room for its title and axis label (one input is one bar)
+        fig, axes = plt.subplots(len(names), 2, figsize=(12, (0.45 * n_in + 1.1) * len(names) + 0.5), squeeze=False)
         for row, n in zip(axes, names):
             for ax, out, label in zip(row, ("theta_max_rad", "tau_peak_Nm"),
                                          (labels.label("theta_max", plain=True, unit=False),
                                           labels.label("tau_peak", plain=True, unit=False))):
                 s = sens[(sens["controller"] == n) & (sens["output"] == out)].copy()
                 if len(s) and s["spearman"].isna().all():
-                    ax.text(0.5, 0.5, f"{label} has one value in every run:\nno input ranks it", ha="center",
-                            va="center", transform=ax.transAxes, fontsize=9, color="0.3",
-                            bbox={"facecolor": "white", "edgecolor": "0.8"})
+                    note = ax.text(0.5, 0.5, f"{label} has one value in every run: no input ranks it",
+                                   ha="center", va="center", transform=ax.transAxes, fontsize=8, color="0.3",
+                                   bbox={"facecolor": "white", "edgecolor": "0.8"})
+                    note.set_in_layout(False)     # inside the axes; not a decoration to make room for
                 s = s.assign(order=s["spearman"].abs().fillna(0)).sort_values("order")
                 y = np.arange(len(s))
                 rho = s["spearman"].fillna(0).to_numpy()
