@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _proc import proc_bytes, process_tree
 from escooter_cli import engine, load_scenario
 from escooter_cli.chunks import batch_plan, make_tasks, run_chunk
 from escooter_cli.executor import default_workers, make_executor
@@ -90,37 +91,11 @@ class MemorySampler:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
-    @staticmethod
-    def _tree(pid: int) -> list[int]:
-        out, todo = [], [pid]
-        while todo:
-            p = todo.pop()
-            out.append(p)
-            try:
-                for task in os.listdir(f"/proc/{p}/task"):
-                    with open(f"/proc/{p}/task/{task}/children") as fh:
-                        todo += [int(c) for c in fh.read().split()]
-            except OSError:
-                pass
-        return out
-
-    @staticmethod
-    def _proc_bytes(pid: int, file: str, field: str) -> int:
-        """A "Field:  N kB" line of /proc/PID/FILE in bytes (0 if the process is gone)."""
-        try:
-            with open(f"/proc/{pid}/{file}") as fh:
-                for line in fh:
-                    if line.startswith(field):
-                        return int(line.split()[1]) * 1024
-        except OSError:
-            pass
-        return 0
-
     def _run(self):
         while not self._stop.is_set():
-            tree = self._tree(os.getpid())
-            self.peak = max(self.peak, sum(self._proc_bytes(p, "status", "VmRSS:") for p in tree))
-            self.peak_pss = max(self.peak_pss, sum(self._proc_bytes(p, "smaps_rollup", "Pss:") for p in tree))
+            tree = process_tree(os.getpid())
+            self.peak = max(self.peak, sum(proc_bytes(p, "status", "VmRSS:") for p in tree))
+            self.peak_pss = max(self.peak_pss, sum(proc_bytes(p, "smaps_rollup", "Pss:") for p in tree))
             time.sleep(self.interval)
 
     def __enter__(self):

@@ -39,32 +39,9 @@ import time
 from importlib import resources
 from pathlib import Path
 
+from _proc import proc_bytes, process_tree
+
 STUDY = Path(str(resources.files("escooter_cli") / "studies" / "paper_montecarlo.yaml"))
-
-
-def _tree(pid: int) -> list[int]:
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        out.append(p)
-        try:
-            for task in os.listdir(f"/proc/{p}/task"):
-                with open(f"/proc/{p}/task/{task}/children") as fh:
-                    todo += [int(c) for c in fh.read().split()]
-        except OSError:
-            pass
-    return out
-
-
-def _pss(pid: int) -> int:
-    try:
-        with open(f"/proc/{pid}/smaps_rollup") as fh:
-            for line in fh:
-                if line.startswith("Pss:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0
 
 
 def _cpu_ticks(pid: int) -> int | None:
@@ -96,8 +73,8 @@ def command(runs: int, workers: int, fmt: str | None, duration: float | None, ou
 
     def sample():
         while not stop.is_set():
-            tree = _tree(proc.pid)
-            peak[0] = max(peak[0], sum(_pss(p) for p in tree))
+            tree = process_tree(proc.pid)
+            peak[0] = max(peak[0], sum(proc_bytes(p, "smaps_rollup", "Pss:") for p in tree))
             for p in tree:
                 t = _cpu_ticks(p)
                 if t is not None:
