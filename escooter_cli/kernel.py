@@ -275,13 +275,12 @@ MODEL_FUNCTIONS = (
 _compiled_plain = set()
 
 
-def compile_in_kernels(fn, inline: bool = False):
+def compile_in_kernels(fn):
     """Let compiled code call the plain function ``fn``: numba compiles it once as a
     function of its own, which LLVM inlines into its callers where it is small enough (see
-    ``_inline``), or, with inline True, into numba's IR at each call site. Returns fn
-    unchanged (Python callers are not affected)."""
+    ``_inline``). Returns fn unchanged (Python callers are not affected)."""
     if fn not in _compiled_plain:
-        register_jitable(inline="always" if inline else "never")(fn)
+        register_jitable(fn)
         _compiled_plain.add(fn)
     return fn
 
