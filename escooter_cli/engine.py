@@ -331,21 +331,38 @@ class BatchResult:
 #: least PAD_MIN, so that every run goes through the same vectorised instructions (LLVM
 #: runs a scalar copy of the loop for remainders and for trip counts below the cost of its
 #: runtime alias checks, 44-48 runs here): the results cannot depend on the chunking
-#: through the code path a run takes.
+#: through the code path a run takes. A plant whose step loop LLVM does not vectorise
+#: (it declares ``VECTORISED = False``, see :mod:`escooter_cli.plants`) has one code path
+#: for every run already, and its batches are not padded: a study of a few runs of the
+#: whipple plant simulated 128 runs for each before.
 PAD = 16
 PAD_MIN = 128
 
 
-def padded_size(n: int) -> int:
+def padded_size(n: int, vectorised: bool = True) -> int:
+    """The number of runs a batch of n is integrated as (n itself for a plant whose step
+    loop is scalar)."""
+    if not vectorised:
+        return n
     return max(PAD_MIN, -(-n // PAD) * PAD)
 
 
-def _pad(a: np.ndarray, n: int, axis: int = 0) -> np.ndarray:
-    total = padded_size(n)
+def _pad(a: np.ndarray, n: int, axis: int = 0, vectorised: bool = True) -> np.ndarray:
+    return _pad_to(a, n, padded_size(n, vectorised), axis)
+
+
+def _pad_to(a: np.ndarray, n: int, total: int, axis: int = 0) -> np.ndarray:
+    """a (n entries along axis) with copies of its last entry up to total."""
     if total == n:
         return a
     idx = np.concatenate([np.arange(n), np.full(total - n, n - 1)])
     return np.take(a, idx, axis=axis)
+
+
+def vectorised_plant(entry) -> bool:
+    """Whether the engine's step loop vectorises across runs with the plant of this
+    registry entry (its module's ``VECTORISED``, True unless it says otherwise)."""
+    return bool(getattr(entry.module, "VECTORISED", True))
 
 
 def run_batch(grid: InputGrid, params: np.ndarray, record_slot: np.ndarray | None = None,
@@ -394,7 +411,7 @@ def _noise_source(noise, n_runs: int, n_updates: int):
     (None: the block holds every update already)."""
     n_real = len(noise)
     if isinstance(noise, np.ndarray):
-        return np.ascontiguousarray(_pad(np.asarray(noise, dtype=np.float64), n_real)), None
+        return np.ascontiguousarray(_pad_to(np.asarray(noise, dtype=np.float64), n_real, n_runs)), None
     block = np.zeros((n_runs, max(1, min(n_updates, NOISE_BUDGET // (n_runs * N_NOISE * 8))), N_NOISE))
     drawn = np.array([i for i, gen in enumerate(noise) if gen is not None], dtype=np.int64)
     generators = List([noise[i] for i in drawn])
@@ -411,12 +428,13 @@ def _run_rate(grid: InputGrid, params: np.ndarray, slots: np.ndarray, every: int
     """Integrate runs of one control rate; returns their (n, N_SUMMARY) summaries and
     (n, n_plant_states) final plant states, and fills the records of their slots."""
     n = params.shape[0]
-    n_pad = padded_size(n)
-    rows = _pad(params, n)
-    constants = _pad(run_constants(params, grid.h), n, axis=1)
-    K = widened(constants)
-    Pt = widened(_pad(plant_constants(params), n, axis=1))
     entry = plant_of(params)
+    vec = vectorised_plant(entry)
+    n_pad = padded_size(n, vec)
+    rows = _pad(params, n, vectorised=vec)
+    constants = _pad(run_constants(params, grid.h), n, axis=1, vectorised=vec)
+    K = widened(constants)
+    Pt = widened(_pad(plant_constants(params), n, axis=1, vectorised=vec))
     slots = np.concatenate([slots, np.full(n_pad - n, -1, dtype=np.int64)])
     kern = kernel_for(params, noise is not None)
     noisy = bool(noise is not None and features(params, True)["NOISY"])

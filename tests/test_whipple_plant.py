@@ -213,3 +213,26 @@ def test_inputs_the_whipple_plant_cannot_take_are_refused(cli, tmp_path, change,
     assert not (tmp_path / "o").exists()
     with pytest.raises(ScenarioError):
         scenario_from_dict(data)
+
+
+def test_a_whipple_run_has_the_same_numbers_alone_and_in_a_long_batch():
+    """The whipple plant's batches are not padded (its step loop is scalar, VECTORISED =
+    False): a run integrated alone, in a batch of 3 and in a batch of 130 (beyond the padded
+    vector loop's minimum, PAD_MIN) gives bit-identical summaries and time series."""
+    entry = plants.PLANTS["whipple"]
+    assert not engine.vectorised_plant(entry) and engine.padded_size(3, False) == 3
+    prep = prepare(_bicycle_scenario(duration=1.0))
+    base = prep.params[0]
+    n = engine.PAD_MIN + 2
+    rows = np.repeat(base[None, :], n, axis=0)
+    rows[:, engine.P["theta0"]] = np.radians(np.linspace(1.0, 6.0, n))
+    alone = [engine.run_batch(prep.grid, rows[k:k + 1], np.zeros(1, np.int64), 5) for k in (0, 7, n - 1)]
+    three = engine.run_batch(prep.grid, rows[[0, 7, n - 1]], np.arange(3), 5)
+    long = engine.run_batch(prep.grid, rows, np.where(np.isin(np.arange(n), [0, 7, n - 1]),
+                                                     np.cumsum(np.isin(np.arange(n), [0, 7, n - 1])) - 1, -1), 5)
+    for j, (k, one) in enumerate(zip((0, 7, n - 1), alone)):
+        assert one.record_len[0] == 41   # 1 s at 5 ms, every 5th step and t = 0
+        for other, row in ((three, j), (long, k)):
+            np.testing.assert_array_equal(other.summary[row], one.summary[0])
+        np.testing.assert_array_equal(three.records[j], one.records[0])
+        np.testing.assert_array_equal(long.records[j], one.records[0])

@@ -69,7 +69,11 @@ Optional declarations, for a multibody plant:
     square);
 ``HELPERS``
     further plain functions its compiled functions call (compiled with them; their source
-    files join the cache digest).
+    files join the cache digest);
+``VECTORISED = False``
+    the engine's step loop does not vectorise across runs with it (a large stage with calls
+    to the C library): its batches are not padded to the vector loop's size
+    (:func:`escooter_cli.engine.padded_size`), since every run takes the same scalar path.
 
 Every compiled function is compiled once, as a function of its own; LLVM inlines those
 small enough into the kernel's loops (see :func:`escooter_cli.kernel.compile_in_kernels`).

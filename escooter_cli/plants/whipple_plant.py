@@ -55,6 +55,10 @@ STATES = ("pitch_guess",)
 STEER_ACCELERATION = True
 #: :func:`acceleration` returns the steer servo's torque as a fourth value.
 STEER_TORQUE = True
+#: The engine's step loop does not vectorise across runs with this plant (its stage calls
+#: the C library's square root and is far beyond LLVM's loop vectoriser), so every run takes
+#: the same scalar path and batches need no padding (:func:`escooter_cli.engine.padded_size`).
+VECTORISED = False
 
 #: Rate [1/s] at which the pitch guess relaxes towards the solved pitch (stable for RK4
 #: at any step below 2.7 s).
