@@ -176,6 +176,11 @@ def engine_comparison(runs: int, rounds: int) -> dict[str, float]:
     paper = np.array(rates["paper"])
     print(f"[engine] runs per second on one core, {runs} runs of the paper's Monte Carlo case (PDFLU, 30 s at "
           f"1 ms), median of {rounds} interleaved rounds; ratio to the paper plant in the same round")
+    from escooter_cli import engine
+    if runs < engine.PAD_MIN:
+        print(f"  (below {engine.PAD_MIN} runs the paper and karnopp plants' batches are padded to {engine.PAD_MIN} "
+              f"runs for their vectorised loop and the whipple plant's are not: the ratios flatter the whipple plant; "
+              f"use --engine-runs {engine.PAD_MIN} or more)")
     print(f"  {'plant':<10}{'runs/s':>10}{'ratio':>8}{'target':>10}")
     ratios = {}
     for label, _, target in cases:
