@@ -529,7 +529,7 @@ def motor_drive(ww, K, i):
     return t
 
 
-def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i, d_ext):
+def actuate(tau_cmd, ta, ww, m_frame, d_frame, K, i):
     """The torque on the frame [N m] from the command, and the actuator's state rates.
 
     Saturated: the command limited to +-torque_max. Lag: the torque is the state ta, which
@@ -538,8 +538,9 @@ def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i, d_ext):
     may only slow the wheel (:func:`escooter_cli.model.wheel_torque_at_speed_limit`); with a
     motor curve the limit is the curve's torque at the wheel's speed where the motor drives
     the wheel and torque_max (its peak) where it brakes (:func:`escooter_cli.model.motor_torque_limit`).
-    Ideal (torque_max = inf): the command itself. d_ext [N m] is the route's disturbance
-    torque (DISTURB; 0 otherwise), part of the frame's torque besides the actuator's.
+    Ideal (torque_max = inf): the command itself. m_frame [kg m^2] and d_frame [N m] are the
+    plant's M and D of M theta'' = tau + D at the stage (:func:`derivatives`; read by the
+    momentum wheel only), D including the route's disturbance torque.
 
     Returns (tau, ta_dot, motor torque, at the torque limit, at the speed limit).
     """
@@ -559,10 +560,7 @@ def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i, d_ext):
     if WHEEL:
         is_wheel = K[C.actuator, i] == ACT_WHEEL
         w_max = K[C.wheel_speed_max, i]
-        d_frame = PLANT.external_torque(P, i, c, sn, cs)
-        if DISTURB:
-            d_frame = d_frame + d_ext
-        at_limit = model.wheel_torque_at_speed_limit(d_frame, K[C.total_inertia, i], K[C.wheel_inertia, i])
+        at_limit = model.wheel_torque_at_speed_limit(d_frame, m_frame, K[C.wheel_inertia, i])
         # the motor drives where the frame's torque -t_m opposes the wheel's speed
         lim_w = select((K[C.motor, i] > 0.0) & (tau_cmd * ww < 0.0), motor_drive(ww, K, i), tmax)
         tau_w = vmin(vmax(tau_cmd, -lim_w), lim_w)   # tau_lim itself without a motor curve (lim_w = tmax)
@@ -629,11 +627,23 @@ def derivatives(i, K, P, X, c, e, x, sn, cs, held, td, t):
         sn_p = fma(sn, cb, -(cs * sb))
         cs_p = fma(cs, cb, sn * sb)
         d_ext = disturbance_torque(t, cs_p, K, i)
-    tau, ta_dot, motor, limited, at_speed = actuate(tau_cmd, ta, ww, sn_p, cs_p, c, K, P, i, d_ext)
+    if WHEEL:
+        # the wheel at its speed limit needs M and D of the plant's M theta'' = tau + D at this
+        # state; one evaluation of the plant's equations gives them, and theta'' from them
+        terms = PLANT.roll_terms(P, i, c, sn_p, cs_p, om, z)
+        d_frame = terms[1]
+        if DISTURB:
+            d_frame = d_frame + d_ext
+        tau, ta_dot, motor, limited, at_speed = actuate(tau_cmd, ta, ww, terms[0], d_frame, K, i)
+    else:
+        tau, ta_dot, motor, limited, at_speed = actuate(tau_cmd, ta, ww, 0.0, 0.0, K, i)
     tau_frame = tau
     if DISTURB:
         tau_frame = tau + d_ext
-    out = PLANT.acceleration(P, i, c, sn_p, cs_p, om, z, tau_frame)
+    if WHEEL:
+        out = PLANT.acceleration_from(P, i, c, sn_p, cs_p, om, z, terms, tau_frame)
+    else:
+        out = PLANT.acceleration(P, i, c, sn_p, cs_p, om, z, tau_frame)
     a = out[0]
     c_true = out[1]
     z_dot = out[2]

@@ -821,9 +821,6 @@ class Scenario(StrictModel):
                 problems.append(f"{', '.join(unsupported)}: not supported on the whipple plant (its equations take "
                                 f"the actuator's roll torque only, not a lateral force or a tilted gravity); use the "
                                 f"paper or karnopp plant, or only disturbances.impulse")
-            problems += [f"controllers.{c.name}.actuator: momentum_wheel is not supported on the whipple plant (the "
-                         f"wheel's model reacts on the one-body roll equation); use ideal, saturated or lag"
-                         for c in self.controllers if c.actuator.type == "momentum_wheel"]
         if self.plant.type == "karnopp":
             from .plants.params import check_principal_moments
 

@@ -35,5 +35,9 @@ def disturbance_coefficients(P, i, c):
     return c[0], c[1]
 
 
-def external_torque(P, i, c, sin_theta, cos_theta):
-    return one_body.external_torque(P, i, (c[0], c[1]), sin_theta, cos_theta)
+def roll_terms(P, i, c, sin_theta, cos_theta, theta_dot, z):
+    return one_body.roll_terms(P, i, (c[0], c[1]), sin_theta, cos_theta, theta_dot, ())
+
+
+def acceleration_from(P, i, c, sin_theta, cos_theta, theta_dot, z, terms, tau):
+    return acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau)

@@ -201,8 +201,12 @@ def test_the_steering_acceleration_series_against_the_closed_form():
     (lambda d: d["inputs"].update(steering={"type": "triangle", "amplitude_deg": 5.0, "period": 4.0}),
      "inputs.steering"),
     (lambda d: (d["inputs"].pop("steering"), d["inputs"].update(path={"type": "lane_change"})), "inputs.path"),
-    (lambda d: d["controllers"][0].update(actuator={"type": "momentum_wheel", "inertia": 0.02, "torque_max": 50.0}),
-     "controllers.PD.actuator"),
+    # a momentum wheel is taken, but not with what the plant's equations cannot take
+    (lambda d: (d["controllers"][0].update(actuator={"type": "momentum_wheel", "inertia": 0.02, "torque_max": 50.0}),
+                d.update(disturbances={"camber_deg": 2.0})), "disturbances.camber"),
+    (lambda d: (d["controllers"][0].update(actuator={"type": "momentum_wheel", "inertia": 0.02, "torque_max": 50.0}),
+                d["inputs"].update(steering={"type": "triangle", "amplitude_deg": 5.0, "period": 4.0})),
+     "inputs.steering"),
 ])
 def test_inputs_the_whipple_plant_cannot_take_are_refused(cli, tmp_path, change, field):
     data = yaml.safe_load(yaml.safe_dump(_bicycle_scenario().model_dump(mode="json", exclude_none=True)))

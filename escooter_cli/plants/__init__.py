@@ -53,9 +53,18 @@ and, compiled by the engine (run ``i``, its constants in column ``i`` of ``P``):
     C = c1 + c2 sin(theta) at every roll angle at the stage time, the form the a priori
     bounds need [N m] (a plant whose C has no such form returns nan, nan: no a priori
     bound);
-``external_torque(P, i, c, sin_theta, cos_theta) -> D``
-    the roll torque on the frame besides the actuator's [N m] (a momentum wheel at its
-    speed limit may only slow down, which depends on it).
+``roll_terms(P, i, c, sin_theta, cos_theta, theta_dot, z) -> (M, D, ...)``
+    one evaluation of the plant's equations at a state, as a tuple: first M [kg m^2] and
+    D [N m] of its roll equation M theta'' = tau + D, which every plant's is (affine in
+    the actuator's torque tau on the frame, with the steer and the speed prescribed): D
+    is the roll torque on the frame besides the actuator's, M the roll inertia it meets
+    at this state; then whatever :func:`acceleration_from` needs of the evaluation. A
+    momentum wheel at its speed limit may only slow down, which depends on M and D
+    (:func:`escooter_cli.model.wheel_torque_at_speed_limit`);
+``acceleration_from(P, i, c, sin_theta, cos_theta, theta_dot, z, terms, tau)``
+    what ``acceleration`` returns, from the plant's ``roll_terms`` at the same state (no
+    second evaluation of its equations), bit for bit ``acceleration``'s: the engine uses
+    the pair where a momentum wheel needs M and D, ``acceleration`` elsewhere.
 
 Optional declarations, for a multibody plant:
 
@@ -92,7 +101,8 @@ PLANTS.add("whipple", "the multibody Whipple-Carvallo model with the handlebar a
            "prescribed; roll free", module=whipple_plant)
 
 #: The compiled plant interface (the engine compiles these functions of each plant module).
-COMPILED = ("initial_states", "coefficients", "acceleration", "disturbance_coefficients", "external_torque")
+COMPILED = ("initial_states", "coefficients", "acceleration", "disturbance_coefficients", "roll_terms",
+            "acceleration_from")
 
 
 def engine_plant(plant_type: str) -> str:

@@ -81,6 +81,12 @@ def disturbance_coefficients(P, i, c):
     return c[0], c[1]
 
 
-def external_torque(P, i, c, sin_theta, cos_theta):
-    """D = C cos theta + G sin theta [N m] (Karnopp's term within C)."""
-    return one_body.external_torque(P, i, c, sin_theta, cos_theta)
+def roll_terms(P, i, c, sin_theta, cos_theta, theta_dot, z):
+    """M [kg m^2] and D = C cos theta + G sin theta [N m] of M theta'' = tau + D (Karnopp's
+    term within C)."""
+    return one_body.roll_terms(P, i, c, sin_theta, cos_theta, theta_dot, z)
+
+
+def acceleration_from(P, i, c, sin_theta, cos_theta, theta_dot, z, terms, tau):
+    """:func:`acceleration` given its :func:`roll_terms`."""
+    return one_body.acceleration_from(P, i, c, sin_theta, cos_theta, theta_dot, z, terms, tau)

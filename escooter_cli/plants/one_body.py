@@ -89,6 +89,14 @@ def disturbance_coefficients(P, i, c):
     return c[0], c[1]
 
 
-def external_torque(P, i, c, sin_theta, cos_theta):
-    """D = C cos theta + G sin theta [N m], the roll torque on the frame besides the actuator's."""
-    return model.fma(model.fma(c[1], sin_theta, c[0]), cos_theta, P[K.gravity_torque, i] * sin_theta)
+def roll_terms(P, i, c, sin_theta, cos_theta, theta_dot, z):
+    """M [kg m^2] and D = C cos theta + G sin theta [N m] of M theta'' = tau + D, D the roll
+    torque on the frame besides the actuator's."""
+    return P[K.total_inertia, i], model.fma(model.fma(c[1], sin_theta, c[0]), cos_theta,
+                                            P[K.gravity_torque, i] * sin_theta)
+
+
+def acceleration_from(P, i, c, sin_theta, cos_theta, theta_dot, z, terms, tau):
+    """:func:`acceleration` given its :func:`roll_terms` (evaluated as acceleration does, so
+    that the two give the same bits; the terms cost nothing to recompute here)."""
+    return acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau)

@@ -203,6 +203,24 @@ def prescribed_steer(eq, tau, delta_ddot, v_dot, coupling=0.0):
     return ROLL_SIGN * a_phi, STEER_SIGN * t_del
 
 
+def roll_equation(eq, delta_ddot, v_dot, coupling=0.0):
+    """M [kg m^2] and D [N m] of the roll equation M theta'' = tau + D (project signs) that
+    :func:`prescribed_steer` solves, from the rows eq of :func:`equations_at`: with the
+    handlebar's acceleration delta_ddot + coupling theta'' and the speed's rate prescribed,
+    the roll row is affine in the roll torque tau,
+
+        (mpp + mpd d delta_b''/d phi'') phi'' = tau - mpd delta_b0'' - mpv v' - n_phi,
+
+    so M is the roll row's inertia (the coupling of a handlebar angle given in the ground
+    plane included) and D every other torque on the roll coordinate at this state.
+    prescribed_steer(eq, tau, ...)[0] is (tau + D) / M up to rounding.
+    """
+    mpp, mpd, mpv, n_r = eq[0], eq[1], eq[2], eq[3]
+    per_phi = STEER_SIGN * coupling * ROLL_SIGN
+    d_phi = -mpd * (STEER_SIGN * delta_ddot) - mpv * v_dot - n_r
+    return mpp + mpd * per_phi, ROLL_SIGN * d_phi
+
+
 def _equations(phi, phid, delb, delbd, v, pitch_guess, p):
     """:func:`equations_at` at angles (benchmark signs), the pitch solved from pitch_guess;
     returns its rows and the pitch [rad]."""
@@ -258,7 +276,7 @@ def free_steer_dynamics(theta, theta_dot, delta, delta_dot, v, tau, steer_torque
 #: The plain functions above and the generated ones, which compiled code may call (each
 #: compiled inline into its caller; :func:`build`).
 FUNCTIONS = (gen.pitch_residual, gen.constraint_terms, gen.dynamics_terms, solve_pitch, pitch_newton,
-             constrained_terms, mhat_times, equations_at, prescribed_steer, _equations, roll_dynamics,
+             constrained_terms, mhat_times, equations_at, prescribed_steer, roll_equation, _equations, roll_dynamics,
              free_steer_dynamics)
 
 

@@ -144,10 +144,12 @@ def handlebar(P, i, c, sin_theta, cos_theta, theta_dot):
     return tan_d * cos_d, cos_d, delta_dot, delta_ddot, coupling_tan * q
 
 
-def acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau):
-    """theta'' [rad/s^2], the one-body C [N m], the rate of the pitch guess and the steer
-    servo's torque [N m] (positive turning the front assembly left) under the roll torque
-    tau [N m] on the rear frame."""
+def roll_terms(P, i, c, sin_theta, cos_theta, theta_dot, z):
+    """One evaluation of the plant's equations at a state: M [kg m^2] and D [N m] of its roll
+    equation M theta'' = tau + D (:func:`escooter_cli.plants.whipple.roll_equation`; M and D
+    depend on the state, the handlebar's motion and the speed), then what
+    :func:`acceleration_from` needs besides (the rows of the equations, the solved pitch,
+    the handlebar's acceleration and its coupling with theta'')."""
     p = params_of(P, i)
     v, v_dot = c[3], c[4]
     s_d, c_d, delta_dot, delta_ddot, coupling = handlebar(P, i, c, sin_theta, cos_theta, theta_dot)
@@ -156,11 +158,27 @@ def acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau):
     phid = whipple.ROLL_SIGN * theta_dot
     t, sth, cth = whipple.pitch_newton(sphi, cos_theta, sdel, c_d, z[0], p)
     eq = whipple.equations_at(sphi, cos_theta, sth, cth, sdel, c_d, phid, whipple.STEER_SIGN * delta_dot, v, p)
-    theta_ddot, steer_torque = whipple.prescribed_steer(eq, tau, delta_ddot, v_dot, coupling)
+    m, d = whipple.roll_equation(eq, delta_ddot, v_dot, coupling)
+    return m, d, eq, t, delta_ddot, coupling
+
+
+def acceleration_from(P, i, c, sin_theta, cos_theta, theta_dot, z, terms, tau):
+    """:func:`acceleration` from the plant's :func:`roll_terms` at the same state (the same
+    bits: theta'' is the roll row solved by :func:`escooter_cli.plants.whipple.prescribed_steer`)."""
+    eq, t, delta_ddot, coupling = terms[2], terms[3], terms[4], terms[5]
+    theta_ddot, steer_torque = whipple.prescribed_steer(eq, tau, delta_ddot, c[4], coupling)
     g0 = P[K.gravity_torque, i]
     c_true = (P[K.total_inertia, i] * theta_ddot - tau - g0 * sin_theta) / cos_theta
     t_dot = 0.5 * (1.0 + z[0] * z[0]) * eq[8] + RELAX * (t - z[0])
     return theta_ddot, c_true, (t_dot,), steer_torque
+
+
+def acceleration(P, i, c, sin_theta, cos_theta, theta_dot, z, tau):
+    """theta'' [rad/s^2], the one-body C [N m], the rate of the pitch guess and the steer
+    servo's torque [N m] (positive turning the front assembly left) under the roll torque
+    tau [N m] on the rear frame."""
+    return acceleration_from(P, i, c, sin_theta, cos_theta, theta_dot, z,
+                             roll_terms(P, i, c, sin_theta, cos_theta, theta_dot, z), tau)
 
 
 #: The plain functions the compiled interface calls (compiled with it).
@@ -170,9 +188,3 @@ HELPERS = (params_of, handlebar) + whipple.FUNCTIONS
 def disturbance_coefficients(P, i, c):
     """No form C = c1 + c2 sin(theta) holds for this plant: no a priori bound (nan, nan)."""
     return math.nan, math.nan
-
-
-def external_torque(P, i, c, sin_theta, cos_theta):
-    """Not defined for this plant without the roll rate (nan); the scenario refuses a
-    momentum wheel on it, the only actuator that needs it."""
-    return math.nan
