@@ -4,17 +4,17 @@
 # keep their one-body estimates. Sizing, as for the one-body study:
 #   escooter sweep param studies/model_form_momentum_wheel.yaml --runs 400 --max-fall-probability 0.01 \
 #     --key controllers.LEAN.actuator.torque_max --values 2:20:10
-# The momentum wheel's own dynamics (its speed, its reaction) are written for the one-body
-# roll equation and are not yet part of the whipple plant, which refuses them; the actuator
-# here is the wheel's torque limit alone (saturated, 20 N m), so this study sizes the torque
-# and cannot size the wheel's speed limit.
+#   (and controllers.LEAN.actuator.speed_max_rpm --values log:300:6000:9; the same for UPRIGHT).
+# The wheel is the one-body study's (0.04 kg m^2, 20 N m, 6,000 rpm), its axle on the rear
+# frame's roll axis and its mass within the rear frame's; at its speed limit the motor
+# torque follows the whipple roll equation's own inertia and torques (docs/model.md, the
+# momentum wheel on the multibody plant).
 # Units: SI, angles in degrees, wheel speeds in rpm. Reference: `escooter schema`.
 title: Momentum wheel on the multibody e-scooter
 description: >
   The momentum-wheel study (momentum_wheel.yaml) on the multibody e-scooter of
   model_form.yaml: FL-PD with the upright and the lean-into-turns reference, a 0-10 kg
-  payload on the deck; the smallest torque limit for P(fall) <= 1 % (a torque-limited actuator: the wheel's
-  speed is not modelled on this plant).
+  payload on the deck; the smallest torque and wheel speed limits for P(fall) <= 1 %.
 duration: 30.0
 time_step: 0.001
 plant:
@@ -88,7 +88,7 @@ controllers:
     kp: 300.0
     kd: 80.0
     estimates: {mass: 16.0, com_height: 0.36}
-    actuator: {type: saturated, torque_max: 20.0}   # the wheel's torque limit; see the header
+    actuator: {type: momentum_wheel, inertia: 0.04, torque_max: 20.0, speed_max_rpm: 6000.0}
   - name: LEAN              # leaning into turns
     law: pd_fl
     kp: 300.0
@@ -96,7 +96,7 @@ controllers:
     reference: lean
     reference_bandwidth_hz: 4.0
     estimates: {mass: 16.0, com_height: 0.36}
-    actuator: {type: saturated, torque_max: 20.0}   # the wheel's torque limit; see the header
+    actuator: {type: momentum_wheel, inertia: 0.04, torque_max: 20.0, speed_max_rpm: 6000.0}
 uncertainty:
   runs: 400
   seed: 11
