@@ -429,10 +429,9 @@ def test_momentum_wheel_member_is_the_one_body_study_on_the_multibody_plant():
     assert set(a["uncertainty"]["parameters"]) == {"scooter.mass", "scooter.com_height", "initial.roll_deg"}
     assert set(b["uncertainty"]["parameters"]) == {"plant.rear_frame.mass", "plant.rear_frame.com_z",
                                                    "initial.roll_deg"}
-    # the whipple plant has no momentum wheel yet: its member keeps the wheel's torque limit
+    # the same momentum wheel on both plants
     for ca, cb in zip(a["controllers"], b["controllers"]):
-        assert cb["actuator"] == {"type": "saturated", "torque_max": ca["actuator"]["torque_max"]}
-        ca.pop("actuator"), cb.pop("actuator")
+        assert cb["actuator"] == ca["actuator"] and ca["actuator"]["type"] == "momentum_wheel"
     for d in (a, b):
         for key in ("plant", "title", "description"):
             d.pop(key, None)
@@ -492,3 +491,57 @@ if __name__ == "__main__":      # python -m tests.test_modelform: write the one-
     for file_name, file_text in omission_study_files().items():
         (STUDIES / file_name).write_text(file_text, encoding="utf-8")
         print(f"wrote {STUDIES / file_name}")
+
+
+@pytest.fixture(scope="module")
+def two_sizings(tmp_path_factory):
+    """A torque sizing sweep of the momentum-wheel study on the paper plant, and a copy
+    relabelled as the whipple plant with another answer (the report reads files)."""
+    import json
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from escooter_cli.cli import app
+
+    base = tmp_path_factory.mktemp("sizings")
+    d = study_dict("momentum_wheel")
+    d["duration"] = 3.0
+    path = base / "wheel_short.yaml"
+    path.write_text(yaml.safe_dump(d))
+    res = CliRunner().invoke(app, ["sweep", "param", str(path), "--controller", "LEAN", "--key",
+                                   "controllers.LEAN.actuator.torque_max", "--values", "2,10", "--runs", "8",
+                                   "--max-fall-probability", "0.01", "--workers", "1", "--out", str(base / "one")],
+                             catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    other = base / "other"
+    shutil.copytree(base / "one", other)
+    sc = yaml.safe_load((other / "scenario.resolved.yaml").read_text())
+    sc["plant"] = study_dict("model_form_momentum_wheel")["plant"]
+    sc["uncertainty"]["parameters"] = {"plant.rear_frame.mass": {"distribution": "uniform", "low": 9.0, "high": 19.0}}
+    (other / "scenario.resolved.yaml").write_text(yaml.safe_dump(sc, sort_keys=False))
+    z = pd.read_csv(other / "sizing.csv")
+    z["value"] = 7.5
+    z.to_csv(other / "sizing.csv", index=False)
+    m = json.loads((other / "manifest.json").read_text())
+    m["plant"] = "whipple"
+    (other / "manifest.json").write_text(json.dumps(m))
+    return base / "one", other
+
+
+def test_report_puts_sizing_answers_side_by_side(two_sizings, tmp_path):
+    from escooter_cli.report import build_report
+
+    one = pd.read_csv(two_sizings[0] / "sizing.csv").iloc[0]
+    assert bool(one["found"]) and one["value"] != 7.5
+    build_report(list(two_sizings), tmp_path / "r.html")
+    md = (tmp_path / "r.md").read_text()
+    assert "## 3. Sizing compared: controllers.LEAN.actuator.torque_max" in md
+    heads = [ln for ln in md.splitlines() if ln.startswith("| controller | paper | whipple |")]
+    row = [ln for ln in md.splitlines() if ln.startswith("| LEAN | ")]
+    assert heads and row, md
+    assert f"| LEAN | {one['value']:g} N m: P(fall) " in row[-1] and "| 7.5 N m: P(fall) " in row[-1]
+    assert "of 8 runs, not demonstrated" in row[-1]
+    # the same plant twice: no comparison
+    build_report([two_sizings[0], two_sizings[0]], tmp_path / "s.html")
+    assert "Sizing compared" not in (tmp_path / "s.md").read_text()

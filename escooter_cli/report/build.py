@@ -20,7 +20,7 @@ from .html_render import render_html
 from .loading import KNOWN_TABLES, Study, load_study
 from .md_render import render_md
 from .montecarlo import _glance_mc, montecarlo_section
-from .plants import comparable_groups, comparison_section, plant_of
+from .plants import comparable_groups, comparison_section, plant_of, sizing_groups, sizing_section
 from .provenance import provenance_table
 from .scenario_text import parameter_table, scenario_sentences, uncertainty_blocks
 from .recover import recover_glance, recover_section
@@ -202,6 +202,9 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     groups = comparable_groups(studies)
     for k, idx in enumerate(groups):
         comparison_section(studies, idx, len(studies) + k + 1, b)
+    sizings = sizing_groups(studies)
+    for k, idx in enumerate(sizings):
+        sizing_section(studies, idx, len(studies) + len(groups) + k + 1, b)
     now = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     if len(studies) == 1:
         title = f"{studies[0].title}: escooter report"
@@ -217,6 +220,10 @@ def build_report(dirs: list[Path], out: Path, force: bool = False) -> list[Path]
     for k, idx in enumerate(groups):
         n = len(studies) + k + 1
         listing.append([Link(f"{n}. Plants compared: {studies[idx[0]].title}", f"plants{n}"),
+                        f" ({', '.join(plant_of(studies[i]) for i in idx)}, side by side)"])
+    for k, idx in enumerate(sizings):
+        n = len(studies) + len(groups) + k + 1
+        listing.append([Link(f"{n}. Sizing compared: {studies[idx[0]].manifest.get('key')}", f"plants{n}"),
                         f" ({', '.join(plant_of(studies[i]) for i in idx)}, side by side)"])
     intro.append(Para([f"Generated {now} by escooter {__version__} from {len(studies)} output "
                        f"director{'y' if len(studies) == 1 else 'ies'}. Balance of riderless electric scooters "

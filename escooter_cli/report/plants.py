@@ -16,7 +16,7 @@ import math
 from ..modelform import plant_comparison
 from .deterministic import _verdict
 from .document import Builder, Code, P, Table, cell
-from .formatting import DASH, _float, fnum
+from .formatting import DASH, _float, _key_unit, as_bool, fnum, fpct
 from .loading import Study
 
 _IGNORED = ("plant", "title", "description")
@@ -130,3 +130,63 @@ def comparison_section(studies: list[Study], idx: list[int], number: int, b: Bui
                     "says whether their assumptions are met."))
     b.add(P("Each output's own section has its figures and every bound; ", Code("escooter report"),
             " makes this comparison whenever it is given outputs that differ in the plant only."))
+
+
+def _sizing_key(st: Study) -> str | None:
+    """What two sizing sweeps must share to be compared: the scenario but its plant (and
+    the uncertain parameters, which name the plant's keys), the swept key, runs and seed."""
+    if st.kind != "sweep" or st.scenario is None or st.table("sizing.csv") is None:
+        return None
+    rest = {k: v for k, v in st.scenario.items() if k not in _IGNORED and k != "uncertainty"}
+    unc = {k: v for k, v in (st.scenario.get("uncertainty") or {}).items() if k != "parameters"}
+    same = {k: st.manifest.get(k) for k in ("key", "runs", "seed", "controllers")}
+    return json.dumps([rest, unc, same], sort_keys=True, default=str)
+
+
+def sizing_groups(studies: list[Study]) -> list[list[int]]:
+    """Indices of the sizing sweeps (sweep outputs with a sizing.csv) that differ in their
+    plant only, in groups of two or more on different plants."""
+    groups: dict[str, list[int]] = {}
+    for i, st in enumerate(studies):
+        k = _sizing_key(st)
+        if k is not None:
+            groups.setdefault(k, []).append(i)
+    return [idx for idx in groups.values() if len({plant_of(studies[i]) for i in idx}) >= 2]
+
+
+def sizing_section(studies: list[Study], idx: list[int], number: int, b: Builder) -> None:
+    """The sizing answers of one group of sweeps side by side, one column per plant."""
+    labels = _labels(studies, idx)
+    order = sorted(range(len(idx)), key=lambda k: (plant_of(studies[idx[k]]) != "paper", k))
+    idx, labels = [idx[k] for k in order], [labels[k] for k in order]
+    key = str(studies[idx[0]].manifest.get("key", ""))
+    unit = _key_unit(key)
+    u = f" {unit}" if unit else ""
+    b.heading(2, f"{number}. Sizing compared: {key}", f"plants{number}")
+    b.add(P("These sweeps share every scenario key but the plant (and the uncertain parameters that name it), "
+            f"the swept key, the runs and the seed: ", Code(key), " sized on each plant. Outputs: "
+            + "; ".join(f"{lab}: section {i + 1} ({studies[i].path.name})" for lab, i in zip(labels, idx)) + "."))
+    tables = {lab: studies[i].tables["sizing.csv"] for lab, i in zip(labels, idx)}
+    rows = []
+    for ctrl in dict.fromkeys(c for t in tables.values() for c in t["controller"].astype(str)):
+        row = [cell(str(ctrl))]
+        for lab in labels:
+            sel = tables[lab][tables[lab]["controller"].astype(str) == ctrl]
+            if sel.empty:
+                row.append(cell(DASH, "na"))
+                continue
+            r = sel.iloc[0]
+            if not as_bool(r.get("found")):
+                row.append(cell("none on the grid", "bad"))
+                continue
+            shown = as_bool(r.get("demonstrated_95"))
+            row.append(cell(f"{fnum(r.get('value'))}{u}: P(fall) {fpct(r.get('fall_rate'))} "
+                            f"[{fpct(r.get('fall_rate_low'))}, {fpct(r.get('fall_rate_high'))}] of "
+                            f"{fnum(r.get('runs'))} runs{'' if shown else ', not demonstrated'}",
+                            "ok" if shown else "warn"))
+        rows.append(row)
+    level = fpct(tables[labels[0]]["max_fall_probability"].iloc[0])
+    b.add(Table(["controller"] + labels, rows,
+                f"The smallest swept value keeping P(fall) ≤ {level} on each plant (sizing.csv of each output), "
+                f"with the fall rate there and its 95 % Wilson interval; demonstrated when the interval stays "
+                f"within the level."))
