@@ -2,9 +2,12 @@
 # study of studies/momentum_wheel.yaml (see its header for the wheel and the sizing
 # commands) with the whipple plant of studies/model_form.yaml as the truth. The controllers
 # keep their one-body estimates. Sizing, as for the one-body study:
-#   escooter sweep param studies/model_form_momentum_wheel.yaml --runs 400 --max-fall-probability 0.01 \
-#     --key controllers.LEAN.actuator.torque_max --values 2:20:10
+#   escooter sweep param studies/model_form_momentum_wheel.yaml --runs 200 --max-fall-probability 0.01 \
+#     --controller LEAN --key controllers.LEAN.actuator.torque_max --values 2:20:10
 #   (and controllers.LEAN.actuator.speed_max_rpm --values log:300:6000:9; the same for UPRIGHT).
+# Measured (README, "Sizing the momentum wheel on the multibody e-scooter"): leaning needs
+# 10 N m, as on the one-body plant, and a 2,837 rpm speed limit against the one-body 1,800
+# rpm (both demonstrated with 400 runs): the wheel peaks at 2,090 rpm (q95) against 1,360.
 # The wheel is the one-body study's (0.04 kg m^2, 20 N m, 6,000 rpm), its axle on the rear
 # frame's roll axis and its mass within the rear frame's; at its speed limit the motor
 # torque follows the whipple roll equation's own inertia and torques (docs/model.md, the
