@@ -47,6 +47,9 @@ PARAMS = Layout("PARAMS", plants.parameter_names() + (
     # lateral force [N] at gust_height [m] from gust_start over gust_duration [s]
     "camber", "impulse", "impulse_time", "impulse_duration",
     "gust_force", "gust_height", "gust_start", "gust_duration",
+    # the handlebar shimmy: delta_s = A sin(omega t + phi) added to the plant's steering, A [rad],
+    # omega [rad/s], phi [rad] (docs/model.md, section 5.7)
+    "shimmy_amplitude", "shimmy_omega", "shimmy_phase",
     # a momentum wheel's motor curve: 1 with one; its knots (speed [rad/s] from 0, increasing; torque [N m]),
     # the last one repeated beyond the curve's end, and the factor on its torques
     "motor", "motor_scale",
@@ -137,6 +140,8 @@ def run_constants(params: np.ndarray, h: float) -> np.ndarray:
         "pulse_peak": model.half_sine_peak(col("impulse"), col("impulse_duration")),
         "gust_start": col("gust_start"), "gust_duration": col("gust_duration"),
         "gust_moment": col("gust_force") * col("gust_height"),
+        "shimmy_amplitude": col("shimmy_amplitude"), "shimmy_omega": col("shimmy_omega"),
+        "shimmy_phase": col("shimmy_phase"),
     }
     rows.update(motor_constants(p))
     return CONSTANTS.stack(rows)
@@ -182,6 +187,12 @@ def has_disturbances(params: np.ndarray) -> np.ndarray:
     return (col("camber") != 0) | (col("impulse") != 0) | ((col("gust_force") != 0) & (col("gust_height") != 0))
 
 
+def has_shimmy(params: np.ndarray) -> np.ndarray:
+    """(n,) bool: the run's handlebar shimmies (the kernel's SHIMMY feature)."""
+    _, col = _columns(params)
+    return col("shimmy_amplitude") != 0
+
+
 def disturbance_sup(params: np.ndarray) -> np.ndarray:
     """sup_t |d_route(t)| [N m], the route's roll torque's supremum over the run (closed form).
 
@@ -222,6 +233,7 @@ def features(params: np.ndarray, noisy: bool) -> dict[str, bool]:
         "WHEEL": bool(np.any(act == ACT_WHEEL)),
         "LEAN": bool(np.any(col("lean") > 0)),
         "DISTURB": bool(np.any(has_disturbances(p))),
+        "SHIMMY": bool(np.any(has_shimmy(p))),
     }
 
 
@@ -230,7 +242,7 @@ def features(params: np.ndarray, noisy: bool) -> dict[str, bool]:
 #: first time) for a little unused arithmetic; the paper's case uses none of them, and a
 #: feature compiled in but unused never changes a run's numbers (see escooter_cli.kernel).
 FEATURE_GROUPS = (("SAMPLED",), ("DELAY",), ("OFFSETS", "NOISY"), ("ACTUATOR", "LAG", "WHEEL", "LEAN"),
-                  ("DISTURB",))
+                  ("DISTURB",), ("SHIMMY",))
 
 
 def kernel_flags(used: dict[str, bool]) -> dict[str, bool]:

@@ -66,6 +66,9 @@ CONSTANTS = Layout("CONSTANTS", (
     # force times its height (start [s], duration [s], peak moment F h [N m])
     "camber_sin", "camber_cos", "pulse_start", "pulse_duration", "pulse_peak",
     "gust_start", "gust_duration", "gust_moment",
+    # the handlebar shimmy (SHIMMY): delta_s = A sin(omega t + phi) added to the plant's steering
+    # (amplitude [rad], angular frequency [rad/s], phase [rad])
+    "shimmy_amplitude", "shimmy_omega", "shimmy_phase",
     # a momentum wheel's motor curve (motor > 0): the torque it can drive with at |wheel speed| w is
     # motor_torque_0 + sum_k clip((w - motor_speed_k) motor_inv_width_k, 0, 1) motor_torque_step_k
     "motor", "motor_torque_0",
@@ -271,6 +274,7 @@ MODEL_FUNCTIONS = (
     model.upright_stiffness, model.measurement_bias_terms, model.bias_margin, model.effective_disturbance,
     model.apriori_terms, model.lean_equilibrium_estimate, model.lean_equilibrium_step, model.reference_acceleration,
     model.wheel_torque_at_speed_limit, model.damping_discriminant, model.karnopp_coefficient,
+    model.shimmy_angle, model.steering_with_shimmy,
 )
 _compiled_plain = set()
 
@@ -396,6 +400,7 @@ LAG = False                       # some run's actuator is a first-order lag
 WHEEL = False                     # some run's actuator is a momentum wheel
 LEAN = False                      # some run leans into turns (the lean reference)
 DISTURB = False                   # some run meets a disturbance of the route (camber, curb, gust)
+SHIMMY = False                    # some run's handlebar shimmies (a sinusoid added to the plant's steering)
 # of the plant module (its declarations, see escooter_cli.plants):
 STEER_ACCELERATION = False        # the inputs carry the steering series' second derivative w
 STEER_TORQUE = False              # the plant returns the steer servo's torque
@@ -574,6 +579,30 @@ def actuate(tau_cmd, ta, ww, sn, cs, c, K, P, i, d_ext):
     return tau, ta_dot, motor, limited, at_speed
 
 
+def plant_inputs(u, t, K, i):
+    """The inputs u = (v, v_dot, x, y[, w]) at time t [s] as run i's plant steers them.
+
+    Without SHIMMY: u itself. With it the handlebar turns by delta_s = A sin(omega t + phi)
+    beyond the planner's delta (tan(delta) = alpha x, its rates alpha y, alpha w): the plant
+    gets x, y, w of tan(delta + delta_s) (:func:`escooter_cli.model.steering_with_shimmy`),
+    the controllers keep the planner's command (they do not measure the disturbance). A run
+    without shimmy (A = 0) gets u exactly (a select, no arithmetic on it).
+    """
+    if not SHIMMY:
+        return u
+    alpha = K[C.alpha, i]
+    amp = K[C.shimmy_amplitude, i]
+    ds, ds_rate, ds_acc = model.shimmy_angle(amp, K[C.shimmy_omega, i], K[C.shimmy_phase, i], t)
+    w = u[4] if STEER_ACCELERATION else 0.0
+    tan, tan_rate, tan_acc = model.steering_with_shimmy(alpha * u[2], alpha * u[3], alpha * w, ds, ds_rate, ds_acc)
+    on = amp != 0.0
+    x = select(on, tan / alpha, u[2])
+    y = select(on, tan_rate / alpha, u[3])
+    if STEER_ACCELERATION:
+        return u[0], u[1], x, y, select(on, tan_acc / alpha, u[4])
+    return u[0], u[1], x, y
+
+
 def disturbance_torque(t, cs_p, K, i):
     """The route's roll torque [N m] on run i at time t [s] (DISTURB), cs_p the cosine of the
     roll from the vertical (theta - beta on a cross-slope beta).
@@ -734,7 +763,7 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
         a1, tad1, wd1, tfdd1, zd1 = rates1
         tau1, c_true, c_hat, lim1, wl1, steer1 = out1
         # ---- coefficients at the half step and the end; the lean targets there
-        cb = PLANT.coefficients(P, i, u1)
+        cb = PLANT.coefficients(P, i, plant_inputs(u1, t + hh2, K, i))
         eb = ea
         td2 = td1
         if not SAMPLED:
@@ -755,7 +784,7 @@ def step_runs(clock, u1, u2, K, P, X, PC, Z, acc, ring):
               fma(hh2, tfdd2, tfd), axpy(hh2, zd2, z))
         rates3, out3 = derivatives(i, K, P, X, cb, eb, x3, s3, k3, held, td2, t + hh2)
         a3, tad3, wd3, tfdd3, zd3 = rates3
-        cc = PLANT.coefficients(P, i, u2)
+        cc = PLANT.coefficients(P, i, plant_inputs(u2, t + h, K, i))
         rc = controller_coefficients(u2, K, i, X)
         ec = scaled(rc, K, i)
         td4 = td1
@@ -952,11 +981,11 @@ def record(step, h, rec, K, P, X, PC, Z, acc):
         rec[3][s] = n + 1
 
 
-def apriori_step(step, grid, K, P, X, acc):
-    """The a priori suprema alone at one step (once every run has fallen)."""
+def apriori_step(step, h, grid, K, P, X, acc):
+    """The a priori suprema alone at one step (of h [s]; once every run has fallen)."""
     u = inputs_at(grid, 2 * step)
     for i in runs(X):
-        c = PLANT.coefficients(P, i, u)
+        c = PLANT.coefficients(P, i, plant_inputs(u, step * h, K, i))
         e = scaled(controller_coefficients(u, K, i, X), K, i)
         apriori_update(i, c, e, K, P, acc)
 
@@ -985,7 +1014,7 @@ def start(grid, K, P, X, PC, Z, acc, ring):
         X.steer_rate_offset[i] = K[C.steering_rate_bias, i]
         X.roll_cos[i] = math.cos(K[C.roll_bias, i])
         X.roll_sin[i] = math.sin(K[C.roll_bias, i])
-        set_values_at(PC, i, PLANT.coefficients(P, i, u))
+        set_values_at(PC, i, PLANT.coefficients(P, i, plant_inputs(u, 0.0, K, i)))
         set_values_at(Z, i, PLANT.initial_states(P, i))
         r1, r2 = controller_coefficients(u, K, i, X)
         e = scaled((r1, r2), K, i)
@@ -1031,7 +1060,7 @@ def advance(first, stop, run, grid, K, P, X, PC, Z, acc, noise, ring, rec):
         if NOISY and update and noise.shape[1] > 0:
             draw_offsets(step, noise[:, sample - first_update], grid, K, X)
         if down:
-            apriori_step(step, grid, K, P, X, acc)
+            apriori_step(step, h, grid, K, P, X, acc)
             continue
         if SAMPLED and update:
             hold(step, grid, K, X, ring)
@@ -1076,7 +1105,7 @@ def fill_noise(generators, rows, block, count):
 
 #: Functions of this module compiled per specialisation (they read its compile-time constants).
 TEMPLATES = ("controller_coefficients", "scaled", "command", "lean_equilibrium", "lean_target", "motor_segment", "motor_drive", "actuate", "derivatives", "step_point", "is_bad",
-             "disturbance_torque",
+             "disturbance_torque", "plant_inputs",
              "apriori_update", "raise_max", "raise_peak", "step_runs", "inputs_at", "draw_offsets",
              "hold", "record", "apriori_step", "all_down", "start", "advance", "closed_loop")
 #: Their loops over runs are compiled as functions of their own, as is the rest (which LLVM inlines).
@@ -1084,7 +1113,7 @@ LOOPS = ("step_runs", "draw_offsets", "hold", "record", "apriori_step", "all_dow
 #: The functions the engine calls; compiled once per specialisation and cached on disk.
 ENTRY_POINTS = ("start", "advance", "closed_loop")
 
-FLAGS = ("SAMPLED", "DELAY", "NOISY", "OFFSETS", "ACTUATOR", "LAG", "WHEEL", "LEAN", "DISTURB")
+FLAGS = ("SAMPLED", "DELAY", "NOISY", "OFFSETS", "ACTUATOR", "LAG", "WHEEL", "LEAN", "DISTURB", "SHIMMY")
 
 
 def _read_source(module) -> bytes:

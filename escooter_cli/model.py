@@ -163,6 +163,40 @@ def half_sine_peak(impulse, duration):
         return np.where(j == 0, 0.0, 0.5 * np.pi * j / dur)
 
 
+def shimmy_angle(amplitude, omega, phase, t):
+    """The handlebar shimmy delta_s = A sin(omega t + phi) [rad] and its first two time
+    derivatives [rad/s], [rad/s^2] (closed form, no differencing).
+
+    Parameters
+    ----------
+    amplitude A [rad], omega [rad/s], phase phi [rad], t [s]
+    """
+    s, c = sin_cos(fma(omega, t, phase))
+    return amplitude * s, amplitude * omega * c, -(amplitude * omega * omega * s)
+
+
+def steering_with_shimmy(tan0, tan0_rate, tan0_acc, shimmy, shimmy_rate, shimmy_acc):
+    """tan(delta + delta_s) and its first two time derivatives from those of the planner's
+    tan(delta) and the shimmy delta_s (:func:`shimmy_angle`), |delta_s| <= pi/4.
+
+    With T0 = tan(delta), delta' = T0' / (1 + T0^2) and
+    delta'' = (T0'' - 2 T0 T0' delta') / (1 + T0^2); the sum's tangent is
+    T = (T0 + tan delta_s) / (1 - T0 tan delta_s), and with w = delta' + delta_s',
+    T' = (1 + T^2) w and T'' = (1 + T^2) (delta'' + delta_s'') + 2 T T' w.
+    """
+    sn, cs = sin_cos(shimmy)
+    ts = sn / cs
+    q = 1.0 / (1.0 + tan0 * tan0)
+    d_rate = tan0_rate * q
+    d_acc = (tan0_acc - 2.0 * tan0 * tan0_rate * d_rate) * q
+    tan = (tan0 + ts) / (1.0 - tan0 * ts)
+    sec2 = 1.0 + tan * tan
+    w = d_rate + shimmy_rate
+    tan_rate = sec2 * w
+    tan_acc = fma(sec2, d_acc + shimmy_acc, 2.0 * tan * tan_rate * w)
+    return tan, tan_rate, tan_acc
+
+
 def effective_disturbance(c_tilde_sq, g_tilde, beta):
     """U~ = sqrt(C~^2 + G~^2) + beta [N m], the disturbance of the paper's and the L1 bounds.
 

@@ -171,6 +171,7 @@ _DISTURBANCE_COLUMNS = {
     "camber_deg": "camber", "impulse": "impulse", "impulse_time": "impulse_time",
     "impulse_duration": "impulse_duration", "gust_force": "gust_force", "gust_height": "gust_height",
     "gust_start": "gust_start", "gust_duration": "gust_duration",
+    "shimmy_amplitude_deg": "shimmy_amplitude", "shimmy_frequency_hz": "shimmy_omega", "shimmy_phase_deg": "shimmy_phase",
 }
 
 #: Parameter columns of the per-controller scalar keys and sections: relative key ->

@@ -403,6 +403,16 @@ class Disturbances(StrictModel):
     gust_start: float = F(1.0, "s", "start of the gust", ge=0)
     gust_duration: float = F(1.0, "s", "length of the gust: F(t) = F (1 - cos(2 pi (t - start) / duration)) / 2",
                              gt=0)
+    shimmy_amplitude_deg: float = F(
+        0.0, "deg", "handlebar shimmy: the amplitude A of delta_s = A sin(2 pi f t + phi), added to the plant's "
+        "steering angle (the controllers see the planner's command only)", ge=0, le=20)
+    shimmy_frequency_hz: float = F(6.0, "Hz", "the shimmy's frequency f (at least 20 time steps per period)", gt=0)
+    shimmy_phase_deg: float = F(0.0, "deg", "the shimmy's phase phi at t = 0, of the nominal run and of every "
+                                            "Monte Carlo run unless shimmy_random_phase")
+    shimmy_random_phase: bool = Field(
+        True, description="a Monte Carlo study draws every run's shimmy phase uniformly on [0, 360) deg as a sampled "
+        "key of its design (runs.csv: disturbances.shimmy_phase_deg), unless the uncertainty section samples "
+        "disturbances.shimmy_phase_deg itself")
 
     def active(self) -> list[str]:
         """The disturbances this section turns on (keys, in scenario order)."""
@@ -413,6 +423,8 @@ class Disturbances(StrictModel):
             out.append("impulse")
         if self.gust_force != 0 and self.gust_height != 0:
             out.append("gust_force")
+        if self.shimmy_amplitude_deg != 0:
+            out.append("shimmy_amplitude_deg")
         return out
 
 
@@ -720,7 +732,7 @@ class Scenario(StrictModel):
                     "its yaw-pitch inertia term) or whipple (multibody); `model` stays the controllers' model")
     initial: Initial = Field(default_factory=Initial, description="initial state")
     disturbances: Disturbances | None = Field(
-        None, description="disturbances of the route: road camber, a curb's impulse, a crosswind gust (omitted: none)")
+        None, description="disturbances of the route: road camber, a curb's impulse, a crosswind gust, handlebar shimmy (omitted: none)")
     inputs: Inputs = Field(description="the planner's commands")
     analysis: Analysis = Field(default_factory=Analysis, description="analysis settings")
     plausibility: Plausibility = Field(default_factory=Plausibility, description="warning limits")
@@ -813,14 +825,19 @@ class Scenario(StrictModel):
         if dist.impulse != 0 and not auto and dist.impulse_duration < 4 * self.time_step * (1 - 1e-9):
             problems.append(f"disturbances.impulse_duration {dist.impulse_duration} s must span at least 4 time steps "
                             f"of {self.time_step} s (RK4 must resolve the pulse)")
+        if dist.shimmy_amplitude_deg != 0 and not auto and dist.shimmy_frequency_hz * 20 * self.time_step > 1 + 1e-9:
+            problems.append(f"disturbances.shimmy_frequency_hz {dist.shimmy_frequency_hz} Hz needs at least 20 time "
+                            f"steps per period, at most {1 / (20 * self.time_step):.6g} Hz at the time step of "
+                            f"{self.time_step} s (RK4 and the step-point suprema of C must resolve the shimmy)")
         if self.plant.type == "whipple":
             sampled = [k for k in (self.uncertainty.parameters if self.uncertainty else {})
                        if k.startswith(("disturbances.camber", "disturbances.gust"))]
-            unsupported = [f"disturbances.{k}" for k in dist.active() if k != "impulse"] + sampled
+            unsupported = [f"disturbances.{k}" for k in dist.active() if k not in ("impulse", "shimmy_amplitude_deg")]
+            unsupported += sampled
             if unsupported:
                 problems.append(f"{', '.join(unsupported)}: not supported on the whipple plant (its equations take "
                                 f"the actuator's roll torque only, not a lateral force or a tilted gravity); use the "
-                                f"paper or karnopp plant, or only disturbances.impulse")
+                                f"paper or karnopp plant, or only disturbances.impulse and the shimmy")
             problems += [f"controllers.{c.name}.actuator: momentum_wheel is not supported on the whipple plant (the "
                          f"wheel's model reacts on the one-body roll equation); use ideal, saturated or lag"
                          for c in self.controllers if c.actuator.type == "momentum_wheel"]
@@ -899,7 +916,7 @@ def key_field(key: str):
     parts = key.split(".")
     if len(parts) == 2 and parts[0] in _SCALAR_SECTIONS:
         model = _SCALAR_SECTIONS[parts[0]]
-        if parts[1] in model.model_fields:
+        if parts[1] in model.model_fields and _numeric(model, parts[1]):
             return model.model_fields[parts[1]], None, key
     if parts[0] == "plant" and len(parts) >= 2:
         field = _plant_field(parts[1:])
@@ -973,7 +990,7 @@ def plant_value(plant, key: str) -> float:
 
 
 def sampleable_keys() -> list[str]:
-    keys = [f"{s}.{f}" for s, m in _SCALAR_SECTIONS.items() for f in m.model_fields]
+    keys = [f"{s}.{f}" for s, m in _SCALAR_SECTIONS.items() for f in m.model_fields if _numeric(m, f)]
     keys += [f"controllers.NAME.{f}" for f in _CONTROLLER_SCALARS]
     keys += [f"controllers.NAME.{s}.{f}" for s, m in _CONTROLLER_SECTIONS.items() for f in m.model_fields
              if _numeric(m, f)]

@@ -545,9 +545,16 @@ def timeseries_frame(sc: Scenario, grid: engine.InputGrid, row: np.ndarray, name
     tan_d = alpha * grid.x[k]
     delta = np.arctan(tan_d)
     ddot = alpha * grid.y[k] / (1.0 + tan_d * tan_d)
+    tan_rate = alpha * grid.y[k]
+    if row[P["shimmy_amplitude"]] != 0:
+        # the handlebar's angle: the planner's plus the shimmy (what the plant steers)
+        ds, ds_rate, ds_acc = model.shimmy_angle(row[P["shimmy_amplitude"]], row[P["shimmy_omega"]],
+                                                 row[P["shimmy_phase"]], t)
+        delta, ddot = delta + ds, ddot + ds_rate
+        tan_d, tan_rate, _ = model.steering_with_shimmy(tan_d, tan_rate, 0.0 * t, ds, ds_rate, ds_acc)
     wb = row[P["wheelbase"]]
     psid, psidd = model.yaw_rates(v, vd, model.kinematic_curvature(tan_d, wb),
-                                  model.kinematic_curvature(alpha * grid.y[k], wb))
+                                  model.kinematic_curvature(tan_rate, wb))
     G = float(engine.loop_constants(row[None, :])[1][0])   # the plant's G (m g h for the one-body plants)
     c_true = rec[:, engine.R["c_true"]]
     steer = {}

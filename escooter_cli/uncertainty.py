@@ -70,7 +70,20 @@ def dimensions(scenario: Scenario) -> tuple[list[Dimension], list[Dimension]]:
         unit = field_unit(field)
         dim = Dimension(key, name, rel, dist, unit)
         (fixed if isinstance(dist, FixedDist) else sampled).append(dim)
+    phase = SHIMMY_PHASE_KEY
+    dist = scenario.disturbances
+    if (dist is not None and dist.shimmy_random_phase and phase not in unc.parameters
+            and (dist.shimmy_amplitude_deg != 0 or "disturbances.shimmy_amplitude_deg" in unc.parameters)):
+        # every run's own shimmy phase, a key of the design like any sampled one (so the same
+        # for every controller of the run, on any number of workers and chunks)
+        field, name, rel = key_field(phase)
+        sampled.append(Dimension(phase, name, rel, UniformDist(distribution="uniform", low=0.0, high=360.0),
+                                 field_unit(field)))
     return sampled, fixed
+
+
+#: The key of the shimmy's phase, sampled for every run unless ``shimmy_random_phase`` is off.
+SHIMMY_PHASE_KEY = "disturbances.shimmy_phase_deg"
 
 
 def inverse_cdf(dist, u: np.ndarray) -> np.ndarray:

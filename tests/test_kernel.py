@@ -39,7 +39,7 @@ def test_layouts_are_pinned():
         "noise_steering", "noise_steering_rate", "update_steps", "actuator", "torque_max", "lag_time_constant",
         "wheel_inertia", "wheel_speed_max", "wheel_speed0", "lean", "reference_omega", "delay_steps", "plant",
         "camber", "impulse", "impulse_time", "impulse_duration", "gust_force", "gust_height", "gust_start",
-        "gust_duration",
+        "gust_duration", "shimmy_amplitude", "shimmy_omega", "shimmy_phase",
         "motor", "motor_scale", "efficiency", *(f"motor_knot_speed_{k}" for k in range(8)), *(f"motor_knot_torque_{k}" for k in range(8)))
     assert engine.SUMMARY.names == (
         "fallen", "fall_time", "nonfinite", "end_time", "theta_max", "theta_max_time", "theta_dot_max",
@@ -64,7 +64,7 @@ def test_layouts_are_pinned():
         "bias_angle", "bias_const", "settle_step", "fall_angle", "theta0", "theta_dot0", "actuator", "torque_max",
         "lag_time_constant", "wheel_inertia", "wheel_speed_max", "wheel_speed0", "delay_steps", "lean",
         "reference_omega", "camber_sin", "camber_cos", "pulse_start", "pulse_duration", "pulse_peak", "gust_start",
-        "gust_duration", "gust_moment",
+        "gust_duration", "gust_moment", "shimmy_amplitude", "shimmy_omega", "shimmy_phase",
         "motor", "motor_torque_0",
         *(f"motor_{q}_{k}" for k in range(7) for q in ("speed", "inv_width", "torque_step")))
     assert plants.one_body.CONSTANTS.names == ("total_inertia", "gravity_torque", "mass", "com_height",
