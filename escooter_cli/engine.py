@@ -193,6 +193,17 @@ def has_shimmy(params: np.ndarray) -> np.ndarray:
     return col("shimmy_amplitude") != 0
 
 
+def shimmy_cover(params: np.ndarray, h: float) -> np.ndarray | None:
+    """(n,) factors 1 / cos(omega h / 2) >= 1 of the shimmying runs' step-point suprema (1 for
+    the others), or None for a batch without shimmy: a sinusoid of angular frequency omega
+    [rad/s] sampled every h [s] reaches at least cos(omega h / 2) of its peak at a sample."""
+    _, col = _columns(params)
+    on = has_shimmy(params)
+    if not on.any():
+        return None
+    return np.where(on, 1.0 / np.cos(0.5 * col("shimmy_omega") * h), 1.0)
+
+
 def disturbance_sup(params: np.ndarray) -> np.ndarray:
     """sup_t |d_route(t)| [N m], the route's roll torque's supremum over the run (closed form).
 
@@ -490,9 +501,17 @@ def _finish(grid: InputGrid, rows: np.ndarray, K: np.ndarray, X, sm: np.ndarray)
     g_tilde = K[k["gravity_torque"]] - g_hat
     bias_angle, bias_const = K[k["bias_angle"]], K[k["bias_const"]]
     beta = model.bias_margin(sm[row["c_hat_sq_sup"]], g_hat, bias_angle, bias_const)
-    sm[row["u_sup"]] = model.effective_disturbance(sm[row["c_tilde_sq_sup"]], g_tilde, beta)
-    sm[row["w_sup"]] = np.sqrt(sm[row["c_tilde_sq_sup"]]) + beta
+    # C~ is sampled at the step points, where a shimmy's sinusoid can hide up to a factor
+    # cos(omega h / 2) of its peak: a shimmying run's suprema are divided by it (docs/model.md,
+    # section 5.7); every other run's are taken as they are
+    cover = shimmy_cover(rows, grid.h)
+    c_sq = sm[row["c_tilde_sq_sup"]] if cover is None else sm[row["c_tilde_sq_sup"]] * cover**2
+    sm[row["u_sup"]] = model.effective_disturbance(c_sq, g_tilde, beta)
+    sm[row["w_sup"]] = np.sqrt(c_sq) + beta
     cmax, ehat = sm[row["c_tilde_prior_sup"]], sm[row["c_hat_prior_sup"]]
+    if cover is not None:
+        cmax = cmax * cover
+        sm[row["e_dist_sup"]] = sm[row["e_dist_sup"]] * cover
     beta = model.bias_margin(ehat**2, g_hat, bias_angle, bias_const)
     sm[row["u_prior"]] = model.effective_disturbance(cmax**2, g_tilde, beta)
     sm[row["w_prior"]] = cmax + beta

@@ -100,7 +100,11 @@ def inputs_figure(result):
                 ax.text(0.5, 0.5, "no samples: every run ended at t = 0", transform=ax.transAxes, ha="center",
                         va="center", fontsize=9, color="0.3")
         ax_v.set_ylabel("speed v [m/s]")
-        ax_v.set_title("(b) speed and steering angle commanded by the planner")
+        dist = result.scenario.disturbances
+        if dist is not None and dist.shimmy_amplitude_deg != 0:
+            ax_v.set_title("(b) speed, and the planner's steering angle plus the shimmy")
+        else:
+            ax_v.set_title("(b) speed and steering angle commanded by the planner")
         seen = {}
         for n in with_samples:
             d = ts[ts["controller"] == n]

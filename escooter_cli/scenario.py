@@ -380,6 +380,11 @@ class Initial(StrictModel):
     roll_rate_deg_s: float = F(0.0, "deg/s", "initial roll rate")
 
 
+#: Time steps a shimmy's period must span at least: the bounds take C's supremum at the step
+#: points, which can miss a sinusoid's peak by at most 1 - cos(pi / 40) = 0.31 % of it.
+SHIMMY_STEPS = 40
+
+
 class Disturbances(StrictModel):
     """Disturbances of the route (docs/model.md, section 5.7); each is off at its default.
 
@@ -406,7 +411,7 @@ class Disturbances(StrictModel):
     shimmy_amplitude_deg: float = F(
         0.0, "deg", "handlebar shimmy: the amplitude A of delta_s = A sin(2 pi f t + phi), added to the plant's "
         "steering angle (the controllers see the planner's command only)", ge=0, le=20)
-    shimmy_frequency_hz: float = F(6.0, "Hz", "the shimmy's frequency f (at least 20 time steps per period)", gt=0)
+    shimmy_frequency_hz: float = F(6.0, "Hz", "the shimmy's frequency f (at least 40 time steps per period)", gt=0)
     shimmy_phase_deg: float = F(0.0, "deg", "the shimmy's phase phi at t = 0, of the nominal run and of every "
                                             "Monte Carlo run unless shimmy_random_phase")
     shimmy_random_phase: bool = Field(
@@ -825,10 +830,11 @@ class Scenario(StrictModel):
         if dist.impulse != 0 and not auto and dist.impulse_duration < 4 * self.time_step * (1 - 1e-9):
             problems.append(f"disturbances.impulse_duration {dist.impulse_duration} s must span at least 4 time steps "
                             f"of {self.time_step} s (RK4 must resolve the pulse)")
-        if dist.shimmy_amplitude_deg != 0 and not auto and dist.shimmy_frequency_hz * 20 * self.time_step > 1 + 1e-9:
-            problems.append(f"disturbances.shimmy_frequency_hz {dist.shimmy_frequency_hz} Hz needs at least 20 time "
-                            f"steps per period, at most {1 / (20 * self.time_step):.6g} Hz at the time step of "
-                            f"{self.time_step} s (RK4 and the step-point suprema of C must resolve the shimmy)")
+        if dist.shimmy_amplitude_deg != 0 and not auto and dist.shimmy_frequency_hz * SHIMMY_STEPS * self.time_step > 1 + 1e-9:
+            problems.append(f"disturbances.shimmy_frequency_hz {dist.shimmy_frequency_hz} Hz needs at least "
+                            f"{SHIMMY_STEPS} time steps per period, at most {1 / (SHIMMY_STEPS * self.time_step):.6g} Hz "
+                            f"at the time step of {self.time_step} s (RK4 and the step-point suprema of C must "
+                            f"resolve the shimmy)")
         if self.plant.type == "whipple":
             sampled = [k for k in (self.uncertainty.parameters if self.uncertainty else {})
                        if k.startswith(("disturbances.camber", "disturbances.gust"))]

@@ -129,25 +129,38 @@ def test_the_controller_does_not_see_the_shimmy():
                                atol=1e-12)
 
 
-def test_supremum_of_C_is_that_of_the_closed_form():
+@pytest.mark.parametrize("f, midway", [(5.0, False), (25.0, True)])
+def test_supremum_of_C_covers_the_closed_form(f, midway):
     """PD on a straight road: the bounds' U is sqrt(sup C^2 + G^2) (docs/model.md, section 5)
-    with sup |C| taken along the run; against the closed form's maximum over a fine grid of
-    phases (the shimmy's C is periodic; its sin(theta) term is below 1e-4 of it), within the
-    step-point sampling, at most (pi / N)^2 / 2 of it at N steps per period."""
-    A, f, v = 1.0, 5.0, 3.0
-    sc = scenario_from_dict(straight({"shimmy_amplitude_deg": A, "shimmy_frequency_hz": f}, speed=v, duration=1.0))
+    with sup |C| taken at the step points and divided by cos(omega h / 2); against the
+    closed form's maximum over a fine grid of phases (the shimmy's C is periodic; its
+    sin(theta) term is below 1e-3 of it). At 25 Hz the step points (40 per period, the
+    same phases every period) straddle the peak: the samples miss 1 - cos(pi / 40) of it,
+    which the division restores."""
+    A, v, h = 1.0, 3.0, 0.001
+    w = 2 * np.pi * f
+    psi = np.linspace(0, 2 * np.pi, 2_000_001)
+
+    def c_of(phase):
+        ds, rate = A * DEG * np.sin(phase), A * DEG * w * np.cos(phase)
+        return MASS * HEIGHT * v * (DIST * (1 + np.tan(ds) ** 2) * rate + v * np.tan(ds)) / WB
+
+    c = np.abs(c_of(psi))
+    ref = c.max()
+    phi = (psi[np.argmax(c)] - np.pi / 40) / DEG if midway else 0.0
+    sc = scenario_from_dict(straight({"shimmy_amplitude_deg": A, "shimmy_frequency_hz": f, "shimmy_phase_deg": phi},
+                                     speed=v, duration=1.0))
     res = simulate(sc)
-    u_post = res.bounds.disturbance_sup_Nm.iloc[0]
     G = MASS * 9.81 * HEIGHT
-    c_sup = np.sqrt(u_post**2 - G**2)
-    phase = np.linspace(0, 2 * np.pi, 2_000_001)
-    ds, rate = A * DEG * np.sin(phase), A * DEG * 2 * np.pi * f * np.cos(phase)
-    c = MASS * HEIGHT * v * (DIST * (1 + np.tan(ds) ** 2) * rate + v * np.tan(ds)) / WB
-    ref = np.abs(c).max()
-    n = 1.0 / (f * sc.time_step)
-    assert ref * (1 - 0.5 * (np.pi / n) ** 2) <= c_sup <= ref * (1 + 1e-4)
+    c_sup = np.sqrt(res.bounds.disturbance_sup_Nm.iloc[0] ** 2 - G**2)
+    cover = 1 / np.cos(0.5 * w * h)
+    assert ref * (1 - 1e-3) <= c_sup <= ref * cover * (1 + 1e-3)
+    sampled = np.abs(res.timeseries.C_Nm.to_numpy()).max()
+    assert c_sup == pytest.approx(sampled * cover, rel=1e-12)
+    if midway:
+        assert sampled < ref * (1 - 2e-3)
     # and the small-angle form m h v A sqrt((r omega)^2 + v^2) / w_b
-    assert ref == pytest.approx(MASS * HEIGHT * v * A * DEG * np.hypot(DIST * 2 * np.pi * f, v) / WB, rel=1e-3)
+    assert ref == pytest.approx(MASS * HEIGHT * v * A * DEG * np.hypot(DIST * w, v) / WB, rel=1e-3)
 
 
 def test_no_shimmy_changes_nothing_in_a_shimmy_batch():
@@ -247,8 +260,8 @@ def test_random_phase_per_run_is_a_design_key_and_independent_of_chunks():
 
 
 @pytest.mark.parametrize("shimmy, message", [
-    ({"shimmy_amplitude_deg": 1.0, "shimmy_frequency_hz": 60.0},
-     "disturbances.shimmy_frequency_hz 60.0 Hz needs at least 20 time steps per period, at most 50 Hz"),
+    ({"shimmy_amplitude_deg": 1.0, "shimmy_frequency_hz": 30.0},
+     "disturbances.shimmy_frequency_hz 30.0 Hz needs at least 40 time steps per period, at most 25 Hz"),
     ({"shimmy_amplitude_deg": 25.0}, "disturbances.shimmy_amplitude_deg"),
     ({"shimmy_amplitude_deg": 1.0, "shimmy_frequency_hz": 0.0}, "disturbances.shimmy_frequency_hz"),
 ])
@@ -265,3 +278,15 @@ def test_whipple_takes_the_shimmy_but_not_camber():
         scenario_from_dict(d)
     msg = str(err.value)
     assert "disturbances.camber_deg" in msg and "shimmy_amplitude" not in msg.split(":")[0]
+
+
+def test_a_sampled_shimmy_too_fast_for_the_step_is_refused():
+    from escooter_cli.montecarlo import run_montecarlo
+
+    unc = {"runs": 8, "seed": 1, "reservoir": 0, "parameters": {
+        "disturbances.shimmy_frequency_hz": {"distribution": "uniform", "low": 10.0, "high": 40.0}}}
+    sc = scenario_from_dict(straight({"shimmy_amplitude_deg": 1.0}, duration=0.2, uncertainty=unc))
+    with pytest.raises(ScenarioError) as err:
+        run_montecarlo(sc)
+    msg = str(err.value)
+    assert "disturbances.shimmy_frequency_hz" in msg and "needs at least 40 time steps per period, at most 25 Hz" in msg
