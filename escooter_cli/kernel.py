@@ -8,7 +8,8 @@ the latency of one run's chain of operations is hidden behind the others.
 One source covers every feature: continuous or sampled-data control (zero-order hold),
 a per-run sensing delay (a ring buffer of past states, so runs with different delays
 share a batch), per-run sensor noise, torque limits, an actuator lag, a momentum wheel,
-the lean-into-turns reference, and any plant of :mod:`escooter_cli.plants`. Each feature
+the lean-into-turns reference, the route's disturbances, a handlebar shimmy, and any plant
+of :mod:`escooter_cli.plants`. Each feature
 is a compile-time constant below (``SAMPLED``, ``DELAY``, ...); the engine compiles the
 functions of this module once per combination a batch needs
 (:func:`specialise`), so the paper's case (continuous control, ideal actuator, upright)

@@ -86,6 +86,14 @@ def dimensions(scenario: Scenario) -> tuple[list[Dimension], list[Dimension]]:
 SHIMMY_PHASE_KEY = "disturbances.shimmy_phase_deg"
 
 
+def shimmy_notes(scenario: Scenario, dims: list[Dimension]) -> list[str]:
+    """The design's note on a shimmy phase it samples without the uncertainty section asking."""
+    if any(d.key == SHIMMY_PHASE_KEY for d in dims) and SHIMMY_PHASE_KEY not in scenario.uncertainty.parameters:
+        return [f"{SHIMMY_PHASE_KEY}: every run draws its own shimmy phase, uniform on [0, 360) deg, as a key of the "
+                f"design (disturbances.shimmy_random_phase)"]
+    return []
+
+
 def inverse_cdf(dist, u: np.ndarray) -> np.ndarray:
     """Map points of (0, 1) to the distribution (inverse transform sampling)."""
     u = np.clip(u, 1e-15, 1.0 - 1e-15)
@@ -171,7 +179,7 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
     dims, fixed = dimensions(scenario)
     d = len(dims)
     root = np.random.SeedSequence(seed, spawn_key=(DESIGN_KEY,))
-    notes: list[str] = []
+    notes: list[str] = shimmy_notes(scenario, dims)
     R = min(unc.replicates, runs) if unc.plan != "random" else 1
     sizes = replicate_sizes(runs, R)
     blocks = []
@@ -253,8 +261,8 @@ def saltelli_design(scenario: Scenario, seed: int | None = None) -> Design:
     for j, dim in enumerate(dims):
         values[:, j] = inverse_cdf(dim.dist, u[:, j])
     runs = u.shape[0]
-    return Design(runs, seed, "saltelli", dims, fixed, u, values, np.zeros(runs, dtype=np.int64), 1, [],
-                  noise_runs=noise_runs, saltelli=layout)
+    return Design(runs, seed, "saltelli", dims, fixed, u, values, np.zeros(runs, dtype=np.int64), 1,
+                  shimmy_notes(scenario, dims), noise_runs=noise_runs, saltelli=layout)
 
 
 def study_design(scenario: Scenario, keep_points: bool = True) -> Design:

@@ -254,9 +254,11 @@ def test_random_phase_per_run_is_a_design_key_and_independent_of_chunks():
     np.testing.assert_array_equal(by_run["PD"], by_run["FL"])
     # the phase matters: runs of equal amplitude and different phase lean differently
     assert a.theta_max_rad.nunique() == len(a)
+    assert any("every run draws its own shimmy phase" in n for n in run_montecarlo(sc, chunk_size=12).notes)
     d["disturbances"]["shimmy_random_phase"] = False
-    fixed = run_montecarlo(scenario_from_dict(d)).runs
-    assert "disturbances.shimmy_phase_deg" not in fixed.columns
+    fixed = run_montecarlo(scenario_from_dict(d))
+    assert "disturbances.shimmy_phase_deg" not in fixed.runs.columns
+    assert not any("shimmy phase" in n for n in fixed.notes)
 
 
 @pytest.mark.parametrize("shimmy, message", [
@@ -290,3 +292,31 @@ def test_a_sampled_shimmy_too_fast_for_the_step_is_refused():
         run_montecarlo(sc)
     msg = str(err.value)
     assert "disturbances.shimmy_frequency_hz" in msg and "needs at least 40 time steps per period, at most 25 Hz" in msg
+
+
+def test_lean_reference_bounds_hold_with_shimmy():
+    """Leaning into turns the bounds are on e = theta - theta_ref with e's disturbance taken
+    along the run (docs/model.md, section 6), the shimmy's share included: the L1 bounds
+    hold on sampled shimmies, and are violated when built from the shimmy-free runs'."""
+    lean = [{"name": "LEAN", "law": "pd_fl", "kp": 300.0, "kd": 80.0, "reference": "lean",
+             "reference_bandwidth_hz": 2.0, "estimates": {"mass": 11.2, "com_height": 0.27, "com_distance": 0.5}}]
+    sc = scenario_from_dict(lemniscate(lean, {"shimmy_amplitude_deg": 1.0}))
+    prep = prepare(sc)
+    rng = np.random.default_rng(8)
+    n = 16
+    values = {"disturbances.shimmy_amplitude_deg": rng.uniform(0.5, 3.0, n),
+              "disturbances.shimmy_frequency_hz": rng.uniform(2.0, 9.0, n),
+              "disturbances.shimmy_phase_deg": rng.uniform(0.0, 360.0, n)}
+    rows = build_params(sc, sc.controllers[0], True, n, values)
+    bare_rows = rows.copy()
+    bare_rows[:, engine.P["shimmy_amplitude"]] = 0.0
+    batch, bare = engine.run_batch(prep.grid, rows), engine.run_batch(prep.grid, bare_rows)
+    inp = bound_inputs(rows, batch.summary)
+    assert inp.lean.all()
+    res = bnd.evaluate(inp)
+    for q in bnd.QUANTITIES:
+        r = res[(q, "l1", "a_posteriori")]
+        assert r["available"].all() and not r["violated"].any(), q
+    ignoring = dataclasses.replace(inp, u_post=bound_inputs(bare_rows, bare.summary).u_post)
+    out = bnd.evaluate(ignoring)
+    assert sum(int(out[(q, "l1", "a_posteriori")]["violated"].sum()) for q in bnd.QUANTITIES) > 0
