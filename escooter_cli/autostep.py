@@ -135,6 +135,17 @@ def time_lattice(scenario: Scenario, planner) -> tuple[Fraction, tuple[float, ..
     return _common_step(required + marks), tuple(off)
 
 
+def _shimmy_refusal(scenario: Scenario) -> None:
+    dist = scenario.disturbances
+    unc = scenario.uncertainty
+    sampled = unc is not None and "disturbances.shimmy_amplitude_deg" in unc.parameters
+    if dist is not None and (dist.shimmy_amplitude_deg != 0 or sampled):
+        raise ScenarioError([("time_step", "auto: the bounds of a shimmying run take C's supremum at the step "
+                                           "points, which meet the shimmy's oscillation at other phases at every "
+                                           "step, so they converge too slowly for the step search; give a time_step "
+                                           "(at least 40 steps per period of the shimmy)")])
+
+
 def _noise_refusal(scenario: Scenario) -> None:
     unc = scenario.uncertainty
     sampled = set(unc.parameters) if unc is not None else set()
@@ -205,6 +216,7 @@ def choose_step(scenario: Scenario) -> StepChoice:
     from .inputs import Planner
 
     _noise_refusal(scenario)
+    _shimmy_refusal(scenario)
     tol = float(scenario.analysis.step_tolerance_rad)
     L, off = time_lattice(scenario, Planner(scenario.inputs))
     duration = Fraction(scenario.duration).limit_denominator(MAX_DENOMINATOR)

@@ -320,3 +320,13 @@ def test_lean_reference_bounds_hold_with_shimmy():
     ignoring = dataclasses.replace(inp, u_post=bound_inputs(bare_rows, bare.summary).u_post)
     out = bnd.evaluate(ignoring)
     assert sum(int(out[(q, "l1", "a_posteriori")]["violated"].sum()) for q in bnd.QUANTITIES) > 0
+
+
+def test_time_step_auto_is_refused_with_shimmy():
+    from escooter_cli.autostep import resolve
+
+    d = straight({"shimmy_amplitude_deg": 1.0}, duration=1.0)
+    d["time_step"] = "auto"
+    with pytest.raises(ScenarioError) as err:
+        resolve(scenario_from_dict(d))
+    assert "time_step: auto: the bounds of a shimmying run take C's supremum at the step points" in str(err.value)
