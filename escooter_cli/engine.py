@@ -47,6 +47,9 @@ PARAMS = Layout("PARAMS", plants.parameter_names() + (
     # lateral force [N] at gust_height [m] from gust_start over gust_duration [s]
     "camber", "impulse", "impulse_time", "impulse_duration",
     "gust_force", "gust_height", "gust_start", "gust_duration",
+    # the handlebar shimmy: delta_s = A sin(omega t + phi) added to the plant's steering, A [rad],
+    # omega [rad/s], phi [rad] (docs/model.md, section 5.7)
+    "shimmy_amplitude", "shimmy_omega", "shimmy_phase",
     # a momentum wheel's motor curve: 1 with one; its knots (speed [rad/s] from 0, increasing; torque [N m]),
     # the last one repeated beyond the curve's end, and the factor on its torques
     "motor", "motor_scale",
@@ -137,6 +140,8 @@ def run_constants(params: np.ndarray, h: float) -> np.ndarray:
         "pulse_peak": model.half_sine_peak(col("impulse"), col("impulse_duration")),
         "gust_start": col("gust_start"), "gust_duration": col("gust_duration"),
         "gust_moment": col("gust_force") * col("gust_height"),
+        "shimmy_amplitude": col("shimmy_amplitude"), "shimmy_omega": col("shimmy_omega"),
+        "shimmy_phase": col("shimmy_phase"),
     }
     rows.update(motor_constants(p))
     return CONSTANTS.stack(rows)
@@ -182,6 +187,23 @@ def has_disturbances(params: np.ndarray) -> np.ndarray:
     return (col("camber") != 0) | (col("impulse") != 0) | ((col("gust_force") != 0) & (col("gust_height") != 0))
 
 
+def has_shimmy(params: np.ndarray) -> np.ndarray:
+    """(n,) bool: the run's handlebar shimmies (the kernel's SHIMMY feature)."""
+    _, col = _columns(params)
+    return col("shimmy_amplitude") != 0
+
+
+def shimmy_cover(params: np.ndarray, h: float) -> np.ndarray | None:
+    """(n,) factors 1 / cos(omega h / 2) >= 1 of the shimmying runs' step-point suprema (1 for
+    the others), or None for a batch without shimmy: a sinusoid of angular frequency omega
+    [rad/s] sampled every h [s] reaches at least cos(omega h / 2) of its peak at a sample."""
+    _, col = _columns(params)
+    on = has_shimmy(params)
+    if not on.any():
+        return None
+    return np.where(on, 1.0 / np.cos(0.5 * col("shimmy_omega") * h), 1.0)
+
+
 def disturbance_sup(params: np.ndarray) -> np.ndarray:
     """sup_t |d_route(t)| [N m], the route's roll torque's supremum over the run (closed form).
 
@@ -222,6 +244,7 @@ def features(params: np.ndarray, noisy: bool) -> dict[str, bool]:
         "WHEEL": bool(np.any(act == ACT_WHEEL)),
         "LEAN": bool(np.any(col("lean") > 0)),
         "DISTURB": bool(np.any(has_disturbances(p))),
+        "SHIMMY": bool(np.any(has_shimmy(p))),
     }
 
 
@@ -230,7 +253,7 @@ def features(params: np.ndarray, noisy: bool) -> dict[str, bool]:
 #: first time) for a little unused arithmetic; the paper's case uses none of them, and a
 #: feature compiled in but unused never changes a run's numbers (see escooter_cli.kernel).
 FEATURE_GROUPS = (("SAMPLED",), ("DELAY",), ("OFFSETS", "NOISY"), ("ACTUATOR", "LAG", "WHEEL", "LEAN"),
-                  ("DISTURB",))
+                  ("DISTURB",), ("SHIMMY",))
 
 
 def kernel_flags(used: dict[str, bool]) -> dict[str, bool]:
@@ -496,9 +519,17 @@ def _finish(grid: InputGrid, rows: np.ndarray, K: np.ndarray, X, sm: np.ndarray)
     g_tilde = K[k["gravity_torque"]] - g_hat
     bias_angle, bias_const = K[k["bias_angle"]], K[k["bias_const"]]
     beta = model.bias_margin(sm[row["c_hat_sq_sup"]], g_hat, bias_angle, bias_const)
-    sm[row["u_sup"]] = model.effective_disturbance(sm[row["c_tilde_sq_sup"]], g_tilde, beta)
-    sm[row["w_sup"]] = np.sqrt(sm[row["c_tilde_sq_sup"]]) + beta
+    # C~ is sampled at the step points, where a shimmy's sinusoid can hide up to a factor
+    # cos(omega h / 2) of its peak: a shimmying run's suprema are divided by it (docs/model.md,
+    # section 5.7); every other run's are taken as they are
+    cover = shimmy_cover(rows, grid.h)
+    c_sq = sm[row["c_tilde_sq_sup"]] if cover is None else sm[row["c_tilde_sq_sup"]] * cover**2
+    sm[row["u_sup"]] = model.effective_disturbance(c_sq, g_tilde, beta)
+    sm[row["w_sup"]] = np.sqrt(c_sq) + beta
     cmax, ehat = sm[row["c_tilde_prior_sup"]], sm[row["c_hat_prior_sup"]]
+    if cover is not None:
+        cmax = cmax * cover
+        sm[row["e_dist_sup"]] = sm[row["e_dist_sup"]] * cover
     beta = model.bias_margin(ehat**2, g_hat, bias_angle, bias_const)
     sm[row["u_prior"]] = model.effective_disturbance(cmax**2, g_tilde, beta)
     sm[row["w_prior"]] = cmax + beta
