@@ -128,15 +128,15 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     nominal = simulate(scenario)
     prep = nominal.prepared
     sc = prep.scenario
-    # a streamed study keeps the sampled values alone, not the unit-cube points as well
-    design = study_design(sc, keep_points=store is None)
-    if store is not None and design.saltelli is None:
+    if store is not None and sc.uncertainty.sobol_indices is None:
         from .store import run_streamed
 
-        mc = run_streamed(sc, design, nominal, executor or SerialExecutor(), chunk_size, progress, store)
+        # a streamed study draws its design itself, into a file read back a chunk at a time
+        mc = run_streamed(sc, None, nominal, executor or SerialExecutor(), chunk_size, progress, store)
         mc.wall_time_s = time.perf_counter() - t0
         mc.workers = getattr(executor, "workers", 1)
         return mc
+    design = study_design(sc)
     params = study_params(sc, design, prep.planner.path_mode)
     every = int(round(unc.reservoir_interval / sc.time_step))
     reservoir = reservoir_runs(design.seed, design.runs, unc.reservoir)

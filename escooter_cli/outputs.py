@@ -633,7 +633,8 @@ class OutputDir(Staging):
 
     def write_csv(self, name: str, frame) -> None:
         with self.writing():
-            frame.to_csv(self.path(name), index=False, float_format="%.10g")
+            with open(self.path(name), "w", encoding="utf-8", newline="") as fh:
+                write_csv(fh, frame)
 
     def commit(self, manifest: dict[str, Any]) -> None:  # type: ignore[override]
         manifest = dict(manifest)
@@ -643,6 +644,67 @@ class OutputDir(Staging):
                                                  encoding="utf-8")
         super().commit()
 
+
+
+#: how every table's numbers are written: 10 significant digits
+FLOAT_FORMAT = "%.10g"
+#: rows of a table turned into text at a time
+CSV_ROWS = 16_384
+
+
+def _quoted(field: str) -> str:
+    """A text field as the csv module writes it (minimal quoting, ``"`` doubled)."""
+    if "," in field or '"' in field or "\n" in field or "\r" in field:
+        return '"' + field.replace('"', '""') + '"'
+    return field
+
+
+def _csv_fields(column) -> list[str]:
+    """The fields of one column's values in a CSV, as ``pandas.DataFrame.to_csv`` writes
+    them with :data:`FLOAT_FORMAT`, quoted where needed: a float64 column formatted here, a
+    value at a time without pandas' per-value checks (the bulk of a large table's cost),
+    nan as an empty field; an int64 or bool column as ``str``; any other column (text,
+    nullable flags and counts) rendered by pandas itself and read back."""
+    import csv
+    import io
+
+    import numpy as np
+
+    dtype = column.dtype
+    if dtype == np.float64:
+        x = column.to_numpy()
+        fields = list(map(FLOAT_FORMAT.__mod__, x.tolist()))
+        nan = np.isnan(x)
+        if nan.any():
+            for i in np.flatnonzero(nan).tolist():
+                fields[i] = ""
+        return fields
+    if dtype == np.int64 or dtype == np.bool_:
+        return list(map(str, column.to_numpy().tolist()))
+    text = column.to_frame().to_csv(index=False, header=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+    return [_quoted(row[0]) if row else "" for row in csv.reader(io.StringIO(text, newline=""))]
+
+
+def write_csv(fh, frame, header: bool = True) -> None:
+    """A table into the open text file ``fh`` (opened with ``newline=""``): the same text
+    as ``frame.to_csv(fh, index=False, header=header, float_format=FLOAT_FORMAT)`` (the
+    tests compare them) in less than half its time for a table of numbers: each column is
+    turned into its fields once (:func:`_csv_fields`), and the rows are joined."""
+    import csv
+
+    if frame.shape[1] <= 1:   # one column: the csv module's rules for an empty row (pandas' own writer)
+        frame.to_csv(fh, index=False, header=header, float_format=FLOAT_FORMAT)
+        return
+    if header:
+        csv.writer(fh, lineterminator=os.linesep).writerow([str(c) for c in frame.columns])
+    if len(frame) == 0:
+        return
+    for a in range(0, len(frame), CSV_ROWS):   # a block of rows at a time: its text, not the table's
+        block = frame.iloc[a:a + CSV_ROWS]
+        columns = [_csv_fields(block.iloc[:, i]) for i in range(block.shape[1])]
+        fh.write(os.linesep.join(map(",".join, zip(*columns))))
+        fh.write(os.linesep)
+        del columns
 
 
 @contextmanager

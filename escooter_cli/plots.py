@@ -359,19 +359,18 @@ def _thin(n: int, log: bool = False) -> np.ndarray:
 
 def mc_ecdf_figure(mc):
     """ECDF of measured max |theta| per controller, with ECDFs of the per-run bounds."""
-    from .store import figure_runs
+    from .store import figure_column
 
-    cols = ["theta_max_rad", "theta_paper_post_bound_rad", "theta_tight_post_bound_rad"]
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
         fig, ax = plt.subplots(figsize=(9.5, 4.8))
         for n in names:
-            g = figure_runs(mc.runs, cols, n)
             for col, ls, label in (("theta_max_rad", "-", "measured"),
                                    ("theta_paper_post_bound_rad", "--", "paper bound"),
                                    ("theta_tight_post_bound_rad", ":", "tight bound")):
-                x = np.sort(g[col].dropna().to_numpy()) / DEG
+                x = figure_column(mc.runs, col, n)   # one column at a time
+                x = np.sort(x[~np.isnan(x)]) / DEG
                 if x.size:
                     k = _thin(x.size)  # a large study's ECDF at evenly spaced ranks
                     ax.step(x[k], (k + 1) / x.size, where="post", color=colors[n], ls=ls, lw=1.2,
@@ -387,15 +386,12 @@ def mc_ecdf_figure(mc):
 
 def mc_scatter_figure(mc):
     """Measured max |theta| against each bound family, per run; above y = x means violated."""
-    from .store import FIGURE_POINTS, RunTable
+    from .store import FIGURE_POINTS, figure_column
 
     fams = (("paper", "paper (Theorem 1)"), ("l1", "L1 worst case"), ("tight", "tight"))
     names = [c.name for c in mc.scenario.controllers]
-
-    def rows(n, col, vcol):
-        if isinstance(mc.runs, RunTable):  # a streamed study: one controller's three columns at a time
-            return mc.runs.read(["theta_max_rad", col, vcol], controller=n)
-        return mc.runs[mc.runs["controller"] == n]
+    # every run of a controller (computed or not), one column at a time
+    measured = {n: figure_column(mc.runs, "theta_max_rad", n, computed=False) / DEG for n in names}
 
     colors = controller_colors(names)
     stride = max(1, -(-mc.design.runs // FIGURE_POINTS))  # every stride-th run of a large study is drawn
@@ -407,13 +403,15 @@ def mc_scatter_figure(mc):
             hi = 0.0
             n_viol = 0
             for n in names:
-                g = rows(n, col, vcol)
-                g = g[g[col].notna()]
-                x, y = g[col].to_numpy() / DEG, g["theta_max_rad"].to_numpy() / DEG
+                x = figure_column(mc.runs, col, n, computed=False)
+                known = ~np.isnan(x)
+                x, y = x[known] / DEG, measured[n][known]
                 hi = max(hi, float(np.max(x, initial=0)), float(np.max(y, initial=0)))
                 x, y = x[::stride], y[::stride]
                 ax.scatter(x, y, s=6, alpha=0.5, color=colors[n], label=n, lw=0)
-                n_viol += int(g[vcol].fillna(False).astype(bool).sum())
+                v = figure_column(mc.runs, vcol, n, computed=False)[known]
+                n_viol += int(np.sum(v == 1.0))
+                del x, y, v, known
             ax.plot([0, hi * 1.05], [0, hi * 1.05], "k-", lw=0.8, label="y = x")
             ax.set_xlim(0, hi * 1.05)
             ax.set_ylim(0, hi * 1.05)
@@ -432,18 +430,15 @@ def mc_convergence_figure(mc):
     """Running mean of max |theta| and running violation / fall probabilities with 95 % bands."""
     from .stats import Z95, wilson_interval
 
-    from .store import figure_runs
+    from .store import figure_column
 
-    cols = ["theta_max_rad", "theta_paper_post_violated", "fallen"]
     names = [c.name for c in mc.scenario.controllers]
     colors = controller_colors(names)
     with plt.rc_context(STYLE):
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(13, 4.4))
         for n in names:
-            g = figure_runs(mc.runs, cols, n)
-            if not g["run"].is_monotonic_increasing:  # a streamed study's rows come in run order
-                g = g.sort_values("run")
-            x = g["theta_max_rad"].to_numpy() / DEG
+            # one column at a time, in run order
+            x = figure_column(mc.runs, "theta_max_rad", n) / DEG
             t = _thin(x.size, log=True)  # a large study's curves at log-spaced run counts
             # the running sums over every run, kept at the drawn counts only (a large study's
             # curves cost the drawn points, not arrays of the runs)
@@ -453,14 +448,15 @@ def mc_convergence_figure(mc):
             half = Z95 * np.sqrt(var / k)
             a1.plot(k, mean, color=colors[n], lw=1.1, label=n)
             a1.fill_between(k, mean - half, mean + half, color=colors[n], alpha=0.2, lw=0)
-            v = np.cumsum(g["theta_paper_post_violated"].fillna(False).astype(float).to_numpy())[t]
+            v = figure_column(mc.runs, "theta_paper_post_violated", n)
+            v = np.cumsum(np.where(np.isnan(v), 0.0, v))[t]   # a run without a verdict: not a violation
             lo, hi = wilson_interval(v, k)
             a2.plot(k, v / k, color=colors[n], lw=1.1, label=f"{n}: paper bound on |theta| violated")
             a2.fill_between(k, lo, hi, color=colors[n], alpha=0.15, lw=0)
-            f = g["fallen"].astype(float).to_numpy()
+            f = figure_column(mc.runs, "fallen", n)
             if f.any():
                 a2.plot(k, np.cumsum(f)[t] / k, color=colors[n], ls="--", lw=1.0, label=f"{n}: fell")
-            del g, x, f
+            del x, f
         for ax in (a1, a2):
             ax.set_xscale("log")
             ax.set_xlabel("number of runs [-]")

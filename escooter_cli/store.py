@@ -49,6 +49,12 @@ PART_ROWS = 32_768
 CHECK_RUNS = 32_768
 #: most runs per controller a scatter figure draws (every k-th run beyond; the counts use all)
 FIGURE_POINTS = 50_000
+#: rows of ranks the rank correlations multiply at a time (their cross products are summed block by block)
+GRAM_ROWS = 65_536
+#: scratch files of a streamed study in its dataset's directory (removed when it is done):
+#: the sampled values of every run, and one controller's ranks
+DESIGN_FILE = ".design-values.tmp"
+RANKS_FILE = ".ranks.tmp"
 
 
 def streams(runs_format: str | None, rows: int, saltelli: bool) -> bool:
@@ -303,12 +309,30 @@ class RunTable:
     def __len__(self) -> int:
         return int(self._dataset().count_rows())
 
-    def column(self, name: str) -> np.ndarray:
-        """One column of every row, in file order (float columns as float64, nulls nan)."""
+    def _where(self, computed: bool, controller: str | None):
+        """The dataset filter of :meth:`column` and :meth:`read` (None: every row)."""
+        import pyarrow.dataset as ds
+
+        from .simulation import STATUS_NOT_COMPUTED
+
+        where = None
+        if computed:
+            where = ds.field("status") != STATUS_NOT_COMPUTED
+        if controller is not None:
+            one = ds.field("controller") == controller
+            where = one if where is None else where & one
+        return where
+
+    def column(self, name: str, controller: str | None = None, computed: bool = False) -> np.ndarray:
+        """One column, in file order (float and flag columns as float64, nulls nan):
+        of every row, or (``controller``) of that controller's rows only, which are then in
+        run order; ``computed``: without the runs that were not computed. The rows are
+        selected in Arrow, batch by batch, so only the column's selected values are ever
+        held whole."""
         import pyarrow as pa
         import pyarrow.compute as pc
 
-        col = self._dataset().to_table(columns=[name]).column(0)
+        col = self._dataset().to_table(columns=[name], filter=self._where(computed, controller)).column(0)
         if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
             return col.to_numpy(zero_copy_only=False)
         return pc.cast(col, pa.float64()).to_numpy(zero_copy_only=False)
@@ -318,18 +342,8 @@ class RunTable:
         """The rows with the given columns (all: the whole table, for small studies), in the
         order of runs.csv (controller by controller, then by run); ``computed``: without the
         runs that were not computed; ``controller``: that controller's rows only."""
-        import pyarrow.dataset as ds
-
-        from .simulation import STATUS_NOT_COMPUTED
-
         cols = None if columns is None else list(dict.fromkeys(["run", "controller"] + list(columns)))
-        where = None
-        if computed:
-            where = ds.field("status") != STATUS_NOT_COMPUTED
-        if controller is not None:
-            one = ds.field("controller") == controller
-            where = one if where is None else where & one
-        table = self._dataset().to_table(columns=cols, filter=where)
+        table = self._dataset().to_table(columns=cols, filter=self._where(computed, controller))
         if controller is not None:
             # one controller's rows: ordered by run in Arrow, so pandas makes one frame, not a
             # frame and its sorted copies (a figure of a large study reads a million rows)
@@ -351,6 +365,8 @@ class RunTable:
         """runs.csv from the dataset, controller by controller and a part at a time (bounded memory)."""
         import pyarrow.parquet as pq
 
+        from .outputs import write_csv
+
         first = True
         with open(path, "w", encoding="utf-8", newline="") as fh:
             for name in self.controllers:
@@ -359,7 +375,7 @@ class RunTable:
                     frame = frame[frame["controller"] == name]
                     if not len(frame):
                         continue
-                    frame.to_csv(fh, index=False, header=first, float_format="%.10g")
+                    write_csv(fh, frame, header=first)
                     first = False
 
 
@@ -512,7 +528,34 @@ def _accuracy(sc, name: str, worst) -> str | None:
 def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory):
     """The Monte Carlo study of :func:`escooter_cli.montecarlo.run_montecarlo`, its rows
     streamed to ``directory``; a :class:`~escooter_cli.montecarlo.MonteCarloResult` whose
-    ``runs`` is a :class:`RunTable`."""
+    ``runs`` is a :class:`RunTable`.
+
+    ``design``: the study's design, or None: drawn here, its values written to a scratch
+    file of the dataset's directory (:class:`escooter_cli.uncertainty.RowFile`, removed at
+    the end) and read back a chunk at a time, so that the main process holds no array of
+    the study's size."""
+    directory = Path(directory)
+    try:
+        directory.mkdir(parents=False, exist_ok=True)
+    except OSError as exc:
+        raise store_error(directory, exc) from None
+    values = None
+    if design is None:
+        from .uncertainty import make_design
+
+        try:
+            design = make_design(sc, keep_points=False, values_file=directory / DESIGN_FILE)
+        except OSError as exc:
+            raise store_error(directory, exc) from None
+        values = design.values
+    try:
+        return _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
+    finally:
+        if values is not None:
+            values.close()
+
+
+def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory):
     import pandas as pd
 
     from . import stepcheck
@@ -526,11 +569,6 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
     # which is not streamed): 8 bytes per run and sampled quantity less to hold
     design = dataclasses.replace(design, u=None)
     _return_large_blocks()
-    directory = Path(directory)
-    try:
-        directory.mkdir(parents=False, exist_ok=True)
-    except OSError as exc:
-        raise store_error(directory, exc) from None
     prep = nominal.prepared
     names = [c.name for c in sc.controllers]
     n_ctrl = len(names)
@@ -652,17 +690,6 @@ def _run_local(task):
     return res
 
 
-def _computed_mask(table: RunTable, name: str) -> np.ndarray:
-    """(rows,) bool: the controller's computed runs (compared in Arrow: no Python strings)."""
-    import pyarrow.compute as pc
-
-    from .simulation import STATUS_NOT_COMPUTED
-
-    t = table._dataset().to_table(columns=["controller", "status"])
-    keep = pc.and_(pc.equal(t.column("controller"), name), pc.not_equal(t.column("status"), STATUS_NOT_COMPUTED))
-    return keep.to_numpy(zero_copy_only=False).astype(bool)
-
-
 def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataFrame:
     """mc_summary.csv of a streamed study: counts and moments from the merged statistics,
     quantiles by a pass over the dataset, one column at a time."""
@@ -676,16 +703,13 @@ def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataF
         n_failed = total.failed.get(name, 0)
         excluded = f"; {n_failed} not-computed runs excluded" if n_failed else ""
         first = len(rows)
-        mask = None
         for col in cont:
             s = total.columns[(name, col)]
             if s.known == 0:
                 rows.append({"controller": name, "metric": col, "kind": "continuous", "n": 0,
                              "note": "not available in any run"})
                 continue
-            if mask is None:
-                mask = _computed_mask(table, name)
-            x = table.column(col)[mask]
+            x = table.column(col, controller=name, computed=True)
             x = x[np.isfinite(x)]
             q = np.quantile(x, st.QUANTILES)
             del x
@@ -735,14 +759,9 @@ def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = 
     minimum number of runs. ``overwrite``: centre ``ranks`` in place (no second array of
     the ranks' size; the numbers are the same).
     """
-    from . import stats as st
-
-    z = st.Z95 if z is None else z
     n, m = ranks.shape
-    n_out = m - k
-    out = np.full((n_out, k, 6), np.nan)
     if n == 0:
-        return out
+        return np.full((m - k, k, 6), np.nan)
     spread = np.ptp(ranks, axis=0) > 0
     mean = ranks.mean(axis=0)
     if overwrite:
@@ -752,6 +771,22 @@ def rank_correlations(ranks: np.ndarray, k: int, n_dims: int, z: float | None = 
         centred = ranks - mean
     gram = centred.T @ centred
     del centred
+    return gram_correlations(gram, spread, n, k, n_dims, z)
+
+
+def gram_correlations(gram: np.ndarray, spread: np.ndarray, n: int, k: int, n_dims: int,
+                      z: float | None = None) -> np.ndarray:
+    """The correlations of :func:`rank_correlations` from the cross products of the centred
+    ranks (``gram``, (m, m)), which columns vary (``spread``, (m,) bool) and the number of
+    runs ``n``."""
+    from . import stats as st
+
+    z = st.Z95 if z is None else z
+    m = gram.shape[0]
+    n_out = m - k
+    out = np.full((n_out, k, 6), np.nan)
+    if n == 0:
+        return out
     live = [j for j in range(k) if spread[j]]
     for o in range(n_out):
         y = k + o
@@ -809,10 +844,11 @@ def _partial_correlations(corr: np.ndarray) -> np.ndarray:
 
 def streamed_sensitivity(sc, design, table: RunTable) -> pd.DataFrame:
     """sensitivity.csv of a streamed study: per controller, its sampled inputs and the two
-    outputs are read one column at a time and replaced by their ranks; the correlations
-    come from the ranks' cross products (:func:`rank_correlations`)."""
+    outputs are read one column at a time and replaced by their ranks, which go to a
+    scratch file of the dataset's directory; the correlations come from the ranks' cross
+    products (:func:`rank_correlations`), summed :data:`GRAM_ROWS` rows at a time, so that
+    the memory is one column's, not the ranks' of every column."""
     import pandas as pd
-    from scipy import stats as sps
 
     present = set(table.columns)
     outputs = ("theta_max_rad", "tau_peak_Nm")
@@ -822,13 +858,9 @@ def streamed_sensitivity(sc, design, table: RunTable) -> pd.DataFrame:
                 d.column in present]
         if not dims:
             continue
-        mask = _computed_mask(table, ctrl.name)
-        n = int(mask.sum())
-        ranks = np.empty((n, len(dims) + len(outputs)))
-        for c, col in enumerate(dims + list(outputs)):
-            ranks[:, c] = sps.rankdata(table.column(col)[mask])
-        res = rank_correlations(ranks, len(dims), len(dims), overwrite=True)
-        del ranks
+        cols = dims + list(outputs)
+        gram, spread, n = _ranked_gram(table, ctrl.name, cols)
+        res = gram_correlations(gram, spread, n, len(dims), len(dims))
         for o, out in enumerate(outputs):
             for j, col in enumerate(dims):
                 r = res[o, j]
@@ -837,6 +869,95 @@ def streamed_sensitivity(sc, design, table: RunTable) -> pd.DataFrame:
                              "prcc_high": r[5]})
     return pd.DataFrame(rows, columns=["controller", "output", "input", "spearman", "spearman_low",
                                        "spearman_high", "prcc", "prcc_low", "prcc_high"])
+
+
+class _Columns:
+    """Columns of n float64 values in a scratch file, each written whole and read back a
+    block of rows at a time ((rows, columns), C order); the file is removed on close."""
+
+    def __init__(self, path: Path, n: int, m: int):
+        self.path, self.n, self.m = Path(path), int(n), int(m)
+        self._fh = open(self.path, "w+b")
+
+    def write(self, c: int, x: np.ndarray) -> None:
+        self._fh.seek(c * self.n * 8)
+        self._fh.write(np.ascontiguousarray(x, dtype=np.float64).data)
+
+    def rows(self, a: int, b: int) -> np.ndarray:
+        out = np.empty((b - a, self.m))
+        one = np.empty(b - a)
+        self._fh.flush()
+        for c in range(self.m):
+            self._fh.seek((c * self.n + a) * 8)
+            if self._fh.readinto(memoryview(one).cast("B")) != one.nbytes:
+                raise OSError(f"{self.path}: the ranks were cut short")
+            out[:, c] = one
+        return out
+
+    def close(self) -> None:
+        self._fh.close()
+        try:
+            self.path.unlink()
+        except OSError:
+            pass
+
+
+def _ranked_gram(table: RunTable, name: str, cols: list[str]):
+    """The cross products of the centred ranks of ``cols`` over the controller's computed
+    runs, which of them vary, and the number of runs: each column read and ranked alone,
+    its ranks kept in a scratch file, the products summed :data:`GRAM_ROWS` rows at a time.
+
+    The same numbers as :func:`rank_correlations` on the ranks held at once: a column's
+    mean rank is (n + 1) / 2 exactly (ranks are half-integers, summed without rounding), the
+    centred ranks are exact, and their products are sums of multiples of 1/4, exact while
+    below 2^51 (up to about 300,000 runs; beyond, sums in another order, to rounding)."""
+    from scipy import stats as sps
+
+    spread, mean = [], []
+    scratch = None
+    try:
+        for c, col in enumerate(cols):
+            r = sps.rankdata(table.column(col, controller=name, computed=True))
+            if scratch is None:
+                n = r.size
+                try:
+                    scratch = _Columns(table.directory / RANKS_FILE, n, len(cols))
+                except OSError as exc:
+                    raise store_error(table.directory, exc) from None
+            spread.append(bool(np.ptp(r) > 0) if r.size else False)
+            mean.append(r.mean() if r.size else np.nan)
+            scratch.write(c, r)
+            del r
+        mean = np.array(mean)
+        gram = None
+        for a in range(0, n, GRAM_ROWS):
+            centred = scratch.rows(a, min(n, a + GRAM_ROWS))
+            centred -= mean
+            g = centred.T @ centred
+            del centred
+            gram = g if gram is None else gram + g
+        if gram is None:
+            gram = np.zeros((len(cols), len(cols)))
+    finally:
+        if scratch is not None:
+            scratch.close()
+    return gram, np.array(spread, bool), n
+
+
+def figure_column(runs, column: str, controller: str, computed: bool = True) -> np.ndarray:
+    """One column of one controller's runs (``computed``: without the runs not computed),
+    in run order, as float64 (flags 0 and 1, no value nan): from the table in memory, or
+    read from a streamed study's dataset, so that a figure holds one column at a time."""
+    from .simulation import STATUS_NOT_COMPUTED
+
+    if isinstance(runs, RunTable):
+        return runs.column(column, controller=controller, computed=computed)
+    g = runs[runs["controller"] == controller]
+    if computed and "status" in g:
+        g = g[g["status"] != STATUS_NOT_COMPUTED]
+    if not g["run"].is_monotonic_increasing:
+        g = g.sort_values("run", kind="stable")
+    return g[column].to_numpy(dtype=float, na_value=np.nan)
 
 
 def figure_runs(runs, columns: Sequence[str], controller: str):

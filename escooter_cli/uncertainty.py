@@ -140,17 +140,98 @@ class Design:
         return values, factors
 
 
+#: rows of a random plan's points drawn at a time by a design that does not keep them
+DRAW_ROWS = 65_536
+
+
+class RowFile:
+    """A (rows, d) float64 array kept in a file and read a block of rows at a time: the
+    sampled values of a streamed study, which the main process then does not hold.
+
+    ``rows[a:b]`` reads those rows back (an ndarray, bit for bit what was written);
+    :meth:`close` removes the file.
+
+    Parameters
+    ----------
+    path : the file [path] (created, or truncated)
+    rows, d : its shape
+    """
+
+    def __init__(self, path, rows: int, d: int):
+        from pathlib import Path
+
+        self.path = Path(path)
+        self.shape = (int(rows), int(d))
+        self._fh = open(self.path, "w+b")
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def write(self, at: int, block: np.ndarray) -> None:
+        """Rows at:at + len(block)."""
+        block = np.ascontiguousarray(block, dtype=np.float64)
+        self._fh.seek(at * self.shape[1] * 8)
+        self._fh.write(block.data)
+
+    def __getitem__(self, key) -> np.ndarray:
+        if not isinstance(key, slice):
+            raise TypeError("a RowFile is read by slices of rows")
+        if self._fh is None:
+            raise ValueError("the sampled values of a finished streamed study are in its runs dataset, not here")
+        start, stop, step = key.indices(self.shape[0])
+        if step != 1:
+            raise TypeError("a RowFile is read by contiguous rows")
+        out = np.empty((max(stop - start, 0), self.shape[1]))
+        if out.size:
+            self._fh.flush()
+            self._fh.seek(start * self.shape[1] * 8)
+            if self._fh.readinto(memoryview(out).cast("B")) != out.nbytes:
+                raise OSError(f"{self.path}: the sampled values were cut short")
+        return out
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
+
+
+class ReplicateIndex:
+    """The replicate index of every run (runs in replicate order, ``sizes`` each), computed
+    for the rows asked for (``index[a:b]``, as ``np.repeat(np.arange(R), sizes)[a:b]``)
+    instead of held for the whole study."""
+
+    def __init__(self, sizes: np.ndarray):
+        self.ends = np.cumsum(np.asarray(sizes, dtype=np.int64))
+
+    def __len__(self) -> int:
+        return int(self.ends[-1]) if self.ends.size else 0
+
+    def __getitem__(self, key) -> np.ndarray:
+        if not isinstance(key, slice):
+            raise TypeError("a ReplicateIndex is read by slices of rows")
+        return np.searchsorted(self.ends, np.arange(*key.indices(len(self))), side="right")
+
+
 def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = None,
-                keep_points: bool = True) -> Design:
+                keep_points: bool = True, values_file=None) -> Design:
     """Sample every uncertain quantity for every run.
 
     Latin hypercube and Sobol designs are drawn as ``replicates`` independent randomised
     designs of about runs / replicates points each, so that Monte Carlo standard errors can
     be estimated from the spread of the replicate means.
 
-    ``keep_points=False``: the unit-cube points are mapped to values one replicate at a
-    time and not kept (``u`` is None), so that a streamed study of many runs holds the
-    values alone, not the points as well (the values are the same).
+    ``keep_points=False``: the unit-cube points are mapped to values a block at a time and
+    not kept (``u`` is None): a replicate of a Latin hypercube or Sobol design (whose
+    points are drawn together), :data:`DRAW_ROWS` rows of a random plan (one stream, drawn
+    in order, so the same numbers), so that a streamed study of many runs holds the values
+    alone, not the points as well (the values are the same). ``values_file`` [path], with
+    ``keep_points=False``: the values go to that file instead (``values`` is then a
+    :class:`RowFile`, ``replicate`` a :class:`ReplicateIndex`, both read by rows), so that
+    the design's memory is one block's, not the study's.
     """
     unc = scenario.uncertainty
     runs = int(runs if runs is not None else unc.runs)
@@ -162,27 +243,48 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
     R = min(unc.replicates, runs) if unc.plan != "random" else 1
     sizes = replicate_sizes(runs, R)
     blocks = []
-    values = None if keep_points else np.empty((runs, d))
+    if keep_points:
+        values = None
+    elif values_file is not None:
+        values = RowFile(values_file, runs, d)
+    else:
+        values = np.empty((runs, d))
     at = 0
-    for r, (ss, n_r) in enumerate(zip(root.spawn(R), sizes)):
-        rng = np.random.default_rng(ss)
-        if d == 0:
-            block = np.zeros((n_r, 0))
-        elif unc.plan == "random":
-            block = rng.random((n_r, d))
-        elif unc.plan == "latin_hypercube":
-            block = qmc.LatinHypercube(d=d, rng=rng).random(n_r)
-        else:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # we issue our own, clearer warning
-                block = qmc.Sobol(d=d, scramble=True, rng=rng).random(n_r)
-        if keep_points:
-            blocks.append(block)
-        else:  # the values of this replicate's rows; its points are dropped
-            for j, dim in enumerate(dims):
-                values[at:at + n_r, j] = inverse_cdf(dim.dist, block[:, j])
-        at += n_r
-        del block
+    try:
+        for r, (ss, n_r) in enumerate(zip(root.spawn(R), sizes)):
+            rng = np.random.default_rng(ss)
+            # a random plan's rows come from one stream in order: drawn a block at a time
+            # they are the same numbers as drawn at once
+            step = n_r if keep_points or unc.plan != "random" else DRAW_ROWS
+            for a in range(0, max(int(n_r), 1), max(int(step), 1)):
+                n_b = int(min(step, n_r - a))
+                if d == 0:
+                    block = np.zeros((n_b, 0))
+                elif unc.plan == "random":
+                    block = rng.random((n_b, d))
+                elif unc.plan == "latin_hypercube":
+                    block = qmc.LatinHypercube(d=d, rng=rng).random(n_b)
+                else:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", UserWarning)  # we issue our own, clearer warning
+                        block = qmc.Sobol(d=d, scramble=True, rng=rng).random(n_b)
+                if keep_points:
+                    blocks.append(block)
+                else:  # the values of this block's rows; its points are dropped
+                    vals = np.empty_like(block)
+                    for j, dim in enumerate(dims):
+                        vals[:, j] = inverse_cdf(dim.dist, block[:, j])
+                    if isinstance(values, RowFile):
+                        values.write(at, vals)
+                    else:
+                        values[at:at + n_b] = vals
+                    del vals
+                at += n_b
+                del block
+    except BaseException:
+        if isinstance(values, RowFile):
+            values.close()
+        raise
     if unc.plan == "sobol" and any(n & (n - 1) for n in sizes):
         notes.append(
             f"sobol: the {R} replicates have {', '.join(sorted({str(int(s)) for s in sizes}))} runs each, not a "
@@ -195,7 +297,7 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
         values = np.empty_like(u)
         for j, dim in enumerate(dims):
             values[:, j] = inverse_cdf(dim.dist, u[:, j])
-    replicate = np.repeat(np.arange(R), sizes)
+    replicate = ReplicateIndex(sizes) if isinstance(values, RowFile) else np.repeat(np.arange(R), sizes)
     return Design(runs, seed, unc.plan, dims, fixed, u, values, replicate, R, notes)
 
 
@@ -244,12 +346,13 @@ def saltelli_design(scenario: Scenario, seed: int | None = None) -> Design:
                   noise_runs=noise_runs, saltelli=layout)
 
 
-def study_design(scenario: Scenario, keep_points: bool = True) -> Design:
+def study_design(scenario: Scenario, keep_points: bool = True, values_file=None) -> Design:
     """The design of a Monte Carlo study: a Saltelli design with ``sobol_indices``, else
-    :func:`make_design` (``keep_points``: as there; a Saltelli design keeps its points)."""
+    :func:`make_design` (``keep_points``, ``values_file``: as there; a Saltelli design
+    keeps its points)."""
     if scenario.uncertainty.sobol_indices is not None:
         return saltelli_design(scenario)
-    return make_design(scenario, keep_points=keep_points)
+    return make_design(scenario, keep_points=keep_points, values_file=values_file)
 
 
 def check_runs_option(scenario: Scenario, runs: int | None) -> None:

@@ -405,3 +405,46 @@ def test_the_real_command_refuses_without_a_traceback(tmp_path):
         assert res.returncode == 2 and "Traceback" not in res.stderr, res.stderr
         assert len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert listing(tmp_path) == ["afile"]
+
+
+# ----------------------------------------------------------------------------- the tables' text
+
+
+def _awkward_table(n: int = 40_000):
+    """Every kind of column the tables have, with the values whose text is easy to get
+    wrong: nan, +-inf, -0.0, tiny and huge numbers, integers beyond 10 digits, nullable
+    flags and counts with missing values, text with commas, quotes and newlines."""
+    import numpy as np
+
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=n) * 10.0 ** rng.integers(-12, 14, size=n)
+    x[:8] = [np.nan, np.inf, -np.inf, -0.0, 0.0, 1e-300, 123456789012.0, 0.1]
+    flags = pd.array(rng.integers(0, 3, size=n), dtype="Int64").map({0: False, 1: True, 2: None})
+    text = np.array(["a", 'say "hi"', "x,y", "two\nlines", "", "PDFLU"], dtype=object)[rng.integers(0, 6, size=n)]
+    return pd.DataFrame({
+        "run": np.arange(n) - 1, "value_rad": x, "controller": pd.array(text, dtype="str"),
+        "fallen": rng.random(n) < 0.5, "violated": pd.array(flags, dtype="boolean"),
+        "count": pd.array(np.where(rng.random(n) < 0.1, None, rng.integers(0, 9, size=n)), dtype="Int64"),
+        "note": pd.Series(text).where(rng.random(n) < 0.7, None).to_numpy(dtype=object),
+        "ratio": np.where(rng.random(n) < 0.2, np.nan, rng.random(n)),
+    })
+
+
+@pytest.mark.parametrize("header", [True, False])
+def test_tables_are_written_as_pandas_writes_them(header):
+    """write_csv gives byte for byte the text of DataFrame.to_csv(float_format="%.10g"), the
+    tables' writer before it, across its blocks of rows and for every kind of column."""
+    import io
+
+    from escooter_cli import outputs
+
+    frame = _awkward_table()
+    want = frame.to_csv(index=False, header=header, float_format="%.10g")
+    buf = io.StringIO(newline="")
+    outputs.write_csv(buf, frame, header=header)
+    assert len(frame) > outputs.CSV_ROWS
+    assert buf.getvalue() == want
+    for part in (frame.iloc[:0], frame.iloc[:, :1], frame.iloc[:, [4]].iloc[:50], frame.iloc[:3, :0]):
+        buf = io.StringIO(newline="")
+        outputs.write_csv(buf, part, header=header)
+        assert buf.getvalue() == part.to_csv(index=False, header=header, float_format="%.10g")

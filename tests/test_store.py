@@ -17,6 +17,7 @@ from hypothesis import strategies as hs
 from escooter_cli import store
 from escooter_cli.montecarlo import run_montecarlo
 from escooter_cli.scenario import scenario_from_dict
+from escooter_cli.uncertainty import make_design
 
 from .conftest import study_dict, write_yaml
 
@@ -127,9 +128,9 @@ def test_the_second_pass_reads_one_column_at_a_time(streamed, monkeypatch):
     asked = []
     orig = store.RunTable.column
 
-    def spy(self, name):
+    def spy(self, name, **kw):
         asked.append(name)
-        return orig(self, name)
+        return orig(self, name, **kw)
 
     monkeypatch.setattr(store.RunTable, "column", spy)
     store.streamed_summary(streamed.scenario, streamed.design, _merged(streamed), streamed.runs)
@@ -300,19 +301,20 @@ def test_a_worker_that_cannot_see_the_output_directory_says_so(tmp_path):
     sc = scenario(runs=4)
     mc = run_montecarlo(sc, chunk_size=4, store=tmp_path / "runs")  # a chunk to hand over
     missing = tmp_path / "not-mounted" / "runs"
-    task = _first_task(sc, mc)
+    design = make_design(mc.scenario)   # a streamed study's own design is read from a file it has removed
+    task = _first_task(mc, design)
     with pytest.raises(SimulationError, match="not visible on the worker .*mounts at the same path"):
-        store.finish_chunk(store.StreamTask(task, mc.scenario, store.design_rows(mc.design, 0, 4), str(missing)),
+        store.finish_chunk(store.StreamTask(task, mc.scenario, store.design_rows(design, 0, 4), str(missing)),
                            run_chunk(task))
 
 
-def _first_task(sc, mc):
+def _first_task(mc, design):
     from escooter_cli.chunks import Task
     from escooter_cli.montecarlo import batch_plan, study_params
 
     prep = mc.nominal.prepared
-    params = study_params(mc.scenario, mc.design, prep.planner.path_mode)
-    plan = batch_plan(prep.grid, params, mc.design.seed, int(round(mc.scenario.uncertainty.reservoir_interval /
+    params = study_params(mc.scenario, design, prep.planner.path_mode)
+    plan = batch_plan(prep.grid, params, design.seed, int(round(mc.scenario.uncertainty.reservoir_interval /
                                                                    mc.scenario.time_step)))
     return Task(plan, 0, params, np.array([], dtype=np.int64))
 
@@ -354,17 +356,24 @@ def test_a_design_without_its_points_has_the_same_values_in_less_memory(plan):
         assert lean.n_replicates == 10 and peaks[False] < 0.5 * peaks[True]
 
 
-def test_a_streamed_study_is_given_a_design_without_its_points(tmp_path, monkeypatch):
+def test_a_streamed_study_holds_neither_its_points_nor_its_values(tmp_path, monkeypatch):
+    """The design of a streamed study is drawn into a scratch file of the dataset's
+    directory and read back a chunk at a time; the file is gone when the study is done."""
+    from escooter_cli.uncertainty import ReplicateIndex, RowFile
+
     seen = []
-    orig = store.run_streamed
+    orig = store._run_streamed
 
     def spy(sc, design, *a):
-        seen.append(design.u)
+        seen.append((design.u, type(design.values), type(design.replicate), (tmp_path / "runs" /
+                                                                              store.DESIGN_FILE).exists()))
         return orig(sc, design, *a)
 
-    monkeypatch.setattr(store, "run_streamed", spy)
-    run_montecarlo(scenario(runs=20), store=tmp_path / "runs")
-    assert seen == [None]
+    monkeypatch.setattr(store, "_run_streamed", spy)
+    mc = run_montecarlo(scenario(runs=20), store=tmp_path / "runs")
+    assert seen == [(None, RowFile, ReplicateIndex, True)]
+    assert not (tmp_path / "runs" / store.DESIGN_FILE).exists()
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [p.name for p in mc.runs.files()]
 
 
 def test_rank_correlations_centred_in_place_are_the_same_in_half_the_memory():
