@@ -362,6 +362,11 @@ class ProcessExecutor:
             raise
         return results
 
+    def release(self) -> None:
+        """Stop the idle workers now, so that their memory is free for what follows the runs
+        (a streamed study's passes over its dataset); the next :meth:`map` starts them again."""
+        self.close()
+
     def close(self, wait: bool = True) -> None:
         pool, self._pool = self._pool, []
         for w in pool:

@@ -390,8 +390,6 @@ def mc_scatter_figure(mc):
 
     fams = (("paper", "paper (Theorem 1)"), ("l1", "L1 worst case"), ("tight", "tight"))
     names = [c.name for c in mc.scenario.controllers]
-    # every run of a controller (computed or not), one column at a time
-    measured = {n: figure_column(mc.runs, "theta_max_rad", n, computed=False) / DEG for n in names}
 
     colors = controller_colors(names)
     stride = max(1, -(-mc.design.runs // FIGURE_POINTS))  # every stride-th run of a large study is drawn
@@ -403,9 +401,11 @@ def mc_scatter_figure(mc):
             hi = 0.0
             n_viol = 0
             for n in names:
+                # every run of the controller (computed or not), a column at a time
                 x = figure_column(mc.runs, col, n, computed=False)
                 known = ~np.isnan(x)
-                x, y = x[known] / DEG, measured[n][known]
+                x = x[known] / DEG
+                y = figure_column(mc.runs, "theta_max_rad", n, computed=False)[known] / DEG
                 hi = max(hi, float(np.max(x, initial=0)), float(np.max(y, initial=0)))
                 x, y = x[::stride], y[::stride]
                 ax.scatter(x, y, s=6, alpha=0.5, color=colors[n], label=n, lw=0)

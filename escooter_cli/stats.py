@@ -82,6 +82,35 @@ def prcc_with_ci(X: np.ndarray, y: np.ndarray, z: float = Z95):
     return out
 
 
+def average_ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 1..n of ``x``, ties given their average rank: ``scipy.stats.rankdata(x)``,
+    the same numbers (all nan when any value is nan, as there), in about half its memory
+    (the sort order, the result and one temporary of n values, where rankdata makes some
+    seven), for the rank correlations of many runs."""
+    x = np.asarray(x, float).ravel()
+    n = x.size
+    if n == 0:
+        return np.empty(0)
+    if np.isnan(x).any():
+        return np.full(n, np.nan)
+    order = np.argsort(x)
+    xs = x[order]
+    new = np.empty(n, bool)
+    new[0] = True
+    np.not_equal(xs[1:], xs[:-1], out=new[1:])
+    del xs
+    out = np.empty(n)
+    if new.all():   # no ties: the rank is the place in the sorted order
+        out[order] = np.arange(1.0, n + 1.0)
+        return out
+    starts = np.flatnonzero(new)
+    del new
+    ends = np.append(starts[1:], n)
+    # a tie group at sorted places start..end - 1 has ranks start + 1..end: their mean
+    out[order] = np.repeat((starts + ends + 1) * 0.5, ends - starts)
+    return out
+
+
 QUANTILES = (0.05, 0.50, 0.95, 0.99)
 
 

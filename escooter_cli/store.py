@@ -243,6 +243,30 @@ def _return_large_blocks() -> None:
     mallopt(ctypes.c_int(M_MMAP_THRESHOLD), ctypes.c_int(1 << 20))
 
 
+def _trim() -> None:
+    """Give the freed pages of the C library's heaps back to the system (glibc's
+    ``malloc_trim``): Arrow reads a column's batches on its own threads, each allocating
+    from a heap (arena) of its own, whose freed blocks below the mmap threshold stay
+    resident, so that the process grows pass after pass with the size of the columns read
+    unless they are handed back. Elsewhere (another C library) this does nothing."""
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        import ctypes
+        import sys
+
+        _MALLOC_TRIM = False
+        if sys.platform.startswith("linux"):
+            try:
+                _MALLOC_TRIM = ctypes.CDLL(None).malloc_trim
+            except (OSError, AttributeError):
+                pass
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM = None
+
+
 def _write_part(directory: Path, start: int, frame: pd.DataFrame) -> Path:
     """Write one part file whole: a temporary name, then a rename."""
     pa = _arrow()
@@ -334,8 +358,13 @@ class RunTable:
 
         col = self._dataset().to_table(columns=[name], filter=self._where(computed, controller)).column(0)
         if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
-            return col.to_numpy(zero_copy_only=False)
-        return pc.cast(col, pa.float64()).to_numpy(zero_copy_only=False)
+            out = col.to_numpy(zero_copy_only=False)
+        else:
+            # a numpy array of its own (not a view of Arrow's buffers, which then go)
+            out = np.array(pc.cast(col, pa.float64()).to_numpy(zero_copy_only=False), copy=True)
+        del col
+        _trim()
+        return out
 
     def read(self, columns: Sequence[str] | None = None, computed: bool = False,
              controller: str | None = None) -> pd.DataFrame:
@@ -633,6 +662,7 @@ def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory
             raw.summary = raw.records = None   # the executor keeps its results: drop what was consumed
             writer.add(i, res.frame, res.start)
             res.frame = None
+            _trim()   # the chunk's rows and their Parquet encoding: freed, handed back
         else:
             tasks.done(i)
         blocks[i] = res.stats
@@ -651,6 +681,9 @@ def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory
     results = executor.map(fn, tasks, on_done)
     got = done[0]
     del results
+    release = getattr(executor, "release", None)
+    if release is not None:   # local workers: idle from here on, their memory is the passes'
+        release()
     if got != design.runs or blocks or merged["next"] != len(starts):
         raise SimulationError(f"the executor returned {got} of {design.runs} runs; refusing to write a partial study")
     writer.flush()
@@ -911,13 +944,13 @@ def _ranked_gram(table: RunTable, name: str, cols: list[str]):
     mean rank is (n + 1) / 2 exactly (ranks are half-integers, summed without rounding), the
     centred ranks are exact, and their products are sums of multiples of 1/4, exact while
     below 2^51 (up to about 300,000 runs; beyond, sums in another order, to rounding)."""
-    from scipy import stats as sps
+    from .stats import average_ranks
 
     spread, mean = [], []
     scratch = None
     try:
         for c, col in enumerate(cols):
-            r = sps.rankdata(table.column(col, controller=name, computed=True))
+            r = average_ranks(table.column(col, controller=name, computed=True))
             if scratch is None:
                 n = r.size
                 try:

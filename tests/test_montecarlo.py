@@ -147,6 +147,23 @@ def test_rank_correlations():
     assert pr[0, 0] > 0.99 and abs(pr[1, 0]) < 0.15 and pr[1, 1] < 0 < pr[1, 2]
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_average_ranks_are_scipys_rankdata(seed):
+    """Ranks by the lean route equal scipy's average ranks exactly: without ties, with
+    many ties (a few distinct values, a flag column), with -0.0 and +-inf, one value, none,
+    and all nan when one value is nan."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 3000))
+    cases = [rng.normal(size=n), rng.integers(0, 4, size=n).astype(float), (rng.random(n) < 0.02).astype(float),
+             np.concatenate([[0.0, -0.0, np.inf, -np.inf, np.inf], rng.normal(size=n)]), np.array([2.5]),
+             np.array([]), np.append(rng.normal(size=n), np.nan)]
+    for x in cases:
+        want = stats.rankdata(x)
+        got = est.average_ranks(x)
+        assert got.dtype == np.float64 and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+
+
 def test_falls_are_counted_exactly():
     """Runs whose sampled initial roll exceeds the fall angle are down at t = 0; the others
     (overdamped PD on a straight road) never reach it: P(fall) is the share above 30 deg."""

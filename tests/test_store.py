@@ -395,6 +395,53 @@ def test_rank_correlations_centred_in_place_are_the_same_in_half_the_memory():
     assert peak < 0.5 * ranks.nbytes
 
 
+def test_ranks_summed_a_block_at_a_time_give_the_correlations_of_the_ranks_held_at_once(streamed, monkeypatch):
+    """The cross products of the ranks summed over blocks of 7 rows are those of all the
+    rows at once: the same sensitivity table, bit for bit (ranks are half-integers, their
+    sums exact), and no scratch file left behind."""
+    whole = store.streamed_sensitivity(streamed.scenario, streamed.design, streamed.runs)
+    monkeypatch.setattr(store, "GRAM_ROWS", 7)
+    blocks = store.streamed_sensitivity(streamed.scenario, streamed.design, streamed.runs)
+    assert streamed.design.runs > 7 * 3
+    pd.testing.assert_frame_equal(blocks, whole, check_exact=True)
+    assert not (streamed.runs.directory / store.RANKS_FILE).exists()
+
+
+def _wide_dataset(directory, n: int, k: int):
+    """A dataset of one controller's n computed runs with k sampled inputs and the two
+    outputs the sensitivity ranks, and a design naming those inputs."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(2)
+    x = rng.random((n, k))
+    frame = pd.DataFrame({"run": np.arange(n), "controller": "A", "status": "ok",
+                          **{f"x{j}": x[:, j] for j in range(k)},
+                          "theta_max_rad": x @ np.arange(1.0, k + 1), "tau_peak_Nm": x[:, 0] + rng.random(n)})
+    directory.mkdir()
+    for a in range(0, n, 50_000):
+        store._write_part(directory, a, frame.iloc[a:a + 50_000])
+    dims = [SimpleNamespace(column=f"x{j}", controller="*", applies_to=lambda name: True) for j in range(k)]
+    return SimpleNamespace(controllers=[SimpleNamespace(name="A")]), SimpleNamespace(dims=dims), \
+        store.RunTable(directory, ["A"])
+
+
+def test_the_rank_correlations_hold_one_column_not_the_ranks_of_every_column(tmp_path):
+    """The sensitivity of 200,000 runs of 9 inputs peaks (numpy's allocations) below half
+    the 11 columns of ranks it correlates: a column and its ranks at a time."""
+    import tracemalloc
+
+    n, k = 200_000, 9
+    sc, design, table = _wide_dataset(tmp_path / "runs", n, k)
+    tracemalloc.start()
+    try:
+        sens = store.streamed_sensitivity(sc, design, table)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 0.5 * n * (k + 2) * 8
+    assert sens.loc[sens["output"] == "theta_max_rad", "spearman"].is_monotonic_increasing  # y grows with j's weight
+
+
 def test_one_controllers_rows_read_in_run_order_are_the_rows_held_in_memory(in_memory, streamed):
     from escooter_cli.simulation import STATUS_NOT_COMPUTED
 
