@@ -3,9 +3,9 @@
 A study holds in memory its input series (one value per half step), the recorded time
 series, and, unless it streams its rows (:mod:`escooter_cli.store`), one row of
 parameters, summaries and table columns per run and controller; each worker process holds
-one chunk of runs. A streamed Monte Carlo study holds the sampling design (a few values
-per run), a part file's rows being gathered, and, after the runs, the few columns its
-statistics and figures read at a time. The
+one chunk of runs. A streamed Monte Carlo study holds one block of its sampling design
+while it draws it (the values go to a file), a part file's rows being gathered, and,
+after the runs (its workers stopped), one controller's column and its ranks at a time. The
 coefficients below were measured (peak resident memory of ``escooter simulate`` and
 ``escooter sweep`` on x86_64 Linux, numpy 2.4, pandas 3.1) and rounded up; the script
 ``benchmarks/bench_memory.py`` prints the estimate next to the measured peak. A study
@@ -33,13 +33,14 @@ RECORD_BYTES_PER_ROW = 400
 #: its statistics [bytes], plus per sampled quantity
 RUN_BYTES = 3_600
 RUN_BYTES_PER_DIMENSION = 48
-#: a streamed study, per run: its sampling design (unit-cube point and value per sampled
-#: quantity, replicate, noise stream) [bytes], per sampled quantity and fixed
-STREAM_DESIGN_BYTES_PER_DIMENSION = 8
-STREAM_DESIGN_BYTES = 16
-#: a streamed study, per run and controller: the columns the summary, the rank
-#: correlations and the figures read from the dataset after the runs, at their largest [bytes]
-STREAM_READ_BYTES = 120
+#: a streamed study, per run of the block of its design drawn at a time (a replicate of a
+#: Latin hypercube or Sobol design, 65,536 rows of a random one): its unit-cube point and
+#: value, per sampled quantity [bytes]
+STREAM_DESIGN_BYTES_PER_DIMENSION = 16
+#: a streamed study, per run: one controller's column, read from the dataset after the
+#: runs, and its ranks or sorted copy, at their largest (75 bytes a run measured from
+#: 100,000 to 500,000 runs of the paper's Monte Carlo, a single process) [bytes]
+STREAM_READ_BYTES = 80
 #: a streamed study: the rows gathered for one part file, and their Parquet encoding [bytes]
 STREAM_PART_BYTES = 2 * 32_768 * 500
 #: one run of one controller at one grid point of a sweep [bytes]
@@ -161,9 +162,12 @@ def estimate(scenario: Scenario, runs: int | None = None, points: int = 1, contr
         rows = points * n_runs * n_ctrl
         est.parts["per-run tables"] = SWEEP_RUN_BYTES * rows
     elif streamed:
+        from .uncertainty import DRAW_ROWS
+
         dims = sum(1 for d in unc.parameters.values() if getattr(d, "distribution", "") != "fixed")
-        est.parts["sampling design"] = (STREAM_DESIGN_BYTES + STREAM_DESIGN_BYTES_PER_DIMENSION * dims) * n_runs
-        est.parts["per-run tables"] = STREAM_READ_BYTES * n_runs * n_ctrl
+        block = min(n_runs, DRAW_ROWS) if unc.plan == "random" else -(-n_runs // max(1, min(unc.replicates, n_runs)))
+        est.parts["sampling design"] = STREAM_DESIGN_BYTES_PER_DIMENSION * dims * block
+        est.parts["per-run tables"] = STREAM_READ_BYTES * n_runs
         est.parts["rows being written"] = STREAM_PART_BYTES
     else:
         dims = sum(1 for d in unc.parameters.values() if getattr(d, "distribution", "") != "fixed")
@@ -212,7 +216,9 @@ def _advice(scenario: Scenario, est: Estimate, free: float, runs, points: int, s
     unc = scenario.uncertainty
     n_runs = int(runs if runs is not None else (unc.runs if unc is not None else 1))
     if per_run > 0 and fixed < HEADROOM * free:
-        fit = int((HEADROOM * free - fixed) / (per_run / (points * n_runs)))
+        # 1 % below the linear share: the parts that are not quite linear in the runs (the
+        # design block, the chunk) must not make the runs it names miss by a rounding
+        fit = int(0.99 * (HEADROOM * free - fixed) / (per_run / (points * n_runs)))
         if sweep:
             return (f"At most about {max(fit, 0):,} runs in all fit (grid points x runs per point); use fewer "
                     f"grid points or runs, or a machine with more memory")

@@ -649,7 +649,7 @@ class OutputDir(Staging):
 #: how every table's numbers are written: 10 significant digits
 FLOAT_FORMAT = "%.10g"
 #: rows of a table turned into text at a time
-CSV_ROWS = 16_384
+CSV_ROWS = 4_096
 
 
 def _quoted(field: str) -> str:

@@ -397,9 +397,11 @@ def test_the_documented_run_maximum_is_what_the_schema_allows():
 def test_a_study_that_does_not_fit_in_memory_is_refused_up_front(cli, tmp_path, monkeypatch):
     from escooter_cli import budget
 
-    monkeypatch.setattr(budget, "available_memory", lambda: 2**30)
-    res = cli("simulate", STUDIES / "paper_montecarlo.yaml", "--runs", "1000000", "--out", tmp_path / "o")
-    line = one_error_line(res, "--runs: the study would need about", "of memory", "1.0 GiB is available",
+    # a streamed study of 1,000,000 runs needs about 450 MiB on one worker (budget.estimate)
+    monkeypatch.setattr(budget, "available_memory", lambda: 450 * 2**20)
+    res = cli("simulate", STUDIES / "paper_montecarlo.yaml", "--runs", "1000000", "--workers", "1",
+              "--out", tmp_path / "o")
+    line = one_error_line(res, "--runs: the study would need about", "of memory", "450 MiB is available",
                           "At most about")
     assert "━" not in res.stderr  # refused before the progress bar started
     assert not (tmp_path / "o").exists()

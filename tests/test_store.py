@@ -536,12 +536,12 @@ def test_a_streamed_million_run_study_is_estimated_within_a_gigabyte_and_ten_mil
     held = budget.estimate(with_runs_and_seed(sc, 1_000_000, None), workers=2)
     streamed = budget.estimate(with_runs_and_seed(sc, 1_000_000, None), workers=2, streamed=True)
     assert streamed.total < 2**30 < held.total
-    monkeypatch.setattr(budget, "available_memory", lambda: 2 * 2**30)
+    monkeypatch.setattr(budget, "available_memory", lambda: 1.5 * 2**30)
     budget.check(with_runs_and_seed(sc, 1_000_000, None), "--runs", workers=2, streamed=True)
     with pytest.raises(ScenarioError) as exc:
         budget.check(with_runs_and_seed(sc, 10_000_000, None), "--runs", workers=2, streamed=True)
     line = exc.value.lines()[0] if hasattr(exc.value, "lines") else str(exc.value)
-    assert "would need about" in line and "2.0 GiB is available" in line and "At most about" in line
+    assert "would need about" in line and "1.5 GiB is available" in line and "At most about" in line
     fit = int(line.split("At most about ")[1].split(" runs")[0].replace(",", ""))
     assert 1_000_000 < fit < 10_000_000
     budget.check(with_runs_and_seed(sc, fit, None), "--runs", workers=2, streamed=True)
