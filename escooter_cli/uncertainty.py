@@ -121,8 +121,8 @@ class Design:
     dims: list[Dimension]
     fixed: list[Dimension]
     u: np.ndarray | None     # (runs, d) points of the unit cube (None: not kept, make_design)
-    values: np.ndarray       # (runs, d) sampled values (factors where relative)
-    replicate: np.ndarray    # (runs,) replicate index
+    values: np.ndarray       # (runs, d) sampled values (factors where relative); a RowFile, read by rows, in a streamed study
+    replicate: np.ndarray    # (runs,) replicate index; a ReplicateIndex, read by rows, in a streamed study
     n_replicates: int
     warnings: list[str]
     noise_runs: np.ndarray | None = None   # (runs,) noise stream of each row; None: the row's own index
