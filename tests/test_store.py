@@ -17,6 +17,7 @@ from hypothesis import strategies as hs
 from escooter_cli import store
 from escooter_cli.montecarlo import run_montecarlo
 from escooter_cli.scenario import scenario_from_dict
+from escooter_cli.uncertainty import make_design
 
 from .conftest import study_dict, write_yaml
 
@@ -127,9 +128,9 @@ def test_the_second_pass_reads_one_column_at_a_time(streamed, monkeypatch):
     asked = []
     orig = store.RunTable.column
 
-    def spy(self, name):
+    def spy(self, name, **kw):
         asked.append(name)
-        return orig(self, name)
+        return orig(self, name, **kw)
 
     monkeypatch.setattr(store.RunTable, "column", spy)
     store.streamed_summary(streamed.scenario, streamed.design, _merged(streamed), streamed.runs)
@@ -300,19 +301,20 @@ def test_a_worker_that_cannot_see_the_output_directory_says_so(tmp_path):
     sc = scenario(runs=4)
     mc = run_montecarlo(sc, chunk_size=4, store=tmp_path / "runs")  # a chunk to hand over
     missing = tmp_path / "not-mounted" / "runs"
-    task = _first_task(sc, mc)
+    design = make_design(mc.scenario)   # a streamed study's own design is read from a file it has removed
+    task = _first_task(mc, design)
     with pytest.raises(SimulationError, match="not visible on the worker .*mounts at the same path"):
-        store.finish_chunk(store.StreamTask(task, mc.scenario, store.design_rows(mc.design, 0, 4), str(missing)),
+        store.finish_chunk(store.StreamTask(task, mc.scenario, store.design_rows(design, 0, 4), str(missing)),
                            run_chunk(task))
 
 
-def _first_task(sc, mc):
+def _first_task(mc, design):
     from escooter_cli.chunks import Task
     from escooter_cli.montecarlo import batch_plan, study_params
 
     prep = mc.nominal.prepared
-    params = study_params(mc.scenario, mc.design, prep.planner.path_mode)
-    plan = batch_plan(prep.grid, params, mc.design.seed, int(round(mc.scenario.uncertainty.reservoir_interval /
+    params = study_params(mc.scenario, design, prep.planner.path_mode)
+    plan = batch_plan(prep.grid, params, design.seed, int(round(mc.scenario.uncertainty.reservoir_interval /
                                                                    mc.scenario.time_step)))
     return Task(plan, 0, params, np.array([], dtype=np.int64))
 
@@ -354,17 +356,24 @@ def test_a_design_without_its_points_has_the_same_values_in_less_memory(plan):
         assert lean.n_replicates == 10 and peaks[False] < 0.5 * peaks[True]
 
 
-def test_a_streamed_study_is_given_a_design_without_its_points(tmp_path, monkeypatch):
+def test_a_streamed_study_holds_neither_its_points_nor_its_values(tmp_path, monkeypatch):
+    """The design of a streamed study is drawn into a scratch file of the dataset's
+    directory and read back a chunk at a time; the file is gone when the study is done."""
+    from escooter_cli.uncertainty import ReplicateIndex, RowFile
+
     seen = []
-    orig = store.run_streamed
+    orig = store._run_streamed
 
     def spy(sc, design, *a):
-        seen.append(design.u)
+        seen.append((design.u, type(design.values), type(design.replicate), (tmp_path / "runs" /
+                                                                              store.DESIGN_FILE).exists()))
         return orig(sc, design, *a)
 
-    monkeypatch.setattr(store, "run_streamed", spy)
-    run_montecarlo(scenario(runs=20), store=tmp_path / "runs")
-    assert seen == [None]
+    monkeypatch.setattr(store, "_run_streamed", spy)
+    mc = run_montecarlo(scenario(runs=20), store=tmp_path / "runs")
+    assert seen == [(None, RowFile, ReplicateIndex, True)]
+    assert not (tmp_path / "runs" / store.DESIGN_FILE).exists()
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == [p.name for p in mc.runs.files()]
 
 
 def test_rank_correlations_centred_in_place_are_the_same_in_half_the_memory():
@@ -384,6 +393,53 @@ def test_rank_correlations_centred_in_place_are_the_same_in_half_the_memory():
         tracemalloc.stop()
     np.testing.assert_array_equal(got, want)
     assert peak < 0.5 * ranks.nbytes
+
+
+def test_ranks_summed_a_block_at_a_time_give_the_correlations_of_the_ranks_held_at_once(streamed, monkeypatch):
+    """The cross products of the ranks summed over blocks of 7 rows are those of all the
+    rows at once: the same sensitivity table, bit for bit (ranks are half-integers, their
+    sums exact), and no scratch file left behind."""
+    whole = store.streamed_sensitivity(streamed.scenario, streamed.design, streamed.runs)
+    monkeypatch.setattr(store, "GRAM_ROWS", 7)
+    blocks = store.streamed_sensitivity(streamed.scenario, streamed.design, streamed.runs)
+    assert streamed.design.runs > 7 * 3
+    pd.testing.assert_frame_equal(blocks, whole, check_exact=True)
+    assert not (streamed.runs.directory / store.RANKS_FILE).exists()
+
+
+def _wide_dataset(directory, n: int, k: int):
+    """A dataset of one controller's n computed runs with k sampled inputs and the two
+    outputs the sensitivity ranks, and a design naming those inputs."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(2)
+    x = rng.random((n, k))
+    frame = pd.DataFrame({"run": np.arange(n), "controller": "A", "status": "ok",
+                          **{f"x{j}": x[:, j] for j in range(k)},
+                          "theta_max_rad": x @ np.arange(1.0, k + 1), "tau_peak_Nm": x[:, 0] + rng.random(n)})
+    directory.mkdir()
+    for a in range(0, n, 50_000):
+        store._write_part(directory, a, frame.iloc[a:a + 50_000])
+    dims = [SimpleNamespace(column=f"x{j}", controller="*", applies_to=lambda name: True) for j in range(k)]
+    return SimpleNamespace(controllers=[SimpleNamespace(name="A")]), SimpleNamespace(dims=dims), \
+        store.RunTable(directory, ["A"])
+
+
+def test_the_rank_correlations_hold_one_column_not_the_ranks_of_every_column(tmp_path):
+    """The sensitivity of 200,000 runs of 9 inputs peaks (numpy's allocations) below half
+    the 11 columns of ranks it correlates: a column and its ranks at a time."""
+    import tracemalloc
+
+    n, k = 200_000, 9
+    sc, design, table = _wide_dataset(tmp_path / "runs", n, k)
+    tracemalloc.start()
+    try:
+        sens = store.streamed_sensitivity(sc, design, table)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 0.5 * n * (k + 2) * 8
+    assert sens.loc[sens["output"] == "theta_max_rad", "spearman"].is_monotonic_increasing  # y grows with j's weight
 
 
 def test_one_controllers_rows_read_in_run_order_are_the_rows_held_in_memory(in_memory, streamed):
@@ -480,12 +536,12 @@ def test_a_streamed_million_run_study_is_estimated_within_a_gigabyte_and_ten_mil
     held = budget.estimate(with_runs_and_seed(sc, 1_000_000, None), workers=2)
     streamed = budget.estimate(with_runs_and_seed(sc, 1_000_000, None), workers=2, streamed=True)
     assert streamed.total < 2**30 < held.total
-    monkeypatch.setattr(budget, "available_memory", lambda: 2 * 2**30)
+    monkeypatch.setattr(budget, "available_memory", lambda: 1.5 * 2**30)
     budget.check(with_runs_and_seed(sc, 1_000_000, None), "--runs", workers=2, streamed=True)
     with pytest.raises(ScenarioError) as exc:
         budget.check(with_runs_and_seed(sc, 10_000_000, None), "--runs", workers=2, streamed=True)
     line = exc.value.lines()[0] if hasattr(exc.value, "lines") else str(exc.value)
-    assert "would need about" in line and "2.0 GiB is available" in line and "At most about" in line
+    assert "would need about" in line and "1.5 GiB is available" in line and "At most about" in line
     fit = int(line.split("At most about ")[1].split(" runs")[0].replace(",", ""))
     assert 1_000_000 < fit < 10_000_000
     budget.check(with_runs_and_seed(sc, fit, None), "--runs", workers=2, streamed=True)
