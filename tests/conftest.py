@@ -45,3 +45,16 @@ def cli(runner):
 def write_yaml(path: Path, data) -> Path:
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def assert_bounds_hold(res, label) -> None:
+    """Every L1 and tight bound in ``res`` (the output of escooter_cli.bounds.evaluate) is
+    available and holds on every run; ``label`` names the case in a failure."""
+    from escooter_cli import bounds as bnd
+
+    for q in bnd.QUANTITIES:
+        for fam in ("l1", "tight"):
+            for sup in bnd.SUPREMA:
+                r = res[(q, fam, sup)]
+                assert r["available"].all(), (label, q, fam, sup)
+                assert not r["violated"].any(), (label, q, fam, sup)

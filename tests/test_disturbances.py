@@ -20,6 +20,8 @@ from escooter_cli.errors import ScenarioError
 from escooter_cli.params import build_params
 from escooter_cli.simulation import bound_inputs, prepare
 
+from .conftest import assert_bounds_hold
+
 DEG = np.pi / 180
 # the paper's scooter (docs/model.md, section 4)
 M_TOT = 0.54 + 14.0 * 0.34**2        # M = I + m h^2 [kg m^2]
@@ -133,10 +135,7 @@ def test_camber_bounds_hold_and_need_their_terms():
     for ctrl, field, family in ((sc.controllers[0], "w", "tight"), (sc.controllers[1], "u", "l1")):
         rows = build_params(sc, ctrl, True, 1)
         batch, res = _bounds(rows, prep.grid)
-        for q in bnd.QUANTITIES:
-            for fam in ("l1", "tight"):
-                for sup in bnd.SUPREMA:
-                    assert res[(q, fam, sup)]["available"].all() and not res[(q, fam, sup)]["violated"].any()
+        assert_bounds_hold(res, ctrl.name)
         inp = bound_inputs(rows, batch.summary)
         bare = dataclasses.replace(inp, **{f"{field}_post": getattr(inp, f"{field}_post") - term,
                                            f"{field}_prior": getattr(inp, f"{field}_prior") - term})
@@ -223,12 +222,7 @@ def test_monte_carlo_bounds_hold_with_disturbances_and_fail_without_them():
         rows = build_params(sc, ctrl, True, n, values)
         batch, res = _bounds(rows, prep.grid)
         assert not batch.summary[:, engine.S["fallen"]].any()
-        for q in bnd.QUANTITIES:
-            for fam in ("l1", "tight"):
-                for sup in bnd.SUPREMA:
-                    r = res[(q, fam, sup)]
-                    assert r["available"].all(), (ctrl.name, q, fam, sup)
-                    assert not r["violated"].any(), (ctrl.name, q, fam, sup)
+        assert_bounds_hold(res, ctrl.name)
         _, bare = _bounds(rows, prep.grid, strip=True)
         stripped_violations += sum(int(bare[(q, fam, "a_posteriori")]["violated"].sum())
                                    for q in bnd.QUANTITIES for fam in ("l1", "tight"))

@@ -25,6 +25,8 @@ from escooter_cli.errors import ScenarioError
 from escooter_cli.params import build_params
 from escooter_cli.simulation import bound_inputs, prepare
 
+from .conftest import assert_bounds_hold
+
 DEG = np.pi / 180
 # the paper's scooter (docs/model.md, section 4)
 MASS, HEIGHT, DIST, WB = 14.0, 0.34, 0.63, 0.84
@@ -196,6 +198,13 @@ CONTROLLERS = [{"name": "PD", "law": "pd", "kp": 300.0, "kd": 80.0},
                 "measurement": {"speed_scale": 0.8}}]
 
 
+def _sampled_shimmies(rng, n):
+    """n sampled shimmies: amplitude 0.5-3 deg, frequency 2-9 Hz, any phase."""
+    return {"disturbances.shimmy_amplitude_deg": rng.uniform(0.5, 3.0, n),
+            "disturbances.shimmy_frequency_hz": rng.uniform(2.0, 9.0, n),
+            "disturbances.shimmy_phase_deg": rng.uniform(0.0, 360.0, n)}
+
+
 def test_monte_carlo_bounds_hold_with_shimmy_and_fail_without_it():
     """Sampled shimmies (amplitude, frequency, phase) on the paper's lemniscate: the L1 and
     tight bounds (a posteriori and a priori) hold on every run; the same bounds built from
@@ -205,9 +214,7 @@ def test_monte_carlo_bounds_hold_with_shimmy_and_fail_without_it():
     prep = prepare(sc)
     rng = np.random.default_rng(5)
     n = 32
-    values = {"disturbances.shimmy_amplitude_deg": rng.uniform(0.5, 3.0, n),
-              "disturbances.shimmy_frequency_hz": rng.uniform(2.0, 9.0, n),
-              "disturbances.shimmy_phase_deg": rng.uniform(0.0, 360.0, n)}
+    values = _sampled_shimmies(rng, n)
     ignored = 0
     for ctrl in sc.controllers:
         rows = build_params(sc, ctrl, True, n, values)
@@ -218,12 +225,7 @@ def test_monte_carlo_bounds_hold_with_shimmy_and_fail_without_it():
         assert not batch.summary[:, engine.S["fallen"]].any()
         inp = bound_inputs(rows, batch.summary)
         res = bnd.evaluate(inp)
-        for q in bnd.QUANTITIES:
-            for fam in ("l1", "tight"):
-                for sup in bnd.SUPREMA:
-                    r = res[(q, fam, sup)]
-                    assert r["available"].all(), (ctrl.name, q, fam, sup)
-                    assert not r["violated"].any(), (ctrl.name, q, fam, sup)
+        assert_bounds_hold(res, ctrl.name)
         # the shimmy-free runs' suprema against the shimmying runs' measured peaks
         free = bound_inputs(bare_rows, bare.summary)
         ignoring = dataclasses.replace(inp, **{k: getattr(free, k) for k in ("u_post", "w_post", "u_prior", "w_prior")})
@@ -304,9 +306,7 @@ def test_lean_reference_bounds_hold_with_shimmy():
     prep = prepare(sc)
     rng = np.random.default_rng(8)
     n = 16
-    values = {"disturbances.shimmy_amplitude_deg": rng.uniform(0.5, 3.0, n),
-              "disturbances.shimmy_frequency_hz": rng.uniform(2.0, 9.0, n),
-              "disturbances.shimmy_phase_deg": rng.uniform(0.0, 360.0, n)}
+    values = _sampled_shimmies(rng, n)
     rows = build_params(sc, sc.controllers[0], True, n, values)
     bare_rows = rows.copy()
     bare_rows[:, engine.P["shimmy_amplitude"]] = 0.0
