@@ -220,6 +220,26 @@ def _arrow():
     return pa
 
 
+def _libc_function(name: str):
+    """The C library's function ``name`` (ctypes; glibc's mallopt and malloc_trim), or None
+    where there is none (not Linux, another C library)."""
+    if name not in _LIBC:
+        import ctypes
+        import sys
+
+        fn = None
+        if sys.platform.startswith("linux"):
+            try:
+                fn = getattr(ctypes.CDLL(None), name)
+            except (OSError, AttributeError):
+                pass
+        _LIBC[name] = fn
+    return _LIBC[name]
+
+
+_LIBC: dict = {}
+
+
 def _return_large_blocks() -> None:
     """Let the C library's heap give large blocks back to the system when they are freed.
 
@@ -231,16 +251,11 @@ def _return_large_blocks() -> None:
     1 MiB keeps every such array in pages of its own. Elsewhere (another C library) this
     does nothing."""
     import ctypes
-    import sys
 
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
-        return
-    M_MMAP_THRESHOLD = -3   # malloc.h
-    mallopt(ctypes.c_int(M_MMAP_THRESHOLD), ctypes.c_int(1 << 20))
+    mallopt = _libc_function("mallopt")
+    if mallopt is not None:
+        M_MMAP_THRESHOLD = -3   # malloc.h
+        mallopt(ctypes.c_int(M_MMAP_THRESHOLD), ctypes.c_int(1 << 20))
 
 
 def _trim() -> None:
@@ -249,22 +264,9 @@ def _trim() -> None:
     from a heap (arena) of its own, whose freed blocks below the mmap threshold stay
     resident, so that the process grows pass after pass with the size of the columns read
     unless they are handed back. Elsewhere (another C library) this does nothing."""
-    global _MALLOC_TRIM
-    if _MALLOC_TRIM is None:
-        import ctypes
-        import sys
-
-        _MALLOC_TRIM = False
-        if sys.platform.startswith("linux"):
-            try:
-                _MALLOC_TRIM = ctypes.CDLL(None).malloc_trim
-            except (OSError, AttributeError):
-                pass
-    if _MALLOC_TRIM:
-        _MALLOC_TRIM(0)
-
-
-_MALLOC_TRIM = None
+    malloc_trim = _libc_function("malloc_trim")
+    if malloc_trim is not None:
+        malloc_trim(0)
 
 
 def _write_part(directory: Path, start: int, frame: pd.DataFrame) -> Path:
@@ -904,37 +906,6 @@ def streamed_sensitivity(sc, design, table: RunTable) -> pd.DataFrame:
                                        "spearman_high", "prcc", "prcc_low", "prcc_high"])
 
 
-class _Columns:
-    """Columns of n float64 values in a scratch file, each written whole and read back a
-    block of rows at a time ((rows, columns), C order); the file is removed on close."""
-
-    def __init__(self, path: Path, n: int, m: int):
-        self.path, self.n, self.m = Path(path), int(n), int(m)
-        self._fh = open(self.path, "w+b")
-
-    def write(self, c: int, x: np.ndarray) -> None:
-        self._fh.seek(c * self.n * 8)
-        self._fh.write(np.ascontiguousarray(x, dtype=np.float64).data)
-
-    def rows(self, a: int, b: int) -> np.ndarray:
-        out = np.empty((b - a, self.m))
-        one = np.empty(b - a)
-        self._fh.flush()
-        for c in range(self.m):
-            self._fh.seek((c * self.n + a) * 8)
-            if self._fh.readinto(memoryview(one).cast("B")) != one.nbytes:
-                raise OSError(f"{self.path}: the ranks were cut short")
-            out[:, c] = one
-        return out
-
-    def close(self) -> None:
-        self._fh.close()
-        try:
-            self.path.unlink()
-        except OSError:
-            pass
-
-
 def _ranked_gram(table: RunTable, name: str, cols: list[str]):
     """The cross products of the centred ranks of ``cols`` over the controller's computed
     runs, which of them vary, and the number of runs: each column read and ranked alone,
@@ -945,6 +916,7 @@ def _ranked_gram(table: RunTable, name: str, cols: list[str]):
     centred ranks are exact, and their products are sums of multiples of 1/4, exact while
     below 2^51 (up to about 300,000 runs; beyond, sums in another order, to rounding)."""
     from .stats import average_ranks
+    from .uncertainty import RowFile
 
     spread, mean = [], []
     scratch = None
@@ -954,17 +926,18 @@ def _ranked_gram(table: RunTable, name: str, cols: list[str]):
             if scratch is None:
                 n = r.size
                 try:
-                    scratch = _Columns(table.directory / RANKS_FILE, n, len(cols))
+                    # a row per column, its ranks of every run
+                    scratch = RowFile(table.directory / RANKS_FILE, len(cols), n, what="the ranks")
                 except OSError as exc:
                     raise store_error(table.directory, exc) from None
             spread.append(bool(np.ptp(r) > 0) if r.size else False)
             mean.append(r.mean() if r.size else np.nan)
-            scratch.write(c, r)
+            scratch.write(c, r[None, :])
             del r
         mean = np.array(mean)
         gram = None
         for a in range(0, n, GRAM_ROWS):
-            centred = scratch.rows(a, min(n, a + GRAM_ROWS))
+            centred = scratch.columns(a, min(n, a + GRAM_ROWS))
             centred -= mean
             g = centred.T @ centred
             del centred

@@ -166,23 +166,27 @@ DRAW_ROWS = 65_536
 
 
 class RowFile:
-    """A (rows, d) float64 array kept in a file and read a block of rows at a time: the
-    sampled values of a streamed study, which the main process then does not hold.
+    """A (rows, d) float64 array kept in a file and read back a block at a time: the
+    sampled values of a streamed study, which the main process then does not hold, and one
+    controller's ranks (a row per ranked column, :func:`escooter_cli.store.streamed_sensitivity`).
 
-    ``rows[a:b]`` reads those rows back (an ndarray, bit for bit what was written);
-    :meth:`close` removes the file.
+    ``rows[a:b]`` reads those rows back (an ndarray, bit for bit what was written),
+    :meth:`columns` a block of columns of every row, transposed; :meth:`close` removes the
+    file.
 
     Parameters
     ----------
     path : the file [path] (created, or truncated)
     rows, d : its shape
+    what : what it holds, for the message of a file cut short
     """
 
-    def __init__(self, path, rows: int, d: int):
+    def __init__(self, path, rows: int, d: int, what: str = "the sampled values"):
         from pathlib import Path
 
         self.path = Path(path)
         self.shape = (int(rows), int(d))
+        self.what = what
         self._fh = open(self.path, "w+b")
 
     def __len__(self) -> int:
@@ -206,9 +210,26 @@ class RowFile:
         if out.size:
             self._fh.flush()
             self._fh.seek(start * self.shape[1] * 8)
-            if self._fh.readinto(memoryview(out).cast("B")) != out.nbytes:
-                raise OSError(f"{self.path}: the sampled values were cut short")
+            self._read_into(out)
         return out
+
+    def columns(self, a: int, b: int) -> np.ndarray:
+        """Columns a:b of every row, transposed: (b - a, rows), C order, one read per row
+        (for a file of a few long rows, such as one ranked column per row, read back a
+        block of runs at a time)."""
+        out = np.empty((max(b - a, 0), self.shape[0]))
+        if out.size:
+            one = np.empty(out.shape[0])
+            self._fh.flush()
+            for r in range(self.shape[0]):
+                self._fh.seek((r * self.shape[1] + a) * 8)
+                self._read_into(one)
+                out[:, r] = one
+        return out
+
+    def _read_into(self, out: np.ndarray) -> None:
+        if self._fh.readinto(memoryview(out).cast("B")) != out.nbytes:
+            raise OSError(f"{self.path}: {self.what} were cut short")
 
     def close(self) -> None:
         if self._fh is not None:
