@@ -385,6 +385,18 @@ class Initial(StrictModel):
 SHIMMY_STEPS = 40
 
 
+def shimmy_too_fast(frequency_hz, h: float):
+    """Whether a shimmy of this frequency [Hz] (a float or an array) spans fewer than
+    SHIMMY_STEPS steps of h [s] per period."""
+    return frequency_hz * SHIMMY_STEPS * h > 1 + 1e-9
+
+
+def shimmy_steps_text(h: float) -> str:
+    """What a shimmy too fast for the step h [s] needs (the message's tail)."""
+    return (f"needs at least {SHIMMY_STEPS} time steps per period, at most {1 / (SHIMMY_STEPS * h):.6g} Hz at the "
+            f"time step of {h} s")
+
+
 class Disturbances(StrictModel):
     """Disturbances of the route (docs/model.md, section 5.7); each is off at its default.
 
@@ -830,10 +842,9 @@ class Scenario(StrictModel):
         if dist.impulse != 0 and not auto and dist.impulse_duration < 4 * self.time_step * (1 - 1e-9):
             problems.append(f"disturbances.impulse_duration {dist.impulse_duration} s must span at least 4 time steps "
                             f"of {self.time_step} s (RK4 must resolve the pulse)")
-        if dist.shimmy_amplitude_deg != 0 and not auto and dist.shimmy_frequency_hz * SHIMMY_STEPS * self.time_step > 1 + 1e-9:
-            problems.append(f"disturbances.shimmy_frequency_hz {dist.shimmy_frequency_hz} Hz needs at least "
-                            f"{SHIMMY_STEPS} time steps per period, at most {1 / (SHIMMY_STEPS * self.time_step):.6g} Hz "
-                            f"at the time step of {self.time_step} s (RK4 and the step-point suprema of C must "
+        if dist.shimmy_amplitude_deg != 0 and not auto and shimmy_too_fast(dist.shimmy_frequency_hz, self.time_step):
+            problems.append(f"disturbances.shimmy_frequency_hz {dist.shimmy_frequency_hz} Hz "
+                            f"{shimmy_steps_text(self.time_step)} (RK4 and the step-point suprema of C must "
                             f"resolve the shimmy)")
         if self.plant.type == "whipple":
             sampled = [k for k in (self.uncertainty.parameters if self.uncertainty else {})

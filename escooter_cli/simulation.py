@@ -19,7 +19,7 @@ from .errors import ScenarioError
 from .inputs import Planner
 # the conversion between scenario and engine rows, moved to params; re-exported for its importers
 from .params import build_params, controller_params, final_values, plant_linear_terms, settle_on_lattice  # noqa: F401
-from .scenario import SHIMMY_STEPS, Controller, Scenario
+from .scenario import Controller, Scenario, shimmy_steps_text, shimmy_too_fast
 from .units import DEG, RPM  # noqa: F401 - RPM re-exported
 
 
@@ -159,14 +159,13 @@ def check_rows(names: list[str], params: np.ndarray, h: float, unit: str | None 
                 problems.append((fld, f"controller {name}{where}: {describe(i)}"))
             bad_any |= bad
         # a sampled shimmy must keep the scenario's SHIMMY_STEPS time steps per period
-        fast = (rows[:, P["shimmy_amplitude"]] != 0) & (rows[:, P["shimmy_omega"]] * h * SHIMMY_STEPS
-                                                         > 2 * np.pi * (1 + 1e-9))
+        freq = rows[:, P["shimmy_omega"]] / (2 * np.pi)
+        fast = (rows[:, P["shimmy_amplitude"]] != 0) & shimmy_too_fast(freq, h)
         if fast.any():
             i = int(np.argmax(fast))
             where = "" if unit is None else f" in {int(fast.sum())} of {n} {unit}s (first: {label(j, i)})"
             problems.append(("disturbances.shimmy_frequency_hz", f"controller {name}{where}: "
-                             f"{rows[i, P['shimmy_omega']] / (2 * np.pi):.6g} Hz needs at least {SHIMMY_STEPS} time "
-                             f"steps per period, at most {1 / (SHIMMY_STEPS * h):.6g} Hz at the time step of {h} s"))
+                             f"{freq[i]:.6g} Hz {shimmy_steps_text(h)}"))
         if bad_any.any():
             checks.append(None)
             continue
