@@ -23,7 +23,7 @@ from .executor import SerialExecutor
 from .scenario import Scenario
 from . import stepcheck
 from .params import build_params, final_values
-from .inputs import Planner
+from .inputs import make_speed
 from .simulation import (STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, accuracy_note, assumption_problems, duty_columns, power_columns,
                          bound_inputs, check_rows, prepare, run_status, simulate, steer_columns, tau_rms,
                          timeseries_frame)
@@ -189,6 +189,7 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
     """One row per run and controller: sampled values, measured peaks, every bound, flags
     (``first_run``: the run index of the design's first row, for a block of a study)."""
     frames = []
+    speed = None   # the speed profile, for a momentum wheel's energy per kilometre (built once)
     for j, ctrl in enumerate(sc.controllers):
         s = summary[:, j]
         p = params[j]
@@ -220,8 +221,8 @@ def runs_frame(sc: Scenario, design: Design, params: np.ndarray, summary: np.nda
         if ctrl.actuator.type == "momentum_wheel":
             cols["wheel_speed_max_rpm"] = s[:, S["wheel_speed_max"]] / RPM
             cols["wheel_limit_time_s"] = s[:, S["wheel_limit_time"]]
-            cols.update(power_columns(ctrl, s, Planner(sc.inputs).speed.distance(s[:, S["end_time"]]),
-                                      p[:, P["efficiency"]]))
+            speed = make_speed(sc.inputs.speed) if speed is None else speed
+            cols.update(power_columns(ctrl, s, speed.distance(s[:, S["end_time"]]), p[:, P["efficiency"]]))
         res = bnd.evaluate(bound_inputs(p, s))
         for (q, fam, sup), r in res.items():
             b, ratio, viol = bound_columns(q, fam, sup)
