@@ -966,18 +966,6 @@ def figure_column(runs, column: str, controller: str, computed: bool = True) -> 
     return g[column].to_numpy(dtype=float, na_value=np.nan)
 
 
-def figure_runs(runs, columns: Sequence[str], controller: str):
-    """The columns a figure draws, of one controller's computed runs: from the table in
-    memory, or read from a streamed study's dataset."""
-    from .simulation import STATUS_NOT_COMPUTED
-
-    if isinstance(runs, RunTable):
-        g = runs.read(list(columns) + ["status"], computed=True, controller=controller)
-        return g
-    g = runs[runs["status"] != STATUS_NOT_COMPUTED] if "status" in runs else runs
-    return g[g["controller"] == controller]
-
-
 def write_runs(od, runs, runs_format: str | None) -> str:
     """The per-run table into a study's output directory ``od``
     (:class:`escooter_cli.outputs.OutputDir`): runs.csv, or the Parquet dataset runs/ (a

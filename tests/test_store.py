@@ -449,7 +449,7 @@ def test_one_controllers_rows_read_in_run_order_are_the_rows_held_in_memory(in_m
     for name in in_memory.runs["controller"].unique():
         a = in_memory.runs
         a = a[(a["controller"] == name) & (a["status"] != STATUS_NOT_COMPUTED)]
-        b = store.figure_runs(streamed.runs, cols, name)
+        b = streamed.runs.read(cols + ["status"], computed=True, controller=name)
         assert list(b.columns) == ["run", "controller"] + cols + ["status"]
         assert isinstance(b.index, pd.RangeIndex) and b.index.start == 0
         np.testing.assert_array_equal(b["run"].to_numpy(), a["run"].to_numpy())
