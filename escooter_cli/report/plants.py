@@ -18,6 +18,7 @@ from .deterministic import _verdict
 from .document import Builder, Code, P, Table, cell
 from .formatting import DASH, _float, _key_unit, as_bool, fnum, fpct
 from .loading import Study
+from .sweep import fall_rate_text
 
 _IGNORED = ("plant", "title", "description")
 FAMILIES = (("paper", "paper (Theorem 1)"), ("l1", "L1"), ("tight", "tight"))
@@ -164,7 +165,7 @@ def sizing_section(studies: list[Study], idx: list[int], number: int, b: Builder
     u = f" {unit}" if unit else ""
     b.heading(2, f"{number}. Sizing compared: {key}", f"plants{number}")
     b.add(P("These sweeps share every scenario key but the plant (and the uncertain parameters that name it), "
-            f"the swept key, the runs and the seed: ", Code(key), " sized on each plant. Outputs: "
+            "the swept key, the runs and the seed: ", Code(key), " sized on each plant. Outputs: "
             + "; ".join(f"{lab}: section {i + 1} ({studies[i].path.name})" for lab, i in zip(labels, idx)) + "."))
     tables = {lab: studies[i].tables["sizing.csv"] for lab, i in zip(labels, idx)}
     rows = []
@@ -180,8 +181,7 @@ def sizing_section(studies: list[Study], idx: list[int], number: int, b: Builder
                 row.append(cell("none on the grid", "bad"))
                 continue
             shown = as_bool(r.get("demonstrated_95"))
-            row.append(cell(f"{fnum(r.get('value'))}{u}: P(fall) {fpct(r.get('fall_rate'))} "
-                            f"[{fpct(r.get('fall_rate_low'))}, {fpct(r.get('fall_rate_high'))}] of "
+            row.append(cell(f"{fnum(r.get('value'))}{u}: P(fall) {fall_rate_text(r)} of "
                             f"{fnum(r.get('runs'))} runs{'' if shown else ', not demonstrated'}",
                             "ok" if shown else "warn"))
         rows.append(row)

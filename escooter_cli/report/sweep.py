@@ -213,6 +213,11 @@ def _runs_text(r: pd.Series) -> str:
     return f"{fint(r.get('runs'))} ({fint(failed)} not computed)"
 
 
+def fall_rate_text(r) -> str:
+    """A sizing row's fall rate with its 95 % Wilson interval: ``1.5 % [0.3 %, 4.3 %]``."""
+    return f"{fpct(r.get('fall_rate'))} [{fpct(r.get('fall_rate_low'))}, {fpct(r.get('fall_rate_high'))}]"
+
+
 def sizing_table(st: Study) -> Table | None:
     z = st.table("sizing.csv")
     if z is None or z.empty:
@@ -227,8 +232,7 @@ def sizing_table(st: Study) -> Table | None:
             shown = as_bool(r.get("demonstrated_95"))
             rows.append([cell(Strong(str(r["controller"]))), cell(f"P(fall) ≤ {fpct(r.get('max_fall_probability'))}"),
                          cell(f"{key} = {fnum(r.get('value'))}{u}", "ok" if shown else "warn"),
-                         cell(f"{fpct(r.get('fall_rate'))} [{fpct(r.get('fall_rate_low'))}, "
-                              f"{fpct(r.get('fall_rate_high'))}]", num=True),
+                         cell(fall_rate_text(r), num=True),
                          cell(_runs_text(r), "warn" if _float(r.get("not_computed")) else "", num=True),
                          cell(str(r.get("reason", ""))),
                          ])
