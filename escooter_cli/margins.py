@@ -36,8 +36,9 @@ for a sampled loop the exact extra delay at which the lifted closed loop's spect
 radius reaches 1 (a delay that is not a whole number of periods changes the hold's
 discretisation, so PM / omega_c is only close to it there).
 
-Plain numpy and scipy (scipy.linalg.expm for the hold, scipy.signal.ss2tf for the
-transfer function, scipy.optimize.brentq to refine crossings found on a frequency grid).
+Plain numpy and scipy (scipy.linalg.expm for the hold, :func:`ss2tf` for the transfer
+function: scipy.signal.ss2tf's computation, without the half second that importing
+scipy.signal adds to every command; scipy.optimize.brentq to refine crossings found on a frequency grid).
 python-control's ``stability_margins`` gives one gain margin per loop (the crossing
 nearest to -1), no delay margin and no hold with a fractional delay, so it is not used.
 """
@@ -50,7 +51,6 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 import scipy.optimize
-import scipy.signal
 
 from . import engine
 from .engine import P
@@ -277,6 +277,19 @@ def spectral_radius(loop: RollLoop, gain: float = 1.0, extra_delay: float = 0.0)
     return float(np.max(np.abs(closed_loop_poles(loop, gain, extra_delay))))
 
 
+def ss2tf(A: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Transfer function c (sI - A)^-1 b of a single-input, single-output system without
+    feedthrough: (num of shape (1, n + 1), den), the characteristic polynomials
+    num = det(sI - A + b c) - det(sI - A) and den = det(sI - A), as numpy.poly gives them
+    from the eigenvalues; the same operations, hence the same bits, as
+    ``scipy.signal.ss2tf(A, b[:, None], c[None, :], 0)``."""
+    A = np.asarray(A, float)
+    den = np.poly(A)
+    num = np.empty((1, A.shape[0] + 1))
+    num[0] = np.poly(A - np.outer(b, c)) + (-1.0) * den
+    return num, den
+
+
 class _Response:
     """L on the imaginary axis (continuous) or the unit circle (sampled), as a function of
     the frequency omega [rad/s]; built once per loop from its transfer function."""
@@ -285,15 +298,15 @@ class _Response:
         self.loop = loop
         if loop.sampled:
             Phi, Gb, Ga, q, _ = _hold(loop, loop.delay)
-            nb, den = scipy.signal.ss2tf(Phi, Gb[:, None], loop.K[None, :], np.zeros((1, 1)))
-            na, _ = scipy.signal.ss2tf(Phi, Ga[:, None], loop.K[None, :], np.zeros((1, 1)))
+            nb, den = ss2tf(Phi, Gb, loop.K)
+            na, _ = ss2tf(Phi, Ga, loop.K)
             # L(z) = z^-q (N_b(z) z + N_a(z)) / (z det(zI - Phi))
             self.num = np.polyadd(np.polymul(nb[0], [1.0, 0.0]), na[0])
             self.den = np.polymul(den, [1.0, 0.0])
             self.q = q
             self.poles = np.linalg.eigvals(Phi)
         else:
-            num, den = scipy.signal.ss2tf(loop.A, loop.B[:, None], loop.K[None, :], np.zeros((1, 1)))
+            num, den = ss2tf(loop.A, loop.B, loop.K)
             self.num, self.den, self.q = num[0], den, 0
             self.poles = np.linalg.eigvals(loop.A)
 

@@ -298,6 +298,13 @@ def store_error(directory: Path, exc: OSError) -> OutputError:
                        f"nothing was written")
 
 
+def _ranges(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The runs of True in a boolean array: (starts, stops), so that the rows selected are
+    ``concatenate([x[a:b] for a, b in zip(starts, stops)])``."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, np.int8), [0]]))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
 class RunTable:
     """The per-run rows of a streamed study: a directory of Parquet part files, read a
     few columns at a time.
@@ -312,6 +319,9 @@ class RunTable:
         self.directory = Path(directory)
         self.controllers = list(controllers)
         self._ds = None
+        # per part file: its footer and, per (controller, computed), the row ranges that
+        # column() takes (a few ranges a part: each chunk's rows are a block per controller)
+        self._parts: list[tuple[Path, object, dict]] | None = None
 
     def files(self) -> list[Path]:
         return sorted(self.directory.glob("part-*.parquet"))
@@ -330,10 +340,40 @@ class RunTable:
 
     @property
     def columns(self) -> list[str]:
-        return list(self._dataset().schema.names)
+        parts = self._part_files()
+        return list(parts[0][1].schema.to_arrow_schema().names) if parts else []
 
     def __len__(self) -> int:
-        return int(self._dataset().count_rows())
+        return sum(int(meta.num_rows) for _, meta, _ in self._part_files())
+
+    def _part_files(self) -> list:
+        """Each part file with its footer and its rows' selections (read once: the
+        ``controller`` and ``status`` columns, a part at a time)."""
+        if self._parts is None:
+            pa = _arrow()
+            import pyarrow.parquet as pq
+
+            from .simulation import STATUS_NOT_COMPUTED
+
+            parts = []
+            for path in self.files():
+                f = pq.ParquetFile(path)
+                meta = f.metadata
+                t = f.read(columns=["controller", "status"], use_threads=False)
+                ctrl = t.column("controller").to_numpy(zero_copy_only=False)
+                ok = t.column("status").to_numpy(zero_copy_only=False) != STATUS_NOT_COMPUTED
+                del t
+                f.close()
+                sel = {(None, False): None, (None, True): _ranges(ok)}
+                for name in np.unique(ctrl):
+                    mine = ctrl == name
+                    sel[(str(name), False)] = _ranges(mine)
+                    sel[(str(name), True)] = _ranges(mine & ok)
+                parts.append((path, meta, sel))
+                del ctrl, ok
+            self._parts = parts
+            del pa
+        return self._parts
 
     def _where(self, computed: bool, controller: str | None):
         """The dataset filter of :meth:`column` and :meth:`read` (None: every row)."""
@@ -352,21 +392,52 @@ class RunTable:
     def column(self, name: str, controller: str | None = None, computed: bool = False) -> np.ndarray:
         """One column, in file order (float and flag columns as float64, nulls nan):
         of every row, or (``controller``) of that controller's rows only, which are then in
-        run order; ``computed``: without the runs that were not computed. The rows are
-        selected in Arrow, batch by batch, so only the column's selected values are ever
-        held whole."""
-        import pyarrow as pa
+        run order; ``computed``: without the runs that were not computed. Read a part file
+        at a time, each part's selected rows cut out by their ranges, so that only the
+        column's selected values are ever held whole (a scan of the whole dataset reads
+        ahead several parts and keeps pages of them; this reads one column chunk a part)."""
+        pa = _arrow()
         import pyarrow.compute as pc
+        import pyarrow.parquet as pq
 
-        col = self._dataset().to_table(columns=[name], filter=self._where(computed, controller)).column(0)
-        if pa.types.is_string(col.type) or pa.types.is_large_string(col.type):
-            out = col.to_numpy(zero_copy_only=False)
-        else:
-            # a numpy array of its own (not a view of Arrow's buffers, which then go)
-            out = np.array(pc.cast(col, pa.float64()).to_numpy(zero_copy_only=False), copy=True)
-        del col
+        parts = [(path, meta, sel.get((controller, computed), (np.zeros(0, np.int64),) * 2))
+                 for path, meta, sel in self._part_files()]
+        sizes = [int(meta.num_rows) if ranges is None else int(np.sum(ranges[1] - ranges[0]))
+                 for _, meta, ranges in parts]
+        # filled in place, a part at a time: a numpy array of its own (not a view of Arrow's
+        # buffers, which then go), and no second copy of the column to join the parts
+        out = np.empty(sum(sizes), object if self._is_text(name) else np.float64)
+        at = 0
+        for (path, meta, ranges), size in zip(parts, sizes):
+            if not size:
+                continue
+            f = pq.ParquetFile(path, metadata=meta)
+            col = f.read(columns=[name], use_threads=False).column(0)
+            f.close()
+            text = pa.types.is_string(col.type) or pa.types.is_large_string(col.type)
+            values = col.to_numpy(zero_copy_only=False) if text else \
+                pc.cast(col, pa.float64()).to_numpy(zero_copy_only=False)
+            del col
+            if ranges is None:
+                out[at:at + size] = values
+            else:
+                k = at
+                for a, b in zip(*ranges):
+                    out[k:k + b - a] = values[a:b]
+                    k += b - a
+            at += size
+            del values
         _trim()
         return out
+
+    def _is_text(self, name: str) -> bool:
+        import pyarrow as pa
+
+        parts = self._part_files()
+        if not parts:
+            return False
+        t = parts[0][1].schema.to_arrow_schema().field(name).type
+        return pa.types.is_string(t) or pa.types.is_large_string(t)
 
     def read(self, columns: Sequence[str] | None = None, computed: bool = False,
              controller: str | None = None) -> pd.DataFrame:
@@ -745,8 +816,11 @@ def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataF
                              "note": "not available in any run"})
                 continue
             x = table.column(col, controller=name, computed=True)
-            x = x[np.isfinite(x)]
-            q = np.quantile(x, st.QUANTILES)
+            finite = np.isfinite(x)
+            if not finite.all():
+                x = x[finite]
+            del finite
+            q = np.quantile(x, st.QUANTILES, overwrite_input=True)   # the same values, no sorted copy
             del x
             m = s.moments.mean
             se = _se(s, replicated)

@@ -258,6 +258,40 @@ class ReplicateIndex:
         return np.searchsorted(self.ends, np.arange(*key.indices(len(self))), side="right")
 
 
+def latin_hypercube_blocks(rng: np.random.Generator, n: int, d: int, rows: int, near):
+    """``scipy.stats.qmc.LatinHypercube(d, rng=...).random(n)`` (scrambled, no
+    optimisation), given that engine's own generator ``rng`` (its ``rng`` attribute, which
+    it spawns from the one it is given): the same numbers from the same draws, yielded ``rows`` rows at
+    a time, holding one dimension's permutation, not the n x d points and their
+    permutations: its uniform jitter (n x d, drawn row after row from the stream, as scipy
+    draws it at once) and each dimension's shuffled strata go to two scratch files beside
+    ``near`` [path], removed when the last block is out (or the generator is closed).
+
+    scipy computes (perm - u) / n with perm the shuffled 1..n of each dimension, shuffled
+    after every jitter is drawn; so do these, a block of rows at a time."""
+    from pathlib import Path
+
+    near = Path(near)
+    jitter = RowFile(near.with_name(near.name + ".jitter"), n, d, what="the Latin hypercube's jitter")
+    strata = None
+    try:
+        for a in range(0, n, rows):
+            jitter.write(a, rng.uniform(size=(min(rows, n - a), d)))
+        strata = RowFile(near.with_name(near.name + ".strata"), d, n, what="the Latin hypercube's strata")
+        for i in range(d):
+            perm = np.arange(1, n + 1)
+            rng.shuffle(perm)
+            strata.write(i, perm[None, :].astype(np.float64))
+            del perm
+        for a in range(0, n, rows):
+            b = min(n, a + rows)
+            yield (strata.columns(a, b) - jitter[a:b]) / n
+    finally:
+        jitter.close()
+        if strata is not None:
+            strata.close()
+
+
 def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = None,
                 keep_points: bool = True, values_file=None) -> Design:
     """Sample every uncertain quantity for every run.
@@ -295,21 +329,29 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
     try:
         for r, (ss, n_r) in enumerate(zip(root.spawn(R), sizes)):
             rng = np.random.default_rng(ss)
-            # a random plan's rows come from one stream in order: drawn a block at a time
-            # they are the same numbers as drawn at once
-            step = n_r if keep_points or unc.plan != "random" else DRAW_ROWS
-            for a in range(0, max(int(n_r), 1), max(int(step), 1)):
-                n_b = int(min(step, n_r - a))
+            # a random plan's rows come from one stream in order, a Sobol replicate's from
+            # one sequence: drawn a block at a time they are the same numbers as drawn at
+            # once; a Latin hypercube replicate's, drawn into files, come back a block at a time
+            step = n_r if keep_points or unc.plan not in ("random", "sobol") else DRAW_ROWS
+            blocked_lhs = (not keep_points and values_file is not None and unc.plan == "latin_hypercube" and d > 0
+                           and n_r > DRAW_ROWS)
+            lhs = latin_hypercube_blocks(qmc.LatinHypercube(d=d, rng=rng).rng, int(n_r), d, DRAW_ROWS,
+                                         values_file) if blocked_lhs else None
+            sobol = qmc.Sobol(d=d, scramble=True, rng=rng) if unc.plan == "sobol" and d > 0 else None
+            for a in range(0, max(int(n_r), 1), max(int(DRAW_ROWS if blocked_lhs else step), 1)):
+                n_b = int(min(DRAW_ROWS if blocked_lhs else step, n_r - a))
                 if d == 0:
                     block = np.zeros((n_b, 0))
                 elif unc.plan == "random":
                     block = rng.random((n_b, d))
+                elif lhs is not None:
+                    block = next(lhs)
                 elif unc.plan == "latin_hypercube":
                     block = qmc.LatinHypercube(d=d, rng=rng).random(n_b)
                 else:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore", UserWarning)  # we issue our own, clearer warning
-                        block = qmc.Sobol(d=d, scramble=True, rng=rng).random(n_b)
+                        block = sobol.random(n_b)
                 if keep_points:
                     blocks.append(block)
                 else:  # the values of this block's rows; its points are dropped

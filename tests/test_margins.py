@@ -370,3 +370,26 @@ def test_sweeps_carry_the_margins_and_draw_them():
     line = sweep_gains(sc, np.array([200.0, 400.0]), np.array([80.0]))
     titles = [ax.get_title() for ax in plots.sweep_gain_line_figure(line, "S").axes]
     assert "Stability margins of the linearised loop" in titles
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 5])
+def test_ss2tf_is_scipys_bit_for_bit(n):
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        A, b, c = rng.normal(size=(n, n)) * 10.0 ** rng.integers(-3, 4), rng.normal(size=n), rng.normal(size=n)
+        num, den = mg.ss2tf(A, b, c)
+        ref_num, ref_den = signal.ss2tf(A, b[:, None], c[None, :], np.zeros((1, 1)))
+        assert num.shape == ref_num.shape and num.tobytes() == ref_num.tobytes()
+        assert den.tobytes() == np.asarray(ref_den, float).tobytes()
+
+
+def test_the_commands_do_not_import_scipy_signal():
+    """Importing scipy.signal costs about half a second of every command; the margins need
+    only its ss2tf, computed here."""
+    import subprocess
+    import sys
+
+    code = ("import sys, escooter_cli.cli, escooter_cli.simulation, escooter_cli.montecarlo, escooter_cli.outputs; "
+            "print('scipy.signal' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

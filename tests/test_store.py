@@ -356,6 +356,36 @@ def test_a_design_without_its_points_has_the_same_values_in_less_memory(plan):
         assert lean.n_replicates == 10 and peaks[False] < 0.5 * peaks[True]
 
 
+@pytest.mark.parametrize("plan", ["latin_hypercube", "sobol"])
+def test_a_replicate_drawn_into_a_file_a_block_at_a_time_has_the_values_drawn_at_once(plan, tmp_path):
+    """A streamed study's replicate of more than DRAW_ROWS runs is drawn a block at a time
+    (a Latin hypercube's jitter and strata through scratch files): the values are those of
+    the design drawn at once, bit for bit, and the memory does not grow with the
+    replicate's size (4 x the runs: the same peak, within a fifth; drawn at once, 4 x)."""
+    import tracemalloc
+
+    from escooter_cli.uncertainty import DRAW_ROWS, make_design
+
+    peaks = []
+    for n_r in (DRAW_ROWS + 4_000, 4 * (DRAW_ROWS + 4_000)):
+        d = scenario_dict(runs=2 * n_r, plan=plan)
+        d["uncertainty"]["replicates"] = 2
+        sc = scenario_from_dict(d)
+        tracemalloc.start()
+        try:
+            lean = make_design(sc, keep_points=False, values_file=tmp_path / "values")
+            peaks.append(tracemalloc.get_traced_memory()[1])
+        finally:
+            tracemalloc.stop()
+        try:
+            got = lean.values[0:len(lean.values)]
+        finally:
+            lean.values.close()
+        assert got.tobytes() == make_design(sc, keep_points=True).values.tobytes()
+        assert sorted(p.name for p in tmp_path.iterdir()) == []   # the scratch files are gone
+    assert peaks[1] < 1.2 * peaks[0]
+
+
 def test_a_streamed_study_holds_neither_its_points_nor_its_values(tmp_path, monkeypatch):
     """The design of a streamed study is drawn into a scratch file of the dataset's
     directory and read back a chunk at a time; the file is gone when the study is done."""
@@ -456,6 +486,51 @@ def test_one_controllers_rows_read_in_run_order_are_the_rows_held_in_memory(in_m
         np.testing.assert_array_equal(b["theta_max_rad"].to_numpy(float), a["theta_max_rad"].to_numpy(float))
         assert [str(v) for v in b["theta_paper_post_violated"]] == \
             [str(v) for v in a["theta_paper_post_violated"].astype(object).where(a["theta_paper_post_violated"].notna(), None)]
+
+
+def _parts_like_a_study(directory, seed=0):
+    """Part files laid out as a study writes them (each chunk: a block of rows per
+    controller, several chunks a part), with runs not computed (nulls in their values) and
+    a controller absent from one part; and the same rows as one frame."""
+    from escooter_cli.simulation import STATUS_NOT_COMPUTED
+
+    rng = np.random.default_rng(seed)
+    directory.mkdir()
+    frames, run = [], 0
+    for part, (chunks, names) in enumerate([(3, ("A", "B")), (1, ("B",)), (2, ("A", "B"))]):
+        rows = []
+        for _ in range(chunks):
+            n = int(rng.integers(1, 9))
+            for name in names:
+                status = np.where(rng.random(n) < 0.3, STATUS_NOT_COMPUTED, "ok")
+                x = rng.normal(size=n)
+                rows.append(pd.DataFrame({"run": np.arange(run, run + n), "controller": name, "status": status,
+                                          "x": np.where(status == "ok", x, np.nan),
+                                          "flag": pd.array(np.where(status == "ok", x > 0, None), "boolean")}))
+            run += n
+        frame = pd.concat(rows, ignore_index=True)
+        store._write_part(directory, int(frame["run"].min()), frame)
+        frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
+
+
+def test_a_column_read_a_part_at_a_time_is_the_rows_pandas_selects(tmp_path):
+    from escooter_cli.simulation import STATUS_NOT_COMPUTED
+
+    whole = _parts_like_a_study(tmp_path / "runs")
+    table = store.RunTable(tmp_path / "runs", ["A", "B"])
+    assert len(table) == len(whole) and table.columns == list(whole.columns)
+    for controller in (None, "A", "B", "C"):
+        for computed in (False, True):
+            rows = whole if controller is None else whole[whole["controller"] == controller]
+            if computed:
+                rows = rows[rows["status"] != STATUS_NOT_COMPUTED]
+            np.testing.assert_array_equal(table.column("x", controller=controller, computed=computed),
+                                          rows["x"].to_numpy(float))
+            np.testing.assert_array_equal(table.column("flag", controller=controller, computed=computed),
+                                          rows["flag"].astype("Float64").to_numpy(float, na_value=np.nan))
+            assert list(table.column("status", controller=controller, computed=computed)) == list(rows["status"])
+            assert table.column("run", controller=controller, computed=computed).dtype == np.float64
 
 
 # ----------------------------------------------------------------------------- rank correlations
