@@ -104,6 +104,18 @@ def run_chunk(task: Task) -> ChunkResult:
     return ChunkResult(task.tag, task.start, summary, records, record_len, task.reservoir)
 
 
+def run_chunk_timed(task: Task) -> ChunkResult:
+    """:func:`run_chunk`, its result carrying ``engine_cpu_s``: the CPU seconds of the
+    process that ran it (the engine's own time, which benchmarks/bench_stream.py compares
+    a whole command with)."""
+    import time
+
+    t0 = time.process_time()
+    res = run_chunk(task)
+    res.engine_cpu_s = time.process_time() - t0
+    return res
+
+
 # ----------------------------------------------------------------------------- cutting a batch into chunks
 
 #: Parameter columns of the noise standard deviations.

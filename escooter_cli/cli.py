@@ -291,11 +291,12 @@ def with_numerical_warnings(frame, messages: list[str]):
     return pd.concat([frame, rows], ignore_index=True) if len(frame) else rows[list(frame.columns)]
 
 
-def _run_with_progress(executor, what: str, total: int | None, call):
-    """call(progress) under a progress display of ``what``; always closes the executor.
-    Ctrl-C stops the workers at once, says how far the study got, and exits 130 with
-    nothing written. The executor's notes (a worker that died, its chunk resubmitted) are
-    printed as they come."""
+def _run_with_progress(executor, what: str, total: int | None, call, close: bool = True):
+    """call(progress) under a progress display of ``what``; closes the executor (``close``:
+    always; else on Ctrl-C or an error, the caller closing it after the outputs its workers
+    write). Ctrl-C stops the workers at once, says how far the study got, and exits 130
+    with nothing written. The executor's notes (a worker that died, its chunk resubmitted)
+    are printed as they come."""
     from . import interrupt, outputs
 
     if hasattr(executor, "notify"):
@@ -310,10 +311,13 @@ def _run_with_progress(executor, what: str, total: int | None, call):
             bar.update(task, completed=n, total=total_)
             interrupt.check()
 
+        ok = False
         try:
             if total:
                 progress(0, total)
-            return call(progress)
+            out = call(progress)
+            ok = True
+            return out
         except KeyboardInterrupt:
             interrupt.acknowledge()
             bar.stop()
@@ -322,7 +326,8 @@ def _run_with_progress(executor, what: str, total: int | None, call):
             err_console.print(_interrupted_words(outputs.written, got), markup=False)
             raise typer.Exit(130) from None
         finally:
-            executor.close()
+            if close or not ok:
+                executor.close()
 
 
 @app.command()
@@ -345,12 +350,14 @@ def simulate(
     With an uncertainty section, run the Monte Carlo study it describes.
     """
 
+    started = time.perf_counter()
+    _start_workers_early(scenario, workers, scheduler, executor_name)
+
     def body():
         from . import outputs
         from .scenario import load_scenario
         from .simulation import simulate as run
 
-        started = time.perf_counter()
         sc = load_scenario(scenario)
         refuse_plant(sc, "simulate")
         sc = chosen_step(sc)
@@ -400,13 +407,17 @@ def simulate(
             with numerical_warnings() as numeric:
                 mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
                     sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress,
-                    store=runs_dir))
+                    store=runs_dir), close=False)
             mc.nominal.warnings = with_numerical_warnings(mc.nominal.warnings, numeric)
             mc.notes += numeric
             _note(f"writing {target}/")
             extra = {}
-            with od.writing():
-                runs_written = outputs.write_montecarlo(od, mc, rare, formats, tables[0] if tables else None)
+            try:   # the figures and larger tables: written by the workers, side by side
+                with od.writing():
+                    runs_written = outputs.write_montecarlo(od, mc, rare, formats, tables[0] if tables else None,
+                                                            executor=executor)
+            finally:
+                executor.close()
             if rare is not None:
                 extra["rare_event_runs"] = rare.runs
             if mc.design.saltelli is not None:
@@ -429,6 +440,27 @@ def simulate(
                       f" s on {mc.workers} worker(s)")
 
     run_guarded(body, engine=True)
+
+
+def _start_workers_early(scenario: Path, workers, scheduler, executor_name) -> None:
+    """For a Monte Carlo study on local workers: start their fork server now, so that its
+    imports (the engine, its kernels, Matplotlib for the figures the workers draw) run beside
+    this process's own and the workers are ready when the runs are. Anything unusual (a file
+    that does not read, a worker count out of range) is left to the checks that follow."""
+    try:
+        if scheduler is not None or (executor_name is not None and executor_name.value != "local"):
+            return
+        import yaml
+
+        from .executor import MAX_WORKERS_PER_CORE, default_workers, start_fork_server
+
+        n = default_workers() if workers is None else int(workers)
+        with open(scenario, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+        if 1 < n <= MAX_WORKERS_PER_CORE * default_workers() and isinstance(data, dict) and isinstance(data.get("uncertainty"), dict):
+            start_fork_server(figures=True)
+    except Exception:  # noqa: BLE001 - what is wrong is reported by the checks that follow
+        return
 
 
 def check_memory(sc, source, where, workers=None, chunk_size=None, scheduler=None, **study) -> None:

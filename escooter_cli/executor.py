@@ -76,6 +76,34 @@ def _warm_worker(parent_pid: int | None = None) -> None:
     from . import chunks  # noqa: F401
 
 
+_FORK_SERVER: list[bool] = []
+
+
+def start_fork_server(figures: bool = False):
+    """The multiprocessing context of local workers: the fork server, started (once per
+    process) if it is not running, without waiting for it. It imports the engine and loads
+    its kernels (:mod:`escooter_cli._warm`) and, with ``figures``, Matplotlib and the study
+    result's modules (:mod:`escooter_cli._warm_outputs`) for workers that write a study's
+    figures and larger tables, so that
+    every worker forks with them already in (shared) memory. Called early by a command that
+    will need workers, the imports run beside the command's own."""
+    if "forkserver" not in mp.get_all_start_methods():  # pragma: no cover - not Linux
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    from multiprocessing import forkserver, resource_tracker
+
+    if not _FORK_SERVER:   # its preloads are set once, by the first call of this process
+        ctx.set_forkserver_preload(["escooter_cli._warm"] + (["escooter_cli._warm_outputs"] if figures else []))
+        _FORK_SERVER.append(figures)
+    # the fork server, and every worker forked from it, is started with SIGINT blocked, so
+    # a Ctrl-C cannot interrupt its imports with a traceback. The resource tracker first:
+    # starting it unblocks SIGINT again.
+    resource_tracker.ensure_running()
+    with _sigint_blocked():
+        forkserver.ensure_running()
+    return ctx
+
+
 class SerialExecutor:
     """Chunks one after another in this process."""
 
@@ -224,20 +252,7 @@ class ProcessExecutor:
     # ------------------------------------------------------------------ workers
     def _context(self):
         if self._ctx is None:
-            if "forkserver" in mp.get_all_start_methods():
-                ctx = mp.get_context("forkserver")
-                ctx.set_forkserver_preload(["escooter_cli._warm"])
-                from multiprocessing import forkserver, resource_tracker
-
-                # the fork server, and every worker forked from it, is started with SIGINT
-                # blocked, so a Ctrl-C cannot interrupt its imports with a traceback. The
-                # resource tracker first: starting it unblocks SIGINT again.
-                resource_tracker.ensure_running()
-                with _sigint_blocked():
-                    forkserver.ensure_running()
-            else:  # pragma: no cover - not Linux
-                ctx = mp.get_context("spawn")
-            self._ctx = ctx
+            self._ctx = start_fork_server()
         return self._ctx
 
     def _start_worker(self) -> _Worker:

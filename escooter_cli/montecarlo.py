@@ -28,7 +28,7 @@ from .simulation import (STATUS_FELL, STATUS_NOT_COMPUTED, SimulationResult, acc
                          bound_inputs, check_rows, prepare, run_status, simulate, steer_columns, tau_rms,
                          timeseries_frame)
 from .chunks import (NOISE_COLUMNS, Plan, Task, batch_plan, default_chunk_size, make_tasks,  # noqa: F401
-                     noisy_controllers, run_chunk)
+                     noisy_controllers, run_chunk, run_chunk_timed)
 from .uncertainty import (Design, check_runs_option, check_sampled_ranges, plant_values, reservoir_runs,
                           study_design, with_runs_and_seed)
 from .units import RPM
@@ -63,7 +63,7 @@ class MonteCarloResult:
     notes: list[str] = field(default_factory=list)
     wall_time_s: float = 0.0
     workers: int = 1
-    engine_cpu_s: float | None = None   # CPU time of the engine in the chunks (streamed studies)
+    engine_cpu_s: float | None = None   # CPU time of the engine in the chunks
 
     def to_pandas(self) -> pd.DataFrame:
         return self.runs
@@ -143,14 +143,18 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     executor = executor or SerialExecutor()
     tasks = make_tasks(batch_plan(prep.grid, params, design.seed, every), params, reservoir, chunk_size, executor,
                        run_ids=design.noise_runs)
-    done = [0]
+    done, cpu = [0], [0.0]
 
     def on_done(i, res):
         done[0] += res.summary.shape[0]
+        cpu[0] += getattr(res, "engine_cpu_s", 0.0)
         if progress:
             progress(done[0], design.runs)
 
-    results = executor.map(run_chunk, tasks, on_done)
+    results = executor.map(run_chunk_timed, tasks, on_done)
+    release = getattr(executor, "release", None)
+    if release is not None:   # local workers: stopped, so that what they kept of the runs is freed (the
+        release()             # next map, the outputs', forks fresh ones)
     results.sort(key=lambda r: r.start)
     got = sum(r.summary.shape[0] for r in results)
     if got != design.runs or [r.start for r in results] != [t.start for t in tasks]:
@@ -163,6 +167,7 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
         add_sobol_indices(mc)
     mc.wall_time_s = time.perf_counter() - t0
     mc.workers = getattr(executor, "workers", 1)
+    mc.engine_cpu_s = cpu[0]
     return mc
 
 

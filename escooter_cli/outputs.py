@@ -790,36 +790,150 @@ def _write_tables(od: OutputDir, part: str, frames) -> None:
         od.write_csv(name, frame)
 
 
-def write_simulation(od: OutputDir, result, formats: list[str], timeseries=None, figures: bool = True) -> None:
+def write_simulation(od: OutputDir, result, formats: list[str], timeseries=None, figures: bool = True,
+                     with_timeseries: bool = True) -> None:
     """The deterministic tables, the resolved scenario and (``figures``) the figures of a
     :class:`~escooter_cli.simulation.SimulationResult` (``timeseries``: a Monte Carlo
-    study's, in place of the nominal run's)."""
-    from . import plots
+    study's, in place of the nominal run's; ``with_timeseries=False``: not written here)."""
     from .scenario import dump_scenario
 
-    _write_tables(od, "simulation", (result.timeseries if timeseries is None else timeseries, result.summary,
-                                     result.bounds, result.warnings))
+    names, frames = TABLES["simulation"], (result.timeseries if timeseries is None else timeseries, result.summary,
+                                           result.bounds, result.warnings)
+    for name, frame in list(zip(names, frames, strict=True))[0 if with_timeseries else 1:]:
+        od.write_csv(name, frame)
     od.write_text(RESOLVED, dump_scenario(result.scenario))
     if figures:
+        from . import plots
+
         plots.simulation_figures(result, od.tmp, formats, od.path)
 
 
-def write_montecarlo(od: OutputDir, mc, rare, formats: list[str], runs_format: str | None = None) -> str:
+#: a Monte Carlo study's figures, in the order they are written (made by
+#: :func:`escooter_cli.plots.montecarlo_figure_list`; a figure with nothing to draw is not written)
+MONTECARLO_FIGURES = ("wheel_speed", "torque_speed", "inputs", "roll", "roll_rate", "torque", "mc_envelope",
+                      "mc_max_roll_ecdf", "mc_measured_vs_bound", "mc_convergence", "mc_sensitivity", "mc_sobol",
+                      "mc_torque_speed")
+#: the study's results for the worker processes that write its figures and larger tables:
+#: a file per part (``.outputs.<part>.pickle``) of its temporary directory, removed before the commit
+JOB_DATA = ".outputs"
+
+
+def in_workers(executor) -> bool:
+    """Whether a study's outputs are written by its local worker processes (several of them;
+    otherwise, or on a cluster, by this process)."""
+    return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1
+
+
+class _JobData:
+    """A study's figure data (:func:`figure_data`) read back part by part, each part from its
+    file when a job first asks for it, so that a worker holds what its job reads (a
+    figure of the runs, not the time series as well)."""
+
+    def __init__(self, stem: str):
+        self._stem = stem
+
+    def __getattr__(self, part: str):
+        import pickle
+
+        if part.startswith("_"):
+            raise AttributeError(part)
+        with open(f"{self._stem}.{part}.pickle", "rb") as fh:
+            value = pickle.load(fh)
+        setattr(self, part, value)
+        return value
+
+
+def output_job(job) -> list[str]:
+    """One output of a Monte Carlo study, written by a local worker process into the
+    study's temporary directory: ``("figure", data, stem, formats, directory)`` a figure of
+    :data:`MONTECARLO_FIGURES`, ``("csv", data, (part, file name), None, directory)`` a
+    table of the result. ``data``: where the parts of :func:`figure_data` were pickled
+    (:data:`JOB_DATA`), each read when the job needs it. Returns the names of the files
+    written."""
+    kind, data, what, formats, directory = job
+    mc = _JobData(data)
+    directory = Path(directory)
+    if kind == "csv":
+        part, name = what
+        with open(directory / name, "w", encoding="utf-8", newline="") as fh:
+            write_csv(fh, getattr(mc, part))
+        return [name]
+    from . import plots
+
+    return plots.render([(what, dict(plots.montecarlo_figure_list(mc))[what])], directory, formats)
+
+
+def figure_data(mc) -> dict:
+    """What a Monte Carlo study's figures and its larger tables read of its result
+    (:func:`escooter_cli.plots.montecarlo_figure_list`), by attribute, in plain containers: pickled for
+    the workers, it needs the scenario's module and pandas' to be read back, not the
+    engine's and the study's (the workers' fork server has them in already)."""
+    from types import SimpleNamespace
+
+    n = mc.nominal
+    nominal = SimpleNamespace(scenario=n.scenario, timeseries=n.timeseries, summary=n.summary, bounds=n.bounds,
+                              path_xy=n.path_xy, trajectories=n.trajectories)
+    sal = mc.design.saltelli
+    design = SimpleNamespace(runs=mc.design.runs,
+                             saltelli=None if sal is None else SimpleNamespace(base_runs=sal.base_runs))
+    return {"scenario": mc.scenario, "nominal": nominal, "runs": mc.runs, "timeseries": mc.timeseries,
+            "summary": mc.summary, "sensitivity": mc.sensitivity, "design": design}
+
+
+def _write_in_workers(od: OutputDir, mc, formats: list[str], executor, runs_csv: bool) -> None:
+    """timeseries.csv, (``runs_csv``) runs.csv and the figures of a Monte Carlo study,
+    written by the study's worker processes side by side (the longest first), each reading
+    the parts of the result it needs from their files."""
+    import pickle
+
+    data = od.tmp / JOB_DATA
+    parts = figure_data(mc)
+    with od.writing():
+        try:
+            for part, value in parts.items():
+                with open(f"{data}.{part}.pickle", "wb") as fh:
+                    pickle.dump(value, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            jobs = [("csv", str(data), ("runs", TABLES["montecarlo"][0]), None, str(od.tmp))] if runs_csv else []
+            jobs.append(("csv", str(data), ("timeseries", TABLES["simulation"][0]), None, str(od.tmp)))
+            jobs += [("figure", str(data), stem, tuple(formats), str(od.tmp)) for stem in MONTECARLO_FIGURES]
+            for names in executor.map(output_job, jobs):
+                for name in names:
+                    od.path(name)
+        finally:
+            for part in parts:
+                Path(f"{data}.{part}.pickle").unlink(missing_ok=True)
+
+
+def write_montecarlo(od: OutputDir, mc, rare, formats: list[str], runs_format: str | None = None,
+                     executor=None) -> str:
     """A Monte Carlo study: its nominal run's tables, the runs (runs.csv or the Parquet
     dataset runs/, ``runs_format`` csv, parquet or None: by size; see
     :func:`escooter_cli.store.write_runs`), summary, sensitivity and notes, the figures, and
-    (``rare`` not None) the rare-event tables and figures. Returns what holds the runs."""
-    from . import plots, store
+    (``rare`` not None) the rare-event tables and figures. Returns what holds the runs.
 
-    write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False)
+    ``executor``: the study's; several local worker processes write the figures and the
+    larger tables side by side (:func:`in_workers`), the same files as this process writes."""
+    from . import store
+
+    parallel = in_workers(executor)
+    write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False, with_timeseries=not parallel)
     runs_name, summary_name, sensitivity_name = TABLES["montecarlo"]
     od.write_csv(summary_name, mc.summary)
     od.write_csv(sensitivity_name, mc.sensitivity)
     od.write_text(NOTES["montecarlo"], "\n".join(mc.notes) + "\n")
-    plots.montecarlo_figures(mc, od.tmp, formats, od.path)
+    runs_csv = parallel and not isinstance(mc.runs, store.RunTable) and \
+        store.output_format(runs_format, len(mc.runs)) == "csv"
+    if parallel:
+        _write_in_workers(od, mc, formats, executor, runs_csv)
+    else:
+        from . import plots
+
+        plots.montecarlo_figures(mc, od.tmp, formats, od.path)
     # after the figures, which read a streamed dataset; a CSV written from it replaces it
-    runs_written = store.write_runs(od, mc.runs, runs_format)
+    runs_written = runs_name if runs_csv else store.write_runs(od, mc.runs, runs_format)
     if rare is not None:
+        from . import plots
+
         _write_tables(od, "rare", (rare.table, rare.levels))
         plots.rare_figures(rare, od.tmp, formats, od.path)
     return runs_written

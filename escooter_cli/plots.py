@@ -34,13 +34,16 @@ def controller_colors(names) -> dict[str, str]:
     return {n: cycle[i % len(cycle)] for i, n in enumerate(names)}
 
 
-def save(fig, path_stem: Path, formats=("png",), register: Callable[[str], Path] | None = None) -> list[str]:
-    """Save a figure as path_stem.<fmt> for each format; returns the file names."""
+def save(fig, path_stem: Path, formats=("png",), register: Callable[[str], Path] | None = None,
+         tight: bool = True) -> list[str]:
+    """Save a figure as path_stem.<fmt> for each format; returns the file names.
+    ``tight``: cropped to what is drawn (one more layout pass; a figure laid out by
+    ``tight_layout``, with nothing outside its axes' layout, does without)."""
     names = []
     for fmt in formats:
         name = f"{path_stem.name}.{fmt}"
         target = register(name) if register else path_stem.with_suffix(f".{fmt}")
-        fig.savefig(target, format=fmt, bbox_inches="tight")
+        fig.savefig(target, format=fmt, bbox_inches="tight" if tight else None)
         names.append(name)
     plt.close(fig)
     return names
@@ -202,11 +205,17 @@ def response_figure(result, column: str, ylabel: str, scale: float, title: str, 
     return fig
 
 
+def wheel_figure_wanted(result) -> bool:
+    """Whether a simulation has a momentum wheel's speed to draw (and its torque-speed figure)."""
+    return any(c.actuator.type == "momentum_wheel" for c in result.scenario.controllers) and \
+        "wheel_speed_rpm" in result.timeseries
+
+
 def wheel_figure(result):
     """Momentum-wheel speed relative to the frame, with each wheel's speed limit."""
     ts = result.timeseries
     wheels = [c for c in result.scenario.controllers if c.actuator.type == "momentum_wheel"]
-    if not wheels or "wheel_speed_rpm" not in ts:
+    if not wheel_figure_wanted(result):
         return None
     colors = controller_colors([c.name for c in result.scenario.controllers])
     with plt.rc_context(STYLE):
@@ -284,24 +293,41 @@ def torque_speed_figure(scenario, ts: pd.DataFrame, what: str = "the run"):
     return fig
 
 
+def simulation_figure_list(result) -> list[tuple[str, Callable]]:
+    """The figures of a deterministic simulation: (file stem, a callable making the figure,
+    or None when there is nothing to draw), in the order they are written."""
+    def torque_speed():
+        return torque_speed_figure(result.scenario, result.timeseries) if wheel_figure_wanted(result) else None
+
+    return [
+        ("wheel_speed", lambda: wheel_figure(result)),
+        ("torque_speed", torque_speed),
+        ("inputs", lambda: inputs_figure(result)),
+        ("roll", lambda: response_figure(result, "theta_rad", "roll angle theta [deg]", DEG,
+                                         "Roll angle (dashed: paper's Theorem 1 bound, dotted: tight bound)",
+                                         "theta")),
+        ("roll_rate", lambda: response_figure(result, "theta_dot_rad_s", "roll rate dtheta/dt [deg/s]", DEG,
+                                              "Roll rate (dashed: paper's Lemma 1 bound, dotted: tight bound)",
+                                              "theta_dot")),
+        ("torque", lambda: response_figure(result, "tau_Nm", "balancing torque tau [N m]", 1.0, "Balancing torque")),
+    ]
+
+
+def render(figures: list[tuple[str, Callable]], stem_dir: Path, formats=("png",), register=None) -> list[str]:
+    """Make and save each figure of a list of (file stem, maker): a simulation's or a Monte
+    Carlo study's, each laid out by ``tight_layout`` (saved without the extra cropping
+    pass); returns the file names written."""
+    files = []
+    for name, make in figures:
+        fig = make()
+        if fig is not None:
+            files += save(fig, stem_dir / name, formats, register, tight=False)
+    return files
+
+
 def simulation_figures(result, stem_dir: Path, formats=("png",), register=None) -> list[str]:
     """All figures of a deterministic simulation; returns the file names written."""
-    files = []
-    wf = wheel_figure(result)
-    if wf is not None:
-        files += save(wf, stem_dir / "wheel_speed", formats, register)
-        files += save(torque_speed_figure(result.scenario, result.timeseries), stem_dir / "torque_speed", formats,
-                      register)
-    files += save(inputs_figure(result), stem_dir / "inputs", formats, register)
-    files += save(response_figure(result, "theta_rad", "roll angle theta [deg]", DEG,
-                                  "Roll angle (dashed: paper's Theorem 1 bound, dotted: tight bound)", "theta"),
-                  stem_dir / "roll", formats, register)
-    files += save(response_figure(result, "theta_dot_rad_s", "roll rate dtheta/dt [deg/s]", DEG,
-                                  "Roll rate (dashed: paper's Lemma 1 bound, dotted: tight bound)", "theta_dot"),
-                  stem_dir / "roll_rate", formats, register)
-    files += save(response_figure(result, "tau_Nm", "balancing torque tau [N m]", 1.0, "Balancing torque"),
-                  stem_dir / "torque", formats, register)
-    return files
+    return render(simulation_figure_list(result), stem_dir, formats, register)
 
 
 # ----------------------------------------------------------------------------- Monte Carlo
@@ -620,17 +646,18 @@ def rare_figures(rare, stem_dir: Path, formats=("png",), register=None) -> list[
     return save(fig, stem_dir / "rare_events", formats, register) if fig is not None else []
 
 
+def montecarlo_figure_list(mc) -> list[tuple[str, Callable]]:
+    """The figures of a Monte Carlo study (its nominal run's first): (file stem, maker)."""
+    return simulation_figure_list(mc.nominal) + [
+        ("mc_envelope", lambda: mc_envelope_figure(mc)), ("mc_max_roll_ecdf", lambda: mc_ecdf_figure(mc)),
+        ("mc_measured_vs_bound", lambda: mc_scatter_figure(mc)), ("mc_convergence", lambda: mc_convergence_figure(mc)),
+        ("mc_sensitivity", lambda: mc_sensitivity_figure(mc)), ("mc_sobol", lambda: mc_sobol_figure(mc)),
+        ("mc_torque_speed", lambda: torque_speed_figure(mc.scenario, mc.timeseries,
+                                                        "the nominal and the kept sampled runs"))]
+
+
 def montecarlo_figures(mc, stem_dir: Path, formats=("png",), register=None) -> list[str]:
-    files = simulation_figures(mc.nominal, stem_dir, formats, register)
-    for name, make in (("mc_envelope", mc_envelope_figure), ("mc_max_roll_ecdf", mc_ecdf_figure),
-                       ("mc_measured_vs_bound", mc_scatter_figure), ("mc_convergence", mc_convergence_figure),
-                       ("mc_sensitivity", mc_sensitivity_figure), ("mc_sobol", mc_sobol_figure),
-                       ("mc_torque_speed", lambda m: torque_speed_figure(
-                           m.scenario, m.timeseries, "the nominal and the kept sampled runs"))):
-        fig = make(mc)
-        if fig is not None:
-            files += save(fig, stem_dir / name, formats, register)
-    return files
+    return render(montecarlo_figure_list(mc), stem_dir, formats, register)
 
 
 # ----------------------------------------------------------------------------- sweeps

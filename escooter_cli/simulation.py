@@ -14,6 +14,7 @@ import pandas as pd
 from . import bounds as bnd
 from . import engine, model, plants
 from . import margins, stepcheck
+from .status import STATUS_FELL, STATUS_NOT_COMPUTED, STATUS_OK  # noqa: F401 - re-exported
 from .engine import P, S, noise_updates
 from .errors import ScenarioError
 from .inputs import Planner
@@ -69,8 +70,8 @@ def tau_rms(summary: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- numerical trust
 
 
-#: run status: a result, a fall (a result too), or a numerical failure (no result)
-STATUS_OK, STATUS_FELL, STATUS_NOT_COMPUTED = "ok", "fell", "not computed"
+#: run status (escooter_cli.status): a result, a fall (a result too), or a numerical
+#: failure (no result)
 
 
 def run_status(summary: np.ndarray) -> np.ndarray:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
-Z95 = float(stats.norm.ppf(0.975))
+#: the standard normal's 97.5 % quantile, scipy.stats.norm.ppf(0.975) (a test checks it;
+#: scipy.stats, imported by the functions that need it, is half a second of every import)
+Z95 = 1.959963984540054
 
 
 def wilson_interval(successes, n, z: float = Z95):
@@ -42,6 +43,8 @@ def spearman_with_ci(x: np.ndarray, y: np.ndarray, z: float = Z95):
     n = x.size
     if n < 4 or np.ptp(x) == 0 or np.ptp(y) == 0:
         return float("nan"), float("nan"), float("nan")
+    from scipy import stats
+
     rho = float(stats.spearmanr(x, y).statistic)
     r = np.clip(rho, -0.999999, 0.999999)
     se = 1.03 / np.sqrt(n - 3)
@@ -62,6 +65,8 @@ def prcc_with_ci(X: np.ndarray, y: np.ndarray, z: float = Z95):
     out = np.full((k, 3), np.nan)
     if n < k + 4 or np.ptp(y) == 0:
         return out
+    from scipy import stats
+
     R = np.column_stack([stats.rankdata(X[:, j]) for j in range(k)])
     ry = stats.rankdata(y)
     live = np.array([np.ptp(X[:, j]) > 0 for j in range(k)])

@@ -37,7 +37,7 @@ import numpy as np
 from .errors import OutputError, SimulationError
 
 # pandas, pyarrow and the statistics are imported where they are used: local worker
-# processes import this module for _run_local alone and should load the engine only
+# processes import this module for run_stream_task alone and should load the engine only
 
 #: rows (runs x controllers) above which a study streams its runs to Parquet by default
 STREAM_ROWS = 100_000
@@ -175,7 +175,7 @@ class BlockStats:
 def block_stats(names: list[str], frame: pd.DataFrame, summary: np.ndarray, replicated: bool) -> BlockStats:
     """Statistics of one chunk's rows (``frame``) and engine summaries ((n, n_ctrl, N_SUMMARY))."""
     from .engine import S
-    from .simulation import STATUS_NOT_COMPUTED
+    from .status import STATUS_NOT_COMPUTED
 
     cont, binaries = summary_columns(frame.columns)
     failed, cols, limits = {}, {}, {}
@@ -353,7 +353,7 @@ class RunTable:
             pa = _arrow()
             import pyarrow.parquet as pq
 
-            from .simulation import STATUS_NOT_COMPUTED
+            from .status import STATUS_NOT_COMPUTED
 
             parts = []
             for path in self.files():
@@ -379,7 +379,7 @@ class RunTable:
         """The dataset filter of :meth:`column` and :meth:`read` (None: every row)."""
         import pyarrow.dataset as ds
 
-        from .simulation import STATUS_NOT_COMPUTED
+        from .status import STATUS_NOT_COMPUTED
 
         where = None
         if computed:
@@ -547,7 +547,9 @@ def finish_chunk(st_task: StreamTask, res) -> StreamResult:
 
 def run_stream_task(st_task: StreamTask) -> StreamResult:
     """A chunk on a cluster worker: run it, write its rows, send back statistics only."""
-    return finish_chunk(st_task, _run_local(st_task.task))
+    from .chunks import run_chunk_timed
+
+    return finish_chunk(st_task, run_chunk_timed(st_task.task))
 
 
 class _LazyTasks(Sequence):
@@ -750,7 +752,9 @@ def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory
         if progress:
             progress(done[0], design.runs)
 
-    fn = run_stream_task if remote else _run_local
+    from .chunks import run_chunk_timed
+
+    fn = run_stream_task if remote else run_chunk_timed
     results = executor.map(fn, tasks, on_done)
     got = done[0]
     del results
@@ -781,19 +785,6 @@ def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory
     mc = MonteCarloResult(sc, nominal, table, summary, sens, ts, design, reservoir, notes)
     mc.engine_cpu_s = cpu[0]
     return mc
-
-
-def _run_local(task):
-    """A chunk of a streamed study in a local worker: only the engine output comes back
-    (the main process builds and writes the rows)."""
-    import time
-
-    from .chunks import run_chunk
-
-    t0 = time.process_time()
-    res = run_chunk(task)
-    res.engine_cpu_s = time.process_time() - t0  # the engine's own CPU time, for benchmarks/bench_stream.py
-    return res
 
 
 def streamed_summary(sc, design, total: BlockStats, table: RunTable) -> pd.DataFrame:
@@ -1028,7 +1019,7 @@ def figure_column(runs, column: str, controller: str, computed: bool = True) -> 
     """One column of one controller's runs (``computed``: without the runs not computed),
     in run order, as float64 (flags 0 and 1, no value nan): from the table in memory, or
     read from a streamed study's dataset, so that a figure holds one column at a time."""
-    from .simulation import STATUS_NOT_COMPUTED
+    from .status import STATUS_NOT_COMPUTED
 
     if isinstance(runs, RunTable):
         return runs.column(column, controller=controller, computed=computed)

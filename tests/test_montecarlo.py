@@ -396,3 +396,11 @@ def test_an_output_that_does_not_vary_is_named_in_the_notes():
     named = [n for n in mc.notes if "no input ranks it" in n]
     assert named == ["PD: tau_peak_Nm has one value in every computed run: no input ranks it "
                      "(blank in sensitivity.csv)"]
+
+
+def test_the_z95_constant_is_the_normal_quantile():
+    from scipy import stats as sps
+
+    from escooter_cli import stats
+
+    assert stats.Z95 == float(sps.norm.ppf(0.975))

@@ -620,3 +620,34 @@ def test_a_streamed_million_run_study_is_estimated_within_a_gigabyte_and_ten_mil
     fit = int(line.split("At most about ")[1].split(" runs")[0].replace(",", ""))
     assert 1_000_000 < fit < 10_000_000
     budget.check(with_runs_and_seed(sc, fit, None), "--runs", workers=2, streamed=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_outputs_written_by_the_workers_are_the_files_one_process_writes(study_file, tmp_path, runner, fmt):
+    """With several local workers, the figures and the larger tables are written by the
+    workers side by side: every file is the one a single process writes, byte for byte."""
+    outs = {}
+    for workers in (1, 2):
+        out = tmp_path / f"w{workers}"
+        r = _run(["simulate", study_file, "--out", out, "--workers", workers, "--format", fmt], runner)
+        assert r.exit_code == 0, r.output
+        outs[workers] = out
+    one = sorted(p.relative_to(outs[1]) for p in outs[1].rglob("*") if p.is_file())
+    two = sorted(p.relative_to(outs[2]) for p in outs[2].rglob("*") if p.is_file())
+    assert one == two and any(p.suffix == ".png" for p in one)
+    for rel in one:
+        if rel.suffix != ".parquet" and rel.name != "manifest.json":
+            assert (outs[1] / rel).read_bytes() == (outs[2] / rel).read_bytes(), rel
+    if fmt == "parquet":   # the same rows; the chunks that wrote them (their order in a part) differ with the workers
+        pd.testing.assert_frame_equal(*(store.RunTable(outs[w] / "runs", ["PD", "PDFLU"]).read() for w in (1, 2)),
+                                      check_exact=True)
+    files = [json.loads((outs[w] / "manifest.json").read_text())["files"] for w in (1, 2)]
+    assert files[0] == files[1]
+    assert not list(outs[2].rglob(".outputs*"))
+
+
+def test_the_figure_names_the_workers_are_given_are_the_figures_made(in_memory):
+    from escooter_cli import outputs, plots
+
+    assert [name for name, _ in plots.montecarlo_figure_list(in_memory)] == list(outputs.MONTECARLO_FIGURES)
