@@ -818,10 +818,16 @@ MONTECARLO_FIGURES = ("wheel_speed", "torque_speed", "inputs", "roll", "roll_rat
 JOB_DATA = ".outputs"
 
 
-def in_workers(executor) -> bool:
-    """Whether a study's outputs are written by its local worker processes (several of them;
-    otherwise, or on a cluster, by this process)."""
-    return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1
+def in_workers(executor, mc) -> bool:
+    """Whether a study's outputs are written by its local worker processes: several of them,
+    and a study held in memory, whose outputs are a large part of its time (a streamed
+    study's, a small part, are written here: each worker would hold its own copy of the
+    figures' data, and the memory is what matters for such a study); otherwise, or on a
+    cluster, by this process."""
+    from .store import RunTable
+
+    return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1 and \
+        not isinstance(mc.runs, RunTable)
 
 
 class _JobData:
@@ -915,14 +921,13 @@ def write_montecarlo(od: OutputDir, mc, rare, formats: list[str], runs_format: s
     larger tables side by side (:func:`in_workers`), the same files as this process writes."""
     from . import store
 
-    parallel = in_workers(executor)
+    parallel = in_workers(executor, mc)
     write_simulation(od, mc.nominal, formats, timeseries=mc.timeseries, figures=False, with_timeseries=not parallel)
     runs_name, summary_name, sensitivity_name = TABLES["montecarlo"]
     od.write_csv(summary_name, mc.summary)
     od.write_csv(sensitivity_name, mc.sensitivity)
     od.write_text(NOTES["montecarlo"], "\n".join(mc.notes) + "\n")
-    runs_csv = parallel and not isinstance(mc.runs, store.RunTable) and \
-        store.output_format(runs_format, len(mc.runs)) == "csv"
+    runs_csv = parallel and store.output_format(runs_format, len(mc.runs)) == "csv"
     if parallel:
         _write_in_workers(od, mc, formats, executor, runs_csv)
     else:
