@@ -16,7 +16,8 @@ its own. Prints for each run count
   engine);
 * the peak memory of the command: the PSS (shared pages divided among their sharers)
   summed over the command and all its descendant processes, sampled from
-  /proc/PID/smaps_rollup every 0.1 s;
+  /proc/PID/smaps_rollup every 0.05 s (a pass over the dataset of 100,000 runs lasts a
+  fraction of a second; sampled every 0.1 s, its peak was missed one time in two);
 * the size of the per-run output (runs.csv or the runs/ dataset).
 
 Usage::
@@ -79,7 +80,7 @@ def command(runs: int, workers: int, fmt: str | None, duration: float | None, ou
                 t = _cpu_ticks(p)
                 if t is not None:
                     ticks[p] = max(ticks.get(p, 0), t)
-            stop.wait(0.1)
+            stop.wait(0.05)
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()

@@ -350,7 +350,7 @@ class RunTable:
         """Each part file with its footer and its rows' selections (read once: the
         ``controller`` and ``status`` columns, a part at a time)."""
         if self._parts is None:
-            pa = _arrow()
+            _arrow()   # the system heap
             import pyarrow.parquet as pq
 
             from .status import STATUS_NOT_COMPUTED
@@ -372,7 +372,6 @@ class RunTable:
                 parts.append((path, meta, sel))
                 del ctrl, ok
             self._parts = parts
-            del pa
         return self._parts
 
     def _where(self, computed: bool, controller: str | None):
