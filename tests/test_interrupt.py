@@ -69,13 +69,15 @@ def test_ctrl_c_in_the_nominal_run_and_the_pool_start(phase, tmp_path):
         p.wait_for("runs: 0 of 40000")  # printed before the nominal run
     else:
         # the fork server inherits -X importtime: its first import of this module, after
-        # the main process's own, says it has started and now imports the engine
+        # the main process's own, says it has started and now imports the engine (it is
+        # started before the command's own imports, which go on beside it)
         p.wait_for(imported("multiprocessing.forkserver"))
         p.wait_for(imported("multiprocessing.forkserver"))
     p.interrupt()
     code, _, err = p.finish()
     assert_stopped(code, err, tmp_path, out)
-    assert "interrupted after 0 of 40000 runs" in err
+    if phase == "nominal run":   # the study had begun: it says how far it got
+        assert "interrupted after 0 of 40000 runs" in err
 
 
 @pytest.mark.slow
