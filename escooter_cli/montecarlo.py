@@ -152,9 +152,6 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
             progress(done[0], design.runs)
 
     results = executor.map(run_chunk_timed, tasks, on_done)
-    release = getattr(executor, "release", None)
-    if release is not None:   # local workers: stopped, so that what they kept of the runs is freed (the
-        release()             # next map, the outputs', forks fresh ones)
     results.sort(key=lambda r: r.start)
     got = sum(r.summary.shape[0] for r in results)
     if got != design.runs or [r.start for r in results] != [t.start for t in tasks]:

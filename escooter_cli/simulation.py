@@ -70,10 +70,6 @@ def tau_rms(summary: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- numerical trust
 
 
-#: run status (escooter_cli.status): a result, a fall (a result too), or a numerical
-#: failure (no result)
-
-
 def run_status(summary: np.ndarray) -> np.ndarray:
     """Status of each run from engine summary rows (..., N_SUMMARY): ``not computed`` when
     the state became non-finite (a numerical failure, not a fall: the engine stops such a

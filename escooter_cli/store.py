@@ -405,7 +405,8 @@ class RunTable:
                  for _, meta, ranges in parts]
         # filled in place, a part at a time: a numpy array of its own (not a view of Arrow's
         # buffers, which then go), and no second copy of the column to join the parts
-        out = np.empty(sum(sizes), object if self._is_text(name) else np.float64)
+        text = self._is_text(name)
+        out = np.empty(sum(sizes), object if text else np.float64)
         at = 0
         for (path, meta, ranges), size in zip(parts, sizes):
             if not size:
@@ -413,7 +414,6 @@ class RunTable:
             f = pq.ParquetFile(path, metadata=meta)
             col = f.read(columns=[name], use_threads=False).column(0)
             f.close()
-            text = pa.types.is_string(col.type) or pa.types.is_large_string(col.type)
             values = col.to_numpy(zero_copy_only=False) if text else \
                 pc.cast(col, pa.float64()).to_numpy(zero_copy_only=False)
             del col

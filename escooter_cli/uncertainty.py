@@ -332,14 +332,14 @@ def make_design(scenario: Scenario, runs: int | None = None, seed: int | None = 
             # a random plan's rows come from one stream in order, a Sobol replicate's from
             # one sequence: drawn a block at a time they are the same numbers as drawn at
             # once; a Latin hypercube replicate's, drawn into files, come back a block at a time
-            step = n_r if keep_points or unc.plan not in ("random", "sobol") else DRAW_ROWS
             blocked_lhs = (not keep_points and values_file is not None and unc.plan == "latin_hypercube" and d > 0
                            and n_r > DRAW_ROWS)
+            step = DRAW_ROWS if blocked_lhs or (not keep_points and unc.plan in ("random", "sobol")) else n_r
             lhs = latin_hypercube_blocks(qmc.LatinHypercube(d=d, rng=rng).rng, int(n_r), d, DRAW_ROWS,
                                          values_file) if blocked_lhs else None
             sobol = qmc.Sobol(d=d, scramble=True, rng=rng) if unc.plan == "sobol" and d > 0 else None
-            for a in range(0, max(int(n_r), 1), max(int(DRAW_ROWS if blocked_lhs else step), 1)):
-                n_b = int(min(DRAW_ROWS if blocked_lhs else step, n_r - a))
+            for a in range(0, max(int(n_r), 1), max(int(step), 1)):
+                n_b = int(min(step, n_r - a))
                 if d == 0:
                     block = np.zeros((n_b, 0))
                 elif unc.plan == "random":
