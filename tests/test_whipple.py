@@ -342,7 +342,7 @@ def test_parameter_vector_layout():
 
 @pytest.mark.slow
 def test_generated_module_is_what_the_derivation_gives(tmp_path):
-    """Derive the equations again (minutes) and compare the checked-in module numerically."""
+    """Derive the equations again (under a minute) and compare the checked-in module numerically."""
     from escooter_cli.plants import derive_whipple, whipple_generated
 
     path = tmp_path / "regenerated.py"

@@ -1,7 +1,7 @@
 """Derive the Whipple-Carvallo bicycle equations with sympy and write them as plain functions.
 
 Run ``python -m escooter_cli.plants.derive_whipple`` to regenerate
-``escooter_cli/plants/whipple_generated.py`` (a few minutes); the slow test
+``escooter_cli/plants/whipple_generated.py`` (under a minute); the slow test
 ``tests/test_whipple.py::test_generated_module_is_what_the_derivation_gives`` derives the
 equations again and compares the two numerically. Nothing here runs at simulation time.
 
@@ -111,9 +111,17 @@ def derive():
     plain = {psi: sp.Symbol("psi"), phi: sp.Symbol("phi"), th: sp.Symbol("th"), de: sp.Symbol("delta"),
              v: sp.Symbol("v")}
 
+    structural = {**qdd, **qd, **plain}
+
     def to_plain(expr):
-        """Time derivatives to speed and acceleration symbols, coordinates to plain symbols."""
-        return sp.sympify(expr).subs(qdd).subs(qd).subs(plain)
+        """Time derivatives to speed and acceleration symbols, coordinates to plain symbols.
+
+        A structural replacement (xreplace), top down, so that a derivative is replaced whole
+        before its coordinate; ten times faster than subs on the equations of motion, and
+        checked: nothing of time is left."""
+        out = sp.sympify(expr).xreplace(structural)
+        assert t not in out.free_symbols, "a time derivative was left unreplaced"
+        return out
 
     def vel(point):
         return v * A.x + point.pos_from(CR).dt(N)
@@ -177,12 +185,14 @@ def derive():
     sub_lam = {sp.sin(lam): slam, sp.cos(lam): clam}
 
     def fin(expr):
-        return to_plain(expr).subs(sub_lam)
+        out = to_plain(expr).xreplace(sub_lam)
+        assert lam not in out.free_symbols, "the steer-axis tilt left outside its sine and cosine"
+        return out
 
     Ek = [fin(e) for e in Ek]
     Mhat = [[sp.diff(Ek[k], ACC[j]) for j in range(5)] for k in range(5)]
     zero_acc = {a: 0 for a in ACC}
-    Nvec = [Ek[k].subs(zero_acc) for k in range(5)]
+    Nvec = [Ek[k].xreplace(zero_acc) for k in range(5)]
 
     angles = [sp.Symbol(s) for s in ANGLES]
     f_p = fin(f)
@@ -290,7 +300,7 @@ def _trig_symbols(expr):
         x = sp.Symbol(name)
         rep[sp.sin(x)] = sp.Symbol(s)
         rep[sp.cos(x)] = sp.Symbol(c)
-    out = sp.sympify(expr).subs(rep)
+    out = sp.sympify(expr).xreplace(rep)
     left = {str(a) for a in out.free_symbols} & set(TRIG)
     assert not left, f"angles left outside sin/cos: {left}"
     return out
