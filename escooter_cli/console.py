@@ -18,9 +18,20 @@ from . import labels
 from .units import DEG
 
 _WIDTH = max(100, shutil.get_terminal_size((120, 24)).columns)
+
+
+class _NotesConsole(Console):
+    """The console of notes, warnings and errors: wrapped to the width on a terminal; to a
+    file or a pipe (a log, another program) each message is one line as written, so that a
+    path in it is never broken and a line can be searched for."""
+
+    def print(self, *objects, soft_wrap=None, **kwargs):  # noqa: A003 - rich's name
+        super().print(*objects, soft_wrap=(not self.is_terminal) if soft_wrap is None else soft_wrap, **kwargs)
+
+
 # no emoji codes: ":100:" in a grid spec must print as typed
 out_console = Console(highlight=False, width=_WIDTH, emoji=False)
-err_console = Console(stderr=True, highlight=False, width=_WIDTH, emoji=False)
+err_console = _NotesConsole(stderr=True, highlight=False, width=_WIDTH, emoji=False)
 
 
 def _fmt(x, digits=4):

@@ -8,11 +8,12 @@ import sys
 
 import pandas as pd
 import pytest
+import yaml
 
 from escooter_cli import __version__
 from escooter_cli.scenario import load_scenario
 
-from .conftest import STUDIES
+from .conftest import STUDIES, write_yaml
 
 
 @pytest.fixture(scope="module")
@@ -125,6 +126,24 @@ def test_studies_list_and_copy(cli, tmp_path):
 def test_every_study_validates(study, cli):
     res = cli("validate", STUDIES / f"{study}.yaml")
     assert res.exit_code == 0, res.output
+
+
+@pytest.mark.slow
+def test_a_note_to_a_pipe_is_one_line_whatever_its_length(tmp_path):
+    """Notes to a file or a pipe are not wrapped: a path longer than any terminal stays whole,
+    on the line of its note (on a terminal rich wraps them to the width)."""
+    deep = tmp_path.joinpath(*(["a_folder_name_of_some_length"] * 6))
+    deep.mkdir(parents=True)
+    out = deep / "out"
+    d = yaml.safe_load((STUDIES / "paper_montecarlo.yaml").read_text())
+    d["duration"] = 2.0
+    d["uncertainty"]["runs"] = 4
+    study = write_yaml(tmp_path / "short.yaml", d)
+    proc = subprocess.run([sys.executable, "-m", "escooter_cli.cli", "simulate", str(study), "--out", str(out),
+                           "--workers", "1"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert len(f"note: writing {out}/") > 200
+    assert f"note: writing {out}/" in proc.stderr.splitlines()
 
 
 @pytest.mark.slow
