@@ -90,6 +90,12 @@ class _OneLineErrors(TyperGroup):
     option) are one line, exit code 2, like every other error of the tool."""
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        # the command line each manifest records: the arguments this command was given (not
+        # sys.argv, which is another program's when the command is invoked in-process)
+        from . import outputs
+
+        outputs.COMMAND_LINE = [prog_name or Path(sys.argv[0]).name,
+                                *(sys.argv[1:] if args is None else [str(a) for a in args])]
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:

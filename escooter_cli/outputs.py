@@ -728,13 +728,17 @@ def write_file(path: str | Path, data: str | bytes, option: str = "--out", force
         return st.notes
 
 
+#: The command line of the running command, set by the command line on entry (None: sys.argv).
+COMMAND_LINE: list[str] | None = None
+
+
 def base_manifest(kind: str, scenario_path: str | Path | None, started: float, **extra: Any) -> dict[str, Any]:
     m: dict[str, Any] = {
         "tool": TOOL,
         "format_version": FORMAT_VERSION,
         "kind": kind,
         "tool_version": __version__,
-        "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "command": " ".join(COMMAND_LINE if COMMAND_LINE is not None else [Path(sys.argv[0]).name] + sys.argv[1:]),
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "wall_time_s": round(time.perf_counter() - started, 3),
         "versions": library_versions(),

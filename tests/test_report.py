@@ -185,7 +185,9 @@ def test_deterministic_section_has_scenario_parameters_figures_bounds_and_warnin
     m = json.loads((studies["det"] / "manifest.json").read_text())
     assert m["scenario_sha256"] in sec and m["tool_version"] in sec
     assert m["versions"]["numpy"] in sec and m["versions"]["python"] in sec
-    assert m["command"].split()[1] in sec  # 'simulate'
+    # the command as it was given (in-process here: not the test runner's own command line)
+    assert m["command"].split()[:3] == ["escooter", "simulate", str(studies["det"].parent / "paper_short.yaml")]
+    assert html.escape(m["command"], quote=False) in sec or html.escape(m["command"]) in sec
 
 
 @pytest.mark.slow
