@@ -292,6 +292,17 @@ class ProcessExecutor:
         self._pool = []
 
     # ------------------------------------------------------------------ map
+    @staticmethod
+    def _give(w: _Worker, queue, fn: Callable, tasks: Sequence) -> None:
+        """Send an idle worker the next chunk of the queue, if there is one."""
+        if w.task is None and queue:
+            i = queue.popleft()
+            w.task = i
+            try:
+                w.conn.send((i, fn, tasks[i]))
+            except (OSError, EOFError):
+                pass  # it died: its sentinel says so
+
     def map(self, fn: Callable, tasks: Sequence, on_done: Callable[[int, object], None] | None = None) -> list:
         from collections import deque
         from multiprocessing.connection import wait
@@ -310,13 +321,7 @@ class ProcessExecutor:
                     raise SimulationError("worker processes keep dying before they take any work; stopping "
                                           "(nothing was written)")
                 for w in self._pool:
-                    if w.task is None and queue:
-                        i = queue.popleft()
-                        w.task = i
-                        try:
-                            w.conn.send((i, fn, tasks[i]))
-                        except (OSError, EOFError):
-                            pass  # it died: its sentinel says so below
+                    self._give(w, queue, fn, tasks)
                 busy = [w for w in self._pool if w.task is not None]
                 handles = {}
                 for w in busy:
@@ -350,6 +355,10 @@ class ProcessExecutor:
                         raise exc from _RemoteError(text)
                     results[i] = value
                     remaining -= 1
+                    # the worker's next chunk first, then this one's results: the worker does
+                    # not wait while this process takes them in (a streamed study's rows,
+                    # bounds and Parquet encoding are a good part of a second a chunk)
+                    self._give(w, queue, fn, tasks)
                     if on_done:
                         on_done(i, value)
                 for w in dead:

@@ -86,6 +86,22 @@ def test_a_chunk_that_always_kills_its_worker_stops_the_study_with_one_line():
         ex.close()
 
 
+def test_a_worker_has_its_next_chunk_before_the_results_of_its_last_are_taken_in():
+    """The main process's work on a chunk's results (a streamed study's rows, bounds and
+    Parquet encoding) does not keep the worker that ran it waiting: when on_done is called
+    for the first result, the worker that sent it is already running the next chunk."""
+    ex = ProcessExecutor(2)
+    busy = []
+    try:
+        out = ex.map(square, list(range(6)), lambda i, res: busy.append(
+            (i, sorted(w.task for w in ex._pool if w.task is not None))))
+    finally:
+        ex.close()
+    assert out == [x * x for x in range(6)]
+    first, running = busy[0]
+    assert first in (0, 1) and 2 in running, busy   # chunk 2: the first of the queue, given on its result
+
+
 @pytest.mark.slow
 def test_killed_idle_workers_are_replaced(tmp_path):
     ex = ProcessExecutor(2)
