@@ -20,18 +20,21 @@ from .units import DEG
 _WIDTH = max(100, shutil.get_terminal_size((120, 24)).columns)
 
 
-class _NotesConsole(Console):
-    """The console of notes, warnings and errors: wrapped to the width on a terminal; to a
-    file or a pipe (a log, another program) each message is one line as written, so that a
-    path in it is never broken and a line can be searched for."""
+class _LinesConsole(Console):
+    """A console whose lines of text are wrapped to the width on a terminal but, to a file
+    or a pipe (a log, another program), are one line each as written, so that a path in one
+    is never broken and a line can be searched for. Tables are laid out to the width either
+    way."""
 
     def print(self, *objects, soft_wrap=None, **kwargs):  # noqa: A003 - rich's name
-        super().print(*objects, soft_wrap=(not self.is_terminal) if soft_wrap is None else soft_wrap, **kwargs)
+        if soft_wrap is None:
+            soft_wrap = not self.is_terminal and all(isinstance(o, str) for o in objects)
+        super().print(*objects, soft_wrap=soft_wrap, **kwargs)
 
 
 # no emoji codes: ":100:" in a grid spec must print as typed
-out_console = Console(highlight=False, width=_WIDTH, emoji=False)
-err_console = _NotesConsole(stderr=True, highlight=False, width=_WIDTH, emoji=False)
+out_console = _LinesConsole(highlight=False, width=_WIDTH, emoji=False)
+err_console = _LinesConsole(stderr=True, highlight=False, width=_WIDTH, emoji=False)
 
 
 def _fmt(x, digits=4):

@@ -130,8 +130,9 @@ def test_every_study_validates(study, cli):
 
 @pytest.mark.slow
 def test_a_note_to_a_pipe_is_one_line_whatever_its_length(tmp_path):
-    """Notes to a file or a pipe are not wrapped: a path longer than any terminal stays whole,
-    on the line of its note (on a terminal rich wraps them to the width)."""
+    """Lines to a file or a pipe are not wrapped: a path longer than any terminal stays whole,
+    on the line of its note (stderr) or of the files written (stdout); on a terminal rich
+    wraps them to the width."""
     deep = tmp_path.joinpath(*(["a_folder_name_of_some_length"] * 6))
     deep.mkdir(parents=True)
     out = deep / "out"
@@ -144,6 +145,8 @@ def test_a_note_to_a_pipe_is_one_line_whatever_its_length(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert len(f"note: writing {out}/") > 200
     assert f"note: writing {out}/" in proc.stderr.splitlines()
+    last = proc.stdout.splitlines()[-1]
+    assert f"; wrote {out}/ (runs.csv, " in last and last.endswith(", manifest.json)"), last
 
 
 @pytest.mark.slow
