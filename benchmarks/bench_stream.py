@@ -20,11 +20,19 @@ its own. Prints for each run count
   fraction of a second; sampled every 0.1 s, its peak was missed one time in two);
 * the size of the per-run output (runs.csv or the runs/ dataset).
 
+The times and the memory come from two runs of the same command: reading smaps_rollup
+costs the kernel about 2 ms a process, so sampling the PSS of five processes 20 times a
+second takes a sixth of a core from a command that has every core busy (measured: the
+10,000-run command took 14.1 s under the memory sampler, 12.1-12.9 s without it). The
+timed run reads only /proc/PID/stat (the CPU ticks), every 0.1 s. ``--no-memory`` skips
+the memory runs.
+
 Usage::
 
     python benchmarks/bench_stream.py                   # 1e4 (CSV and Parquet) and 1e5 runs
     python benchmarks/bench_stream.py --runs 1000000    # one run count, streamed
     python benchmarks/bench_stream.py --duration 3 --runs 1000000   # a shorter run, same count
+    python benchmarks/bench_stream.py --runs 1000000 --no-memory    # the times only (one run, not two)
 """
 
 from __future__ import annotations
@@ -54,8 +62,10 @@ def _cpu_ticks(pid: int) -> int | None:
     return int(fields[11]) + int(fields[12])   # utime, stime (fields 14 and 15 of stat)
 
 
-def command(runs: int, workers: int, fmt: str | None, duration: float | None, out: Path) -> dict:
-    """Run the command in a process of its own; its wall time, peak PSS and manifest."""
+def command(runs: int, workers: int, fmt: str | None, duration: float | None, out: Path,
+            memory: bool = False) -> dict:
+    """Run the command in a process of its own; its wall time, CPU time, manifest and (with
+    ``memory``, sampled every 0.05 s) peak PSS."""
     study = STUDY
     if duration is not None:
         import yaml
@@ -75,12 +85,13 @@ def command(runs: int, workers: int, fmt: str | None, duration: float | None, ou
     def sample():
         while not stop.is_set():
             tree = process_tree(proc.pid)
-            peak[0] = max(peak[0], sum(proc_bytes(p, "smaps_rollup", "Pss:") for p in tree))
+            if memory:
+                peak[0] = max(peak[0], sum(proc_bytes(p, "smaps_rollup", "Pss:") for p in tree))
             for p in tree:
                 t = _cpu_ticks(p)
                 if t is not None:
                     ticks[p] = max(ticks.get(p, 0), t)
-            stop.wait(0.05)
+            stop.wait(0.05 if memory else 0.1)
 
     th = threading.Thread(target=sample, daemon=True)
     th.start()
@@ -133,6 +144,8 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="shorten the runs to this duration [s]")
     ap.add_argument("--no-memory-reference", action="store_true",
                     help="skip the in-memory engine-time reference (it holds every row)")
+    ap.add_argument("--no-memory", action="store_true",
+                    help="skip the runs that measure the peak memory (the times come from runs of their own)")
     args = ap.parse_args(argv)
     counts = args.runs or [10_000, 100_000]
     print(f"case: {STUDY.name}{'' if args.duration is None else f' at duration {args.duration:g} s'}, "
@@ -148,6 +161,8 @@ def main(argv=None) -> int:
                 ref = engine_wall(n, args.workers, args.duration)
             for fmt in fmts:
                 r = command(n, args.workers, fmt, args.duration, Path(tmp) / f"out_{n}_{fmt}")
+                r["pss"] = float("nan") if args.no_memory else command(
+                    n, args.workers, fmt, args.duration, Path(tmp) / f"out_{n}_{fmt}", memory=True)["pss"]
                 cpu = r["manifest"].get("engine_cpu_s")
                 eng = cpu / args.workers if cpu else None
                 base = eng if eng else ref
@@ -158,7 +173,7 @@ def main(argv=None) -> int:
                       f"{r['bytes'] / 1e6:>12.1f}", flush=True)
     print("engine: CPU seconds of the engine in the chunks / workers (streamed runs); engine ref: the executor's "
           "wall time of the same runs held in memory; ratio: whole / engine (engine ref where there is no engine "
-          "figure)")
+          "figure); whole, engine and CPU from one run, peak PSS from a second run under the memory sampler")
     return 0
 
 
