@@ -357,8 +357,7 @@ def simulate(
     """
 
     started = time.perf_counter()
-    _start_workers_early(scenario, workers, scheduler, executor_name, runs,
-                         next((f.value for f in fmt if f.value in ("csv", "parquet")), None))
+    _start_workers_early(scenario, workers, scheduler, executor_name)
 
     def body():
         from . import outputs
@@ -449,11 +448,11 @@ def simulate(
     run_guarded(body, engine=True)
 
 
-def _start_workers_early(scenario: Path, workers, scheduler, executor_name, runs, runs_format) -> None:
+def _start_workers_early(scenario: Path, workers, scheduler, executor_name) -> None:
     """For a Monte Carlo study on local workers: start their fork server now, so that its
-    imports (the engine and its kernels; for a study held in memory, whose figures and
-    larger tables the workers write, Matplotlib and the figure data's modules too) run
-    beside this process's own and the workers are ready when the runs are. Anything
+    imports (the engine and its kernels; Matplotlib and the figure data's modules, for the
+    figures and larger tables that the workers write) run beside this process's own and
+    the workers are ready when the runs are. Anything
     unusual (a file that does not read, a worker count out of range) is left to the checks
     that follow."""
     try:
@@ -462,7 +461,6 @@ def _start_workers_early(scenario: Path, workers, scheduler, executor_name, runs
         import yaml
 
         from .executor import MAX_WORKERS_PER_CORE, default_workers, start_fork_server
-        from .store import streams
 
         n = default_workers() if workers is None else int(workers)
         with open(scenario, encoding="utf-8") as fh:
@@ -470,8 +468,7 @@ def _start_workers_early(scenario: Path, workers, scheduler, executor_name, runs
         unc = data.get("uncertainty") if isinstance(data, dict) else None
         if not (1 < n <= MAX_WORKERS_PER_CORE * default_workers() and isinstance(unc, dict)):
             return
-        rows = int(runs if runs is not None else unc.get("runs", 0)) * max(1, len(data.get("controllers") or []))
-        start_fork_server(figures=not streams(runs_format, rows, unc.get("sobol_indices") is not None))
+        start_fork_server(figures=True)
     except Exception:  # noqa: BLE001 - what is wrong is reported by the checks that follow
         return
 

@@ -823,15 +823,11 @@ JOB_DATA = ".outputs"
 
 
 def in_workers(executor, mc) -> bool:
-    """Whether a study's outputs are written by its local worker processes: several of them,
-    and a study held in memory, whose outputs are a large part of its time (a streamed
-    study's, a small part, are written here: each worker would hold its own copy of the
-    figures' data, and the memory is what matters for such a study); otherwise, or on a
-    cluster, by this process."""
-    from .store import RunTable
-
-    return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1 and \
-        not isinstance(mc.runs, RunTable)
+    """Whether a study's outputs are written by its local worker processes: several of them
+    (a streamed study's too: its dataset travels as its path and the footers already read,
+    and a worker reads the columns its figure draws, a few at 8 bytes a run); otherwise, or
+    on a cluster, by this process."""
+    return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1
 
 
 class _JobData:
@@ -931,7 +927,9 @@ def write_montecarlo(od: OutputDir, mc, rare, formats: list[str], runs_format: s
     od.write_csv(summary_name, mc.summary)
     od.write_csv(sensitivity_name, mc.sensitivity)
     od.write_text(NOTES["montecarlo"], "\n".join(mc.notes) + "\n")
-    runs_csv = parallel and store.output_format(runs_format, len(mc.runs)) == "csv"
+    # a streamed study's runs.csv is written from its dataset here, after the figures
+    runs_csv = parallel and not isinstance(mc.runs, store.RunTable) and \
+        store.output_format(runs_format, len(mc.runs)) == "csv"
     if parallel:
         _write_in_workers(od, mc, formats, executor, runs_csv)
     else:

@@ -323,6 +323,11 @@ class RunTable:
         # column() takes (a few ranges a part: each chunk's rows are a block per controller)
         self._parts: list[tuple[Path, object, dict]] | None = None
 
+    def __getstate__(self) -> dict:
+        # for the worker processes that draw a study's figures: the path and the part
+        # files' footers and selections (read once, here), not the Arrow dataset object
+        return {**self.__dict__, "_ds": None}
+
     def files(self) -> list[Path]:
         return sorted(self.directory.glob("part-*.parquet"))
 

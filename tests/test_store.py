@@ -647,6 +647,28 @@ def test_outputs_written_by_the_workers_are_the_files_one_process_writes(study_f
     assert not list(outs[2].rglob(".outputs*"))
 
 
+def test_a_streamed_studys_figures_are_drawn_by_local_workers_from_its_pickled_dataset(streamed):
+    """A streamed study's figures go to the workers too (in_workers), its dataset pickled as
+    its path and the footers already read: the worker's copy reads the same columns without
+    reading the footers again."""
+    import pickle
+
+    from escooter_cli import outputs
+    from escooter_cli.executor import ProcessExecutor, SerialExecutor
+
+    assert isinstance(streamed.runs, store.RunTable)
+    assert outputs.in_workers(ProcessExecutor(2), streamed)
+    assert not outputs.in_workers(ProcessExecutor(1), streamed) and not outputs.in_workers(SerialExecutor(), streamed)
+    table = streamed.runs
+    table._dataset()   # an Arrow dataset object: not sent
+    copy = pickle.loads(pickle.dumps(table))
+    assert copy._ds is None and copy._parts is not None and table._ds is not None
+    for name in ("theta_max_rad", "controller"):
+        for ctrl in (None, "PD"):
+            a, b = table.column(name, ctrl, computed=True), copy.column(name, ctrl, computed=True)
+            assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+
+
 def test_the_figure_names_the_workers_are_given_are_the_figures_made(in_memory):
     from escooter_cli import outputs, plots
 
