@@ -410,18 +410,21 @@ def simulate(
         with _open_output(target, force) as od:  # checked and locked before the runs
             executor = make_executor(workers, scheduler, executor_name.value if executor_name else None)
             runs_dir = od.tmp / store.RUNS_DIR if streamed else None
-            with numerical_warnings() as numeric:
-                mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
-                    sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress,
-                    store=runs_dir), close=False)
-            mc.nominal.warnings = with_numerical_warnings(mc.nominal.warnings, numeric)
-            mc.notes += numeric
-            _note(f"writing {target}/")
-            extra = {}
-            try:   # the figures and larger tables: written by the workers, side by side
+            # the figures and larger tables: written by the workers, side by side, the first
+            # figures while this process makes the tables (closing the executor stops them)
+            early = outputs.early_figures(od, formats, executor, sc)
+            try:
+                with numerical_warnings() as numeric:
+                    mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
+                        sc, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress,
+                        store=runs_dir, after_runs=early), close=False)
+                mc.nominal.warnings = with_numerical_warnings(mc.nominal.warnings, numeric)
+                mc.notes += numeric
+                _note(f"writing {target}/")
+                extra = {}
                 with od.writing():
                     runs_written = outputs.write_montecarlo(od, mc, rare, formats, tables[0] if tables else None,
-                                                            executor=executor)
+                                                            executor=executor, early=early)
             finally:
                 executor.close()
             if rare is not None:

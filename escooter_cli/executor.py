@@ -10,6 +10,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import threading
 from contextlib import contextmanager
 from typing import Callable, Iterator, Sequence
 
@@ -146,6 +147,49 @@ class _RemoteError(Exception):
     """The traceback of an exception raised in a worker process (attached as __cause__)."""
 
 
+class _Cancelled(Exception):
+    """The jobs of :meth:`ProcessExecutor.start` were cancelled (their workers are stopped)."""
+
+
+class Pending:
+    """Jobs that local workers run while this process goes on with its own work
+    (:meth:`ProcessExecutor.start`): a thread of this process hands them out and collects
+    what comes back, as :meth:`ProcessExecutor.map` does."""
+
+    def __init__(self, executor: "ProcessExecutor", fn: Callable, tasks: Sequence):
+        self._executor = executor
+        self._out: list | None = None
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, args=(fn, tasks), daemon=True, name="escooter-beside")
+        self._thread.start()
+
+    def _run(self, fn: Callable, tasks: Sequence) -> None:
+        try:
+            self._out = self._executor.map(fn, tasks)
+        except BaseException as exc:  # noqa: BLE001 - raised again by result()
+            self._error = exc
+
+    def done(self) -> bool:
+        return not self._thread.is_alive()
+
+    def result(self) -> list:
+        """Wait for the jobs (a Ctrl-C still acted on within a poll); their results in
+        order, or the exception that stopped them."""
+        while self._thread.is_alive():
+            self._thread.join(ProcessExecutor.POLL_S)
+            interrupt.check()
+        if self._error is not None:
+            raise self._error
+        return self._out
+
+    def cancel(self) -> None:
+        """Stop the jobs (their workers are killed within a poll) and wait for the thread."""
+        if self._thread.is_alive():
+            self._executor._cancel.set()
+            self._thread.join()
+        self._executor._cancel.clear()
+
+
 def _worker_main(conn, parent_pid: int | None) -> None:  # pragma: no cover - runs in the workers
     """A worker's loop: receive ``(index, fn, task)``, send back ``(index, ok, value)``.
 
@@ -248,6 +292,8 @@ class ProcessExecutor:
         self.events: list[str] = []
         self._pool: list[_Worker] = []
         self._ctx = None
+        self._cancel = threading.Event()
+        self._pending: Pending | None = None
 
     # ------------------------------------------------------------------ workers
     def _context(self):
@@ -317,6 +363,8 @@ class ProcessExecutor:
             budget -= self._fill()
             while remaining:
                 interrupt.check()
+                if self._cancel.is_set():
+                    raise _Cancelled()
                 if budget < 0:
                     raise SimulationError("worker processes keep dying before they take any work; stopping "
                                           "(nothing was written)")
@@ -380,11 +428,23 @@ class ProcessExecutor:
                 if dead:
                     budget -= self._fill()
         except BaseException as exc:
-            if isinstance(exc, KeyboardInterrupt):
+            # (the jobs of start(), in a thread of their own, leave the Ctrl-C to the main
+            # thread: the watchdog goes on interrupting it until it stops)
+            if isinstance(exc, KeyboardInterrupt) and threading.current_thread() is threading.main_thread():
                 interrupt.acknowledge()
             self._kill_all()
             raise
         return results
+
+    def start(self, fn: Callable, tasks: Sequence) -> Pending:
+        """Run ``fn`` on every task in the workers, as :meth:`map` does, while this process
+        goes on (a study's first figures, drawn while it assembles its tables): the jobs'
+        results come from :meth:`Pending.result`. The executor takes nothing else until
+        they are done (``result``) or cancelled (``cancel``; :meth:`close` cancels them)."""
+        if self._pending is not None and not self._pending.done():
+            raise RuntimeError("the executor is already running jobs")
+        self._pending = Pending(self, fn, tasks)
+        return self._pending
 
     def release(self) -> None:
         """Stop the idle workers now, so that their memory is free for what follows the runs
@@ -392,6 +452,9 @@ class ProcessExecutor:
         self.close()
 
     def close(self, wait: bool = True) -> None:
+        if self._pending is not None:
+            self._pending.cancel()
+            self._pending = None
         pool, self._pool = self._pool, []
         for w in pool:
             try:

@@ -103,7 +103,7 @@ def study_params(scenario: Scenario, design: Design, path_mode: bool, first_run:
 
 
 def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None = None, executor=None,
-                   chunk_size: int | None = None, progress=None, store=None) -> MonteCarloResult:
+                   chunk_size: int | None = None, progress=None, store=None, after_runs=None) -> MonteCarloResult:
     """Monte Carlo study of a scenario with an ``uncertainty`` section.
 
     Parameters
@@ -116,6 +116,11 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
         chunk, and compute the tables from it (:mod:`escooter_cli.store`); ``runs`` of the
         result is then a :class:`escooter_cli.store.RunTable`. A Saltelli design keeps its
         rows in memory (its indices need every row at once).
+    after_runs : callable(partial), called once the runs are done, before the tables are
+        made, with what there is of the result then (attributes ``scenario``, ``nominal``,
+        ``design`` and, for a streamed study, ``runs``): what can start on them (the
+        figures that read no more, :class:`escooter_cli.outputs.EarlyFigures`) goes on
+        beside the tables
     """
     import time
 
@@ -132,7 +137,7 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
         from .store import run_streamed
 
         # a streamed study draws its design itself, into a file read back a chunk at a time
-        mc = run_streamed(sc, None, nominal, executor or SerialExecutor(), chunk_size, progress, store)
+        mc = run_streamed(sc, None, nominal, executor or SerialExecutor(), chunk_size, progress, store, after_runs)
         mc.wall_time_s = time.perf_counter() - t0
         mc.workers = getattr(executor, "workers", 1)
         return mc
@@ -156,6 +161,10 @@ def run_montecarlo(scenario: Scenario, runs: int | None = None, seed: int | None
     got = sum(r.summary.shape[0] for r in results)
     if got != design.runs or [r.start for r in results] != [t.start for t in tasks]:
         raise SimulationError(f"the executor returned {got} of {design.runs} runs; refusing to write a partial study")
+    if after_runs is not None:
+        from types import SimpleNamespace
+
+        after_runs(SimpleNamespace(scenario=sc, nominal=nominal, design=design))
     summary = np.concatenate([r.summary for r in results], axis=0)     # (runs, n_ctrl, N_SUMMARY)
     mc = _assemble(sc, design, params, summary, results, reservoir, nominal, every)
     if design.saltelli is not None:

@@ -869,56 +869,144 @@ def output_job(job) -> list[str]:
     return plots.render([(what, dict(plots.montecarlo_figure_list(mc))[what])], directory, formats)
 
 
+#: the parts of :func:`figure_data` that each figure of :data:`MONTECARLO_FIGURES` reads
+#: (every one reads ``nominal``: the figure list starts with the nominal run's)
+FIGURE_PARTS = {
+    "wheel_speed": ("nominal",), "torque_speed": ("nominal",), "inputs": ("nominal",), "roll": ("nominal",),
+    "roll_rate": ("nominal",), "torque": ("nominal",),
+    "mc_envelope": ("nominal", "scenario", "design", "timeseries"),
+    "mc_max_roll_ecdf": ("nominal", "scenario", "design", "runs"),
+    "mc_measured_vs_bound": ("nominal", "scenario", "design", "runs"),
+    "mc_convergence": ("nominal", "scenario", "runs"),
+    "mc_sensitivity": ("nominal", "scenario", "design", "sensitivity"),
+    "mc_sobol": ("nominal", "scenario", "design", "sensitivity"),
+    "mc_torque_speed": ("nominal", "scenario", "timeseries"),
+}
+
+
 def figure_data(mc) -> dict:
     """What a Monte Carlo study's figures and its larger tables read of its result
     (:func:`escooter_cli.plots.montecarlo_figure_list`), by attribute, in plain containers: pickled for
     the workers, it needs the scenario's module and pandas' to be read back, not the
-    engine's and the study's (the workers' fork server has them in already)."""
+    engine's and the study's (the workers' fork server has them in already). ``mc``: the
+    result, or what there is of it so far (the parts it does not have are left out)."""
     from types import SimpleNamespace
 
-    n = mc.nominal
-    nominal = SimpleNamespace(scenario=n.scenario, timeseries=n.timeseries, summary=n.summary, bounds=n.bounds,
-                              path_xy=n.path_xy, trajectories=n.trajectories)
-    sal = mc.design.saltelli
-    design = SimpleNamespace(runs=mc.design.runs,
-                             saltelli=None if sal is None else SimpleNamespace(base_runs=sal.base_runs))
-    return {"scenario": mc.scenario, "nominal": nominal, "runs": mc.runs, "timeseries": mc.timeseries,
-            "summary": mc.summary, "sensitivity": mc.sensitivity, "design": design}
+    out = {}
+    n = getattr(mc, "nominal", None)
+    if n is not None:
+        out["nominal"] = SimpleNamespace(scenario=n.scenario, timeseries=n.timeseries, summary=n.summary,
+                                         bounds=n.bounds, path_xy=n.path_xy, trajectories=n.trajectories)
+    d = getattr(mc, "design", None)
+    if d is not None:
+        sal = d.saltelli
+        out["design"] = SimpleNamespace(runs=d.runs,
+                                        saltelli=None if sal is None else SimpleNamespace(base_runs=sal.base_runs))
+    for part in ("scenario", "runs", "timeseries", "summary", "sensitivity"):
+        if getattr(mc, part, None) is not None:
+            out[part] = getattr(mc, part)
+    return out
 
 
-def _write_in_workers(od: OutputDir, mc, formats: list[str], executor, runs_csv: bool) -> None:
-    """timeseries.csv, (``runs_csv``) runs.csv and the figures of a Monte Carlo study,
-    written by the study's worker processes side by side (the longest first), each reading
-    the parts of the result it needs from their files."""
+def _write_parts(data: Path, parts: dict) -> None:
     import pickle
 
+    for part, value in parts.items():
+        with open(f"{data}.{part}.pickle", "wb") as fh:
+            pickle.dump(value, fh, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+class EarlyFigures:
+    """The figures of a Monte Carlo study that its local workers draw as soon as what they
+    read exists, while this process goes on with the study's tables: called with what
+    there is of the result once the runs are done (the nominal run; a streamed study's
+    dataset too), it starts the figures of :data:`FIGURE_PARTS` that need nothing more
+    (:meth:`escooter_cli.executor.ProcessExecutor.start`); :func:`write_montecarlo` waits
+    for them and draws the rest. The same files as drawn afterwards (the same data)."""
+
+    def __init__(self, od: OutputDir, formats: list[str], executor):
+        self.od = od
+        self.formats = tuple(formats)
+        self.executor = executor
+        self.stems: list[str] = []
+        self.parts: set[str] = set()
+        self._pending = None
+
+    def __call__(self, partial) -> None:
+        data = self.od.tmp / JOB_DATA
+        parts = figure_data(partial)
+        stems = [s for s in MONTECARLO_FIGURES if set(FIGURE_PARTS[s]) <= set(parts)]
+        if not stems:
+            return
+        parts = {k: v for k, v in parts.items() if any(k in FIGURE_PARTS[s] for s in stems)}
+        with self.od.writing():
+            _write_parts(data, parts)
+        self.parts |= set(parts)
+        self.stems = stems
+        self._pending = self.executor.start(output_job, [("figure", str(data), stem, self.formats, str(self.od.tmp))
+                                                         for stem in stems])
+
+    def finish(self) -> list[str]:
+        """Wait for the figures; the names of the files written."""
+        if self._pending is None:
+            return []
+        names = [name for names in self._pending.result() for name in names]
+        self._pending = None
+        return names
+
+    def cancel(self) -> None:
+        if self._pending is not None:
+            self._pending.cancel()
+            self._pending = None
+
+
+def early_figures(od: OutputDir, formats: list[str], executor, scenario) -> EarlyFigures | None:
+    """An :class:`EarlyFigures` for a study whose figures its local workers draw (see
+    :func:`in_workers`), or None: a study with rare events runs them on the same workers
+    after the Monte Carlo runs."""
+    if getattr(executor, "name", "") != "processes" or getattr(executor, "workers", 1) <= 1 or \
+            scenario.uncertainty is None or scenario.uncertainty.rare_events is not None:
+        return None
+    return EarlyFigures(od, formats, executor)
+
+
+def _write_in_workers(od: OutputDir, mc, formats: list[str], executor, runs_csv: bool,
+                      early: EarlyFigures | None = None) -> None:
+    """timeseries.csv, (``runs_csv``) runs.csv and the figures of a Monte Carlo study,
+    written by the study's worker processes side by side (the longest first), each reading
+    the parts of the result it needs from their files; ``early``: the figures already
+    started, waited for first."""
     data = od.tmp / JOB_DATA
     parts = figure_data(mc)
+    done = early.stems if early is not None else []
     with od.writing():
         try:
-            for part, value in parts.items():
-                with open(f"{data}.{part}.pickle", "wb") as fh:
-                    pickle.dump(value, fh, protocol=pickle.HIGHEST_PROTOCOL)
+            _write_parts(data, {k: v for k, v in parts.items() if early is None or k not in early.parts})
             jobs = [("csv", str(data), ("runs", TABLES["montecarlo"][0]), None, str(od.tmp))] if runs_csv else []
             jobs.append(("csv", str(data), ("timeseries", TABLES["simulation"][0]), None, str(od.tmp)))
-            jobs += [("figure", str(data), stem, tuple(formats), str(od.tmp)) for stem in MONTECARLO_FIGURES]
-            for names in executor.map(output_job, jobs):
-                for name in names:
-                    od.path(name)
+            jobs += [("figure", str(data), stem, tuple(formats), str(od.tmp)) for stem in MONTECARLO_FIGURES
+                     if stem not in done]
+            names = early.finish() if early is not None else []
+            names += [name for names_ in executor.map(output_job, jobs) for name in names_]
+            for name in names:
+                od.path(name)
         finally:
-            for part in parts:
+            if early is not None:
+                early.cancel()
+            for part in set(parts) | (early.parts if early is not None else set()):
                 Path(f"{data}.{part}.pickle").unlink(missing_ok=True)
 
 
 def write_montecarlo(od: OutputDir, mc, rare, formats: list[str], runs_format: str | None = None,
-                     executor=None) -> str:
+                     executor=None, early: EarlyFigures | None = None) -> str:
     """A Monte Carlo study: its nominal run's tables, the runs (runs.csv or the Parquet
     dataset runs/, ``runs_format`` csv, parquet or None: by size; see
     :func:`escooter_cli.store.write_runs`), summary, sensitivity and notes, the figures, and
     (``rare`` not None) the rare-event tables and figures. Returns what holds the runs.
 
     ``executor``: the study's; several local worker processes write the figures and the
-    larger tables side by side (:func:`in_workers`), the same files as this process writes."""
+    larger tables side by side (:func:`in_workers`), the same files as this process writes;
+    ``early``: the figures they began after the runs (:class:`EarlyFigures`)."""
     from . import store
 
     parallel = in_workers(executor, mc)
@@ -931,8 +1019,10 @@ def write_montecarlo(od: OutputDir, mc, rare, formats: list[str], runs_format: s
     runs_csv = parallel and not isinstance(mc.runs, store.RunTable) and \
         store.output_format(runs_format, len(mc.runs)) == "csv"
     if parallel:
-        _write_in_workers(od, mc, formats, executor, runs_csv)
+        _write_in_workers(od, mc, formats, executor, runs_csv, early)
     else:
+        if early is not None:   # (not started: early_figures asks for the same workers)
+            early.cancel()
         from . import plots
 
         plots.montecarlo_figures(mc, od.tmp, formats, od.path)

@@ -633,7 +633,7 @@ def _accuracy(sc, name: str, worst) -> str | None:
             f"not judged; time_step <= {worst['h_acc']:.3g} s keeps |lambda h| < {stepcheck.ACCURACY_LIMIT:g}")
 
 
-def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory):
+def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory, after_runs=None):
     """The Monte Carlo study of :func:`escooter_cli.montecarlo.run_montecarlo`, its rows
     streamed to ``directory``; a :class:`~escooter_cli.montecarlo.MonteCarloResult` whose
     ``runs`` is a :class:`RunTable`.
@@ -657,13 +657,13 @@ def run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
             raise store_error(directory, exc) from None
         values = design.values
     try:
-        return _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory)
+        return _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory, after_runs)
     finally:
         if values is not None:
             values.close()
 
 
-def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory):
+def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory, after_runs=None):
     import pandas as pd
 
     from . import stepcheck
@@ -770,6 +770,11 @@ def _run_streamed(sc, design, nominal, executor, chunk_size, progress, directory
     writer.flush()
     total = merged["total"]
     table = RunTable(directory, names)
+    if after_runs is not None:   # (the footers read first: every reader of the dataset needs them)
+        from types import SimpleNamespace
+
+        table._part_files()
+        after_runs(SimpleNamespace(scenario=sc, nominal=nominal, design=design, runs=table))
     summary = streamed_summary(sc, design, total, table)
     sens = streamed_sensitivity(sc, design, table)
     frames = [nominal.timeseries.assign(run=-1)]

@@ -18,16 +18,16 @@ def design_runs(scenario: Scenario, runs: int | None = None) -> int:
 
 
 def run_study(scenario: Scenario, runs: int | None = None, seed: int | None = None, executor=None,
-              chunk_size: int | None = None, progress=None,
-              store=None) -> tuple[MonteCarloResult, RareEventResult | None]:
+              chunk_size: int | None = None, progress=None, store=None,
+              after_runs=None) -> tuple[MonteCarloResult, RareEventResult | None]:
     """The Monte Carlo study and, with ``uncertainty.rare_events``, the rare-event estimates
     (their notes join the study's). ``progress(done, total)``; while the rare-event runs,
     whose number is not known in advance, go on, total is the runs done so far. ``store``:
-    stream the per-run rows to a Parquet dataset in that directory (see
-    :func:`escooter_cli.montecarlo.run_montecarlo`)."""
+    stream the per-run rows to a Parquet dataset in that directory; ``after_runs``: called
+    once the Monte Carlo runs are done (both: see :func:`escooter_cli.montecarlo.run_montecarlo`)."""
     check_runs_option(scenario, runs)
     mc = run_montecarlo(scenario, runs=runs, seed=seed, executor=executor, chunk_size=chunk_size, progress=progress,
-                        store=store)
+                        store=store, after_runs=after_runs)
     rare = None
     if mc.scenario.uncertainty.rare_events is not None:
         first = mc.design.runs

@@ -102,6 +102,61 @@ def test_a_worker_has_its_next_chunk_before_the_results_of_its_last_are_taken_in
     assert first in (0, 1) and 2 in running, busy   # chunk 2: the first of the queue, given on its result
 
 
+def wait_for_file(path):
+    """A job that runs until the test stops it (or the file appears)."""
+    import time
+
+    while not os.path.exists(path):
+        time.sleep(0.05)
+    return path
+
+
+def test_jobs_started_beside_this_process_give_what_map_gives_and_stop_when_cancelled(tmp_path):
+    """ProcessExecutor.start: the jobs run in the workers while this process goes on; their
+    results come back in order. Cancelled (or closed) while they run, the workers are
+    stopped and the executor takes new work."""
+    import time
+
+    from escooter_cli.executor import _Cancelled
+
+    ex = ProcessExecutor(2)
+    try:
+        pending = ex.start(square, list(range(7)))
+        assert pending.result() == [x * x for x in range(7)] and pending.done()
+        never = str(tmp_path / "never")
+        pending = ex.start(wait_for_file, [never, never])
+        with pytest.raises(RuntimeError, match="already running"):
+            ex.start(square, [1])
+        pids = []
+        while len(pids) < 2 or any(w.task is None for w in ex._pool):  # until both workers have their job
+            time.sleep(0.01)
+            pids = ex.worker_pids()
+        pending.cancel()
+        assert pending.done() and not any(_alive(pid) for pid in pids)
+        with pytest.raises(_Cancelled):
+            pending.result()
+        assert ex.map(square, [3, 4]) == [9, 16]    # usable again
+        pending = ex.start(wait_for_file, [never])
+        while not ex._pool or ex._pool[0].task is None:
+            time.sleep(0.01)
+        pids = ex.worker_pids()
+    finally:
+        ex.close()   # cancels what is still running
+    assert pending.done() and not any(_alive(pid) for pid in pids)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie waiting for its parent to reap it counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 @pytest.mark.slow
 def test_killed_idle_workers_are_replaced(tmp_path):
     ex = ProcessExecutor(2)

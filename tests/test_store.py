@@ -669,6 +669,106 @@ def test_a_streamed_studys_figures_are_drawn_by_local_workers_from_its_pickled_d
             assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
 
 
+@pytest.mark.parametrize("which", ["in_memory", "streamed"])
+def test_each_figure_reads_only_the_parts_it_is_said_to_read(which, request, tmp_path):
+    """outputs.FIGURE_PARTS says which parts of the result each figure reads (the early
+    figures start on what there is after the runs): each is drawn from a view that has
+    those parts only, and reads every one of them."""
+    from escooter_cli import outputs, plots
+
+    mc = request.getfixturevalue(which)
+    parts = outputs.figure_data(mc)
+    assert set(parts) == {"scenario", "nominal", "runs", "timeseries", "summary", "sensitivity", "design"}
+
+    class Only:
+        def __init__(self, allowed):
+            self.allowed, self.read = allowed, set()
+
+        def __getattr__(self, name):
+            if name.startswith("_"):
+                raise AttributeError(name)
+            assert name in self.allowed, f"{stem} reads {name}"
+            self.read.add(name)
+            return parts[name]
+
+    drawn = []
+    for stem in outputs.MONTECARLO_FIGURES:
+        view = Only(outputs.FIGURE_PARTS[stem])
+        drawn += plots.render([(stem, dict(plots.montecarlo_figure_list(view))[stem])], tmp_path)
+        if stem in drawn or f"{stem}.png" in drawn:
+            assert view.read == set(outputs.FIGURE_PARTS[stem]), stem
+    assert {"roll.png", "mc_envelope.png", "mc_max_roll_ecdf.png", "mc_sensitivity.png"} <= set(drawn)
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_the_first_figures_are_started_after_the_runs_before_the_tables(study_file, tmp_path, runner, monkeypatch,
+                                                                        fmt):
+    """With two local workers, the nominal run's figures (and a streamed study's figures of
+    its dataset) are started once the runs are done, and are running or done when the
+    tables are made; the files are those the later figures join (every figure written,
+    every file in the manifest)."""
+    from escooter_cli import montecarlo, outputs
+
+    started, early = [], []
+    real_call = outputs.EarlyFigures.__call__
+
+    def call(self, partial):
+        real_call(self, partial)
+        started.append(list(self.stems))
+        early.append(self)
+
+    seen = []   # at each table of the summary: whether the early figures were out (started, not yet waited for)
+    real_summary, real_streamed = montecarlo.summary_frame, store.streamed_summary
+
+    def note():
+        seen.append(early[-1]._pending is not None if early else None)
+
+    monkeypatch.setattr(outputs.EarlyFigures, "__call__", call)
+    monkeypatch.setattr(montecarlo, "summary_frame", lambda *a, **k: (note(), real_summary(*a, **k))[1])
+    monkeypatch.setattr(store, "streamed_summary", lambda *a, **k: (note(), real_streamed(*a, **k))[1])
+    out = tmp_path / "o"
+    r = _run(["simulate", study_file, "--out", out, "--workers", 2, "--format", fmt], runner)
+    assert r.exit_code == 0, r.output
+    nominal = ["inputs", "roll", "roll_rate", "torque"]
+    dataset = ["mc_max_roll_ecdf", "mc_measured_vs_bound", "mc_convergence"]
+    want = [s for s in outputs.MONTECARLO_FIGURES if s in nominal + (dataset if fmt == "parquet" else [])]
+    assert len(started) == 1 and [s for s in started[0] if s in nominal + dataset] == want, started
+    assert not set(started[0]) & {"mc_envelope", "mc_sensitivity", "mc_torque_speed"}
+    assert seen == [True], seen
+    files = json.loads((out / "manifest.json").read_text())["files"]
+    for stem in nominal + dataset + ["mc_envelope", "mc_sensitivity"]:
+        assert (out / f"{stem}.png").is_file() and f"{stem}.png" in files, stem
+    assert not list(out.rglob(".outputs*")) and not list(tmp_path.glob(".*"))
+
+
+def test_a_study_that_fails_while_its_first_figures_are_drawn_leaves_nothing(study_file, tmp_path, runner,
+                                                                            monkeypatch):
+    """An error in the tables while the early figures are out: one line, nothing written,
+    the workers drawing them stopped."""
+    from escooter_cli import montecarlo, outputs
+    from escooter_cli.errors import SimulationError
+
+    pids = []
+    real_call = outputs.EarlyFigures.__call__
+
+    def call(self, partial):
+        real_call(self, partial)
+        pids.extend(self.executor.worker_pids())
+
+    def fail(*a, **k):
+        raise SimulationError("the tables could not be made")
+
+    monkeypatch.setattr(outputs.EarlyFigures, "__call__", call)
+    monkeypatch.setattr(montecarlo, "summary_frame", fail)
+    out = tmp_path / "o"
+    r = _run(["simulate", study_file, "--out", out, "--workers", 2], runner)
+    assert r.exit_code != 0 and "the tables could not be made" in r.output and "Traceback" not in r.output
+    assert pids and not out.exists() and [p.name for p in tmp_path.iterdir()] == []
+    from .test_executors import _alive
+
+    assert not any(_alive(pid) for pid in pids)
+
+
 def test_the_figure_names_the_workers_are_given_are_the_figures_made(in_memory):
     from escooter_cli import outputs, plots
 
