@@ -1007,15 +1007,22 @@ def main() -> None:
         _exit_now(130)
     except SystemExit as exc:
         if interrupt.requested():
-            # stopped by Ctrl-C, and cleaned up (workers killed, temporaries removed): skip
-            # the interpreter's teardown of pandas, scipy and numba, which takes seconds
+            # stopped by Ctrl-C, and cleaned up (workers killed, temporaries removed)
             _exit_now(exc.code if isinstance(exc.code, int) else 130)
+        if exc.code is None or isinstance(exc.code, int):
+            # the command is done: its outputs are in place, its workers stopped, its
+            # executor closed
+            _exit_now(exc.code or 0)
         raise
     finally:
         interrupt.acknowledge()  # no repeated SIGINT while the interpreter shuts down
 
 
 def _exit_now(code: int) -> None:
+    """End the process now, once the command has cleaned up after itself: skip the
+    interpreter's teardown of pandas, scipy, numba and Matplotlib (half a second after the
+    imports alone, about a second after a Monte Carlo study of 10,000 runs, measured),
+    after the multiprocessing finalisers and with stdout and stderr flushed."""
     mp_util = sys.modules.get("multiprocessing.util")
     if mp_util is not None:  # release semaphores and pipes (else the resource tracker warns of leaks)
         try:

@@ -149,6 +149,21 @@ def test_a_note_to_a_pipe_is_one_line_whatever_its_length(tmp_path):
     assert f"; wrote {out}/ (runs.csv, " in last and last.endswith(", manifest.json)"), last
 
 
+def test_a_finished_command_ends_without_the_interpreters_teardown(tmp_path):
+    """Once a command is done (its outputs in place, its workers stopped) the process ends
+    at once, its output flushed, with its exit code: the interpreter's teardown of the
+    scientific stack (about a second after a study) is skipped, so an exit handler
+    registered before the command does not run."""
+    code = ("import atexit, sys; atexit.register(lambda: print('TEARDOWN', flush=True)); "
+            "from escooter_cli.cli import main; sys.argv = ['escooter', *sys.argv[1:]]; main()")
+    ok = subprocess.run([sys.executable, "-c", code, "--version"], capture_output=True, text=True)
+    assert ok.returncode == 0 and ok.stdout.strip().startswith("escooter ") and "TEARDOWN" not in ok.stdout, ok
+    bad = subprocess.run([sys.executable, "-c", code, "simulate", str(tmp_path / "missing.yaml")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "TEARDOWN" not in bad.stdout, bad
+    assert "missing.yaml" in bad.stderr and bad.stderr.strip().startswith("error:") and "Traceback" not in bad.stderr
+
+
 @pytest.mark.slow
 def test_real_process_exit_code_and_no_traceback(tmp_path):
     bad = tmp_path / "bad.yaml"
