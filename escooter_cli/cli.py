@@ -357,7 +357,8 @@ def simulate(
     """
 
     started = time.perf_counter()
-    _start_workers_early(scenario, workers, scheduler, executor_name)
+    _start_workers_early(scenario, workers, scheduler, executor_name, runs,
+                         next((f.value for f in fmt if f.value in ("csv", "parquet")), None))
 
     def body():
         from . import outputs
@@ -412,7 +413,7 @@ def simulate(
             runs_dir = od.tmp / store.RUNS_DIR if streamed else None
             # the figures and larger tables: written by the workers, side by side, the first
             # figures while this process makes the tables (closing the executor stops them)
-            early = outputs.early_figures(od, formats, executor, sc)
+            early = outputs.early_figures(od, formats, executor, sc, total * len(sc.controllers), streamed)
             try:
                 with numerical_warnings() as numeric:
                     mc, rare = _run_with_progress(executor, "runs", total, lambda progress: run_study(
@@ -451,11 +452,11 @@ def simulate(
     run_guarded(body, engine=True)
 
 
-def _start_workers_early(scenario: Path, workers, scheduler, executor_name) -> None:
+def _start_workers_early(scenario: Path, workers, scheduler, executor_name, runs, runs_format) -> None:
     """For a Monte Carlo study on local workers: start their fork server now, so that its
-    imports (the engine and its kernels; Matplotlib and the figure data's modules, for the
-    figures and larger tables that the workers write) run beside this process's own and
-    the workers are ready when the runs are. Anything
+    imports (the engine and its kernels; for a study whose figures and larger tables the
+    workers write, Matplotlib and the figure data's modules too) run beside this process's
+    own and the workers are ready when the runs are. Anything
     unusual (a file that does not read, a worker count out of range) is left to the checks
     that follow."""
     try:
@@ -464,6 +465,7 @@ def _start_workers_early(scenario: Path, workers, scheduler, executor_name) -> N
         import yaml
 
         from .executor import MAX_WORKERS_PER_CORE, default_workers, start_fork_server
+        from .store import STREAM_ROWS, streams
 
         n = default_workers() if workers is None else int(workers)
         with open(scenario, encoding="utf-8") as fh:
@@ -471,7 +473,9 @@ def _start_workers_early(scenario: Path, workers, scheduler, executor_name) -> N
         unc = data.get("uncertainty") if isinstance(data, dict) else None
         if not (1 < n <= MAX_WORKERS_PER_CORE * default_workers() and isinstance(unc, dict)):
             return
-        start_fork_server(figures=True)
+        rows = int(runs if runs is not None else unc.get("runs", 0)) * max(1, len(data.get("controllers") or []))
+        start_fork_server(figures=not streams(runs_format, rows, unc.get("sobol_indices") is not None)
+                          or rows <= STREAM_ROWS)
     except Exception:  # noqa: BLE001 - what is wrong is reported by the checks that follow
         return
 

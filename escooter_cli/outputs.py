@@ -822,12 +822,25 @@ MONTECARLO_FIGURES = ("wheel_speed", "torque_speed", "inputs", "roll", "roll_rat
 JOB_DATA = ".outputs"
 
 
+def workers_draw(executor, rows: int, streamed: bool) -> bool:
+    """Whether the local worker processes write a study's figures and larger tables: several
+    of them, for a study held in memory or a streamed one of up to
+    :data:`escooter_cli.store.STREAM_ROWS` rows (``--format parquet``: its dataset travels
+    as its path and footers, each worker reading the columns its figure draws). A larger
+    streamed study draws its figures in this process, after the workers have stopped, one
+    figure's columns at a time: two workers drawing beside the passes over a million runs
+    took its peak memory from about 570 to 800-900 MiB (measured)."""
+    from .store import STREAM_ROWS
+
+    return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1 and \
+        (not streamed or rows <= STREAM_ROWS)
+
+
 def in_workers(executor, mc) -> bool:
-    """Whether a study's outputs are written by its local worker processes: several of them
-    (a streamed study's too: its dataset travels as its path and the footers already read,
-    and a worker reads the columns its figure draws, a few at 8 bytes a run); otherwise, or
-    on a cluster, by this process."""
-    return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1
+    """:func:`workers_draw` for a study's result."""
+    from .store import RunTable
+
+    return workers_draw(executor, len(mc.runs), isinstance(mc.runs, RunTable))
 
 
 class _JobData:
@@ -960,12 +973,13 @@ class EarlyFigures:
             self._pending = None
 
 
-def early_figures(od: OutputDir, formats: list[str], executor, scenario) -> EarlyFigures | None:
-    """An :class:`EarlyFigures` for a study whose figures its local workers draw (see
-    :func:`in_workers`), or None: a study with rare events runs them on the same workers
-    after the Monte Carlo runs."""
-    if getattr(executor, "name", "") != "processes" or getattr(executor, "workers", 1) <= 1 or \
-            scenario.uncertainty is None or scenario.uncertainty.rare_events is not None:
+def early_figures(od: OutputDir, formats: list[str], executor, scenario, rows: int,
+                  streamed: bool) -> EarlyFigures | None:
+    """An :class:`EarlyFigures` for a study of ``rows`` per-run rows whose figures its local
+    workers draw (:func:`workers_draw`), or None: a study with rare events runs them on the
+    same workers after the Monte Carlo runs."""
+    if not workers_draw(executor, rows, streamed) or scenario.uncertainty is None or \
+            scenario.uncertainty.rare_events is not None:
         return None
     return EarlyFigures(od, formats, executor)
 

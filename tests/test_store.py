@@ -647,10 +647,11 @@ def test_outputs_written_by_the_workers_are_the_files_one_process_writes(study_f
     assert not list(outs[2].rglob(".outputs*"))
 
 
-def test_a_streamed_studys_figures_are_drawn_by_local_workers_from_its_pickled_dataset(streamed):
-    """A streamed study's figures go to the workers too (in_workers), its dataset pickled as
-    its path and the footers already read: the worker's copy reads the same columns without
-    reading the footers again."""
+def test_a_streamed_studys_figures_are_drawn_by_local_workers_from_its_pickled_dataset(streamed, monkeypatch):
+    """A streamed study of up to STREAM_ROWS rows (--format parquet) has its figures drawn
+    by the workers too (in_workers), its dataset pickled as its path and the footers already
+    read: the worker's copy reads the same columns without reading the footers again. A
+    larger one draws them in the main process (its memory is what matters)."""
     import pickle
 
     from escooter_cli import outputs
@@ -659,6 +660,12 @@ def test_a_streamed_studys_figures_are_drawn_by_local_workers_from_its_pickled_d
     assert isinstance(streamed.runs, store.RunTable)
     assert outputs.in_workers(ProcessExecutor(2), streamed)
     assert not outputs.in_workers(ProcessExecutor(1), streamed) and not outputs.in_workers(SerialExecutor(), streamed)
+    rows = len(streamed.runs)
+    monkeypatch.setattr(store, "STREAM_ROWS", rows - 1)
+    assert not outputs.in_workers(ProcessExecutor(2), streamed)
+    assert outputs.workers_draw(ProcessExecutor(2), rows, streamed=False)
+    monkeypatch.setattr(store, "STREAM_ROWS", rows)
+    assert outputs.in_workers(ProcessExecutor(2), streamed)
     table = streamed.runs
     table._dataset()   # an Arrow dataset object: not sent
     copy = pickle.loads(pickle.dumps(table))
@@ -739,6 +746,23 @@ def test_the_first_figures_are_started_after_the_runs_before_the_tables(study_fi
     for stem in nominal + dataset + ["mc_envelope", "mc_sensitivity"]:
         assert (out / f"{stem}.png").is_file() and f"{stem}.png" in files, stem
     assert not list(out.rglob(".outputs*")) and not list(tmp_path.glob(".*"))
+
+
+def test_a_large_streamed_study_draws_its_figures_in_the_main_process(study_file, tmp_path, runner, monkeypatch):
+    """Beyond STREAM_ROWS rows no figure is started early and none is drawn by a worker
+    (the main process draws them one at a time after the passes); they are all written."""
+    from escooter_cli import outputs
+
+    jobs = []
+    monkeypatch.setattr(store, "STREAM_ROWS", 10)   # 80 rows: a large streamed study
+    monkeypatch.setattr(outputs.EarlyFigures, "__call__", lambda self, partial: jobs.append("early"))
+    monkeypatch.setattr(outputs, "_write_in_workers", lambda *a, **k: jobs.append("workers"))
+    out = tmp_path / "o"
+    r = _run(["simulate", study_file, "--out", out, "--workers", 2], runner)
+    assert r.exit_code == 0, r.output
+    assert jobs == [] and (out / "runs").is_dir()
+    for stem in ("roll", "mc_envelope", "mc_max_roll_ecdf", "mc_sensitivity"):
+        assert (out / f"{stem}.png").is_file(), stem
 
 
 def test_a_study_that_fails_while_its_first_figures_are_drawn_leaves_nothing(study_file, tmp_path, runner,
