@@ -22,6 +22,19 @@ def escooter_command() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "escooter_cli"]
 
 
+def alive(pid: int) -> bool:
+    """Whether a process runs (a zombie waiting for its parent to reap it counts as gone)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
 class Proc:
     """A running command: ``wait_for`` a line on stderr, ``interrupt`` it like a terminal's Ctrl-C."""
 

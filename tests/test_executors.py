@@ -18,7 +18,7 @@ from escooter_cli.montecarlo import run_montecarlo
 from escooter_cli.scenario import scenario_from_dict
 
 from .conftest import study_dict
-from .procs import run
+from .procs import alive, run
 
 
 def small(runs=64, duration=4.0) -> dict:
@@ -132,7 +132,7 @@ def test_jobs_started_beside_this_process_give_what_map_gives_and_stop_when_canc
             time.sleep(0.01)
             pids = ex.worker_pids()
         pending.cancel()
-        assert pending.done() and not any(_alive(pid) for pid in pids)
+        assert pending.done() and not any(alive(pid) for pid in pids)
         with pytest.raises(_Cancelled):
             pending.result()
         assert ex.map(square, [3, 4]) == [9, 16]    # usable again
@@ -142,19 +142,7 @@ def test_jobs_started_beside_this_process_give_what_map_gives_and_stop_when_canc
         pids = ex.worker_pids()
     finally:
         ex.close()   # cancels what is still running
-    assert pending.done() and not any(_alive(pid) for pid in pids)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie waiting for its parent to reap it counts as gone
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
+    assert pending.done() and not any(alive(pid) for pid in pids)
 
 
 @pytest.mark.slow

@@ -24,7 +24,7 @@ from escooter_cli import outputs
 from escooter_cli.executor import ProcessExecutor
 
 from .conftest import STUDIES, study_dict
-from .procs import Proc
+from .procs import Proc, alive
 
 STUDY = STUDIES / "steady_circle.yaml"
 
@@ -251,18 +251,6 @@ if __name__ == "__main__":
 """
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie waiting for its parent to reap it counts as gone
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
-
-
 @pytest.mark.slow
 @pytest.mark.skipif(not os.path.isdir("/proc") or not hasattr(os, "pidfd_open"),
                     reason="reads process states from /proc and waits on pidfds")
@@ -274,7 +262,7 @@ def test_workers_exit_when_the_main_process_is_killed(tmp_path):
     workers = [int(p) for p in res.stdout.split()]
     assert workers and os.getpid() not in workers
     _wait_for_exit(workers)
-    assert not [p for p in workers if _alive(p)], "worker processes outlived the killed main process"
+    assert not [p for p in workers if alive(p)], "worker processes outlived the killed main process"
 
 
 def _wait_for_exit(pids: list[int], timeout: float = 600.0) -> None:

@@ -788,9 +788,9 @@ def test_a_study_that_fails_while_its_first_figures_are_drawn_leaves_nothing(stu
     r = _run(["simulate", study_file, "--out", out, "--workers", 2], runner)
     assert r.exit_code != 0 and "the tables could not be made" in r.output and "Traceback" not in r.output
     assert pids and not out.exists() and [p.name for p in tmp_path.iterdir()] == []
-    from .test_executors import _alive
+    from .procs import alive
 
-    assert not any(_alive(pid) for pid in pids)
+    assert not any(alive(pid) for pid in pids)
 
 
 def test_the_figure_names_the_workers_are_given_are_the_figures_made(in_memory):
