@@ -465,7 +465,8 @@ def _start_workers_early(scenario: Path, workers, scheduler, executor_name, runs
         import yaml
 
         from .executor import MAX_WORKERS_PER_CORE, default_workers, start_fork_server
-        from .store import STREAM_ROWS, streams
+        from .outputs import drawn_by_workers
+        from .store import streams
 
         n = default_workers() if workers is None else int(workers)
         with open(scenario, encoding="utf-8") as fh:
@@ -474,8 +475,8 @@ def _start_workers_early(scenario: Path, workers, scheduler, executor_name, runs
         if not (1 < n <= MAX_WORKERS_PER_CORE * default_workers() and isinstance(unc, dict)):
             return
         rows = int(runs if runs is not None else unc.get("runs", 0)) * max(1, len(data.get("controllers") or []))
-        start_fork_server(figures=not streams(runs_format, rows, unc.get("sobol_indices") is not None)
-                          or rows <= STREAM_ROWS)
+        streamed = streams(runs_format, rows, unc.get("sobol_indices") is not None)
+        start_fork_server(figures=drawn_by_workers(rows, streamed))
     except Exception:  # noqa: BLE001 - what is wrong is reported by the checks that follow
         return
 

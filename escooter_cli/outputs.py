@@ -822,6 +822,14 @@ MONTECARLO_FIGURES = ("wheel_speed", "torque_speed", "inputs", "roll", "roll_rat
 JOB_DATA = ".outputs"
 
 
+def drawn_by_workers(rows: int, streamed: bool) -> bool:
+    """Whether a study of ``rows`` per-run rows, held in memory or ``streamed``, has its
+    figures drawn by its local workers when it has several (:func:`workers_draw`)."""
+    from .store import STREAM_ROWS
+
+    return not streamed or rows <= STREAM_ROWS
+
+
 def workers_draw(executor, rows: int, streamed: bool) -> bool:
     """Whether the local worker processes write a study's figures and larger tables: several
     of them, for a study held in memory or a streamed one of up to
@@ -830,10 +838,8 @@ def workers_draw(executor, rows: int, streamed: bool) -> bool:
     streamed study draws its figures in this process, after the workers have stopped, one
     figure's columns at a time: two workers drawing beside the passes over a million runs
     took its peak memory from about 570 to 800-900 MiB (measured)."""
-    from .store import STREAM_ROWS
-
     return getattr(executor, "name", "") == "processes" and getattr(executor, "workers", 1) > 1 and \
-        (not streamed or rows <= STREAM_ROWS)
+        drawn_by_workers(rows, streamed)
 
 
 def in_workers(executor, mc) -> bool:
